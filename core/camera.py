@@ -1,0 +1,144 @@
+"""Pinhole cameras in the OpenGL / NeRF convention.
+
+Camera frame: x right, y up, the camera looks down -z. `c2w` maps camera coordinates to
+world coordinates (metres). Pixel (u, v) has its centre at (u + 0.5, v + 0.5), v growing
+downwards, as in nerfstudio and OpenGL rasterisation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One pinhole view.
+
+    Attributes:
+        fx, fy: focal lengths in pixels.
+        cx, cy: principal point in pixels (the image centre is (width / 2, height / 2)).
+        width, height: image size in pixels.
+        c2w: (4, 4) float64 camera-to-world transform, OpenGL axes.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+    c2w: NDArray[np.float64] = field(repr=False)
+
+    @classmethod
+    def from_fov(cls, fov_y_deg: float, width: int, height: int, c2w: NDArray[np.float64]) -> Camera:
+        """A centred camera with vertical field of view `fov_y_deg` degrees, square pixels."""
+        fy = 0.5 * height / math.tan(math.radians(fov_y_deg) / 2)
+        return cls(fy, fy, width / 2, height / 2, width, height, np.asarray(c2w, np.float64))
+
+    @property
+    def origin(self) -> NDArray[np.float64]:
+        """(3,) camera centre in world coordinates."""
+        return self.c2w[:3, 3].copy()
+
+    @property
+    def fov_y_deg(self) -> float:
+        """Vertical field of view in degrees."""
+        return math.degrees(2 * math.atan(0.5 * self.height / self.fy))
+
+    def pixel_dirs_camera(self) -> NDArray[np.float64]:
+        """(H, W, 3) ray directions in the camera frame with z = -1, so t is depth."""
+        u = np.arange(self.width) + 0.5
+        v = np.arange(self.height) + 0.5
+        uu, vv = np.meshgrid(u, v)
+        x = (uu - self.cx) / self.fx
+        y = -(vv - self.cy) / self.fy
+        return np.stack([x, y, -np.ones_like(x)], axis=-1)
+
+    def rays(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """World rays of every pixel, row-major.
+
+        Returns:
+            origins: (H*W, 3) float64. directions: (H*W, 3) float64, scaled so that the
+            point `o + t * d` lies at depth t (metres along the optical axis), not unit length.
+        """
+        d = self.pixel_dirs_camera().reshape(-1, 3) @ self.c2w[:3, :3].T
+        o = np.broadcast_to(self.origin, d.shape).copy()
+        return o, d
+
+    def unproject(self, depth: NDArray[np.floating]) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+        """World points of the pixels with finite depth.
+
+        Args:
+            depth: (H, W) depth in metres along the optical axis, NaN where nothing was hit.
+
+        Returns:
+            points: (K, 3) float64 world points. valid: (H, W) bool, which pixels gave them.
+        """
+        if depth.shape != (self.height, self.width):
+            raise ValueError(f"depth has shape {depth.shape}, camera is {(self.height, self.width)}")
+        valid = np.isfinite(depth) & (depth > 0)
+        o, d = self.rays()
+        t = depth.reshape(-1).astype(np.float64)
+        keep = valid.reshape(-1)
+        return o[keep] + d[keep] * t[keep, None], valid
+
+    def project(self, points: NDArray[np.floating]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Project world points into the image.
+
+        Args:
+            points: (N, 3) world points.
+
+        Returns:
+            uv: (N, 2) float64 continuous pixel coordinates (u right, v down; pixel (i, j)
+            covers [j, j+1) x [i, i+1)). depth: (N,) float64 metres in front of the camera
+            (negative behind it).
+        """
+        w2c = np.linalg.inv(self.c2w)
+        p = np.asarray(points, np.float64) @ w2c[:3, :3].T + w2c[:3, 3]
+        z = -p[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.cx + self.fx * p[:, 0] / z
+            v = self.cy - self.fy * p[:, 1] / z
+        return np.stack([u, v], axis=1), z
+
+    def to_dict(self) -> dict[str, object]:
+        """JSON-ready fields."""
+        return {
+            "fx": self.fx,
+            "fy": self.fy,
+            "cx": self.cx,
+            "cy": self.cy,
+            "width": self.width,
+            "height": self.height,
+            "c2w": self.c2w.tolist(),
+        }
+
+
+def look_at(
+    eye: NDArray[np.floating], target: NDArray[np.floating], up: NDArray[np.floating]
+) -> NDArray[np.float64]:
+    """Camera-to-world (4, 4) of a camera at `eye` looking at `target`, OpenGL axes.
+
+    When the view direction is parallel to `up` (a camera at the pole) another up vector is
+    used, so the matrix is never NaN.
+    """
+    eye = np.asarray(eye, np.float64)
+    forward = np.asarray(target, np.float64) - eye
+    forward /= np.linalg.norm(forward)
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    if abs(float(forward @ up)) > 1 - 1e-9:
+        # at the pole any horizontal axis will do; pick one that is stable for a given up
+        up = np.array([0.0, 1.0, 0.0]) if abs(up[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    right = np.cross(forward, up)
+    right /= np.linalg.norm(right)
+    true_up = np.cross(right, forward)
+    c2w = np.eye(4)
+    c2w[:3, 0] = right
+    c2w[:3, 1] = true_up
+    c2w[:3, 2] = -forward
+    c2w[:3, 3] = eye
+    return c2w

@@ -1,0 +1,115 @@
+"""The `repbench` command line: list, capture, run, sweep, report.
+
+Exit codes: 0 success, 1 a plugin failed, 2 bad input (a message naming the problem, no
+traceback). Machine-readable output (`--json`) goes to stdout, progress to stderr.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import click
+
+from repbench.core.errors import EXIT_BAD_INPUT, InputError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+def input_errors_exit_2(func: F) -> F:
+    """Turn an `InputError` into its message on stderr and exit code 2."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except InputError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(EXIT_BAD_INPUT)
+
+    return wrapper  # type: ignore[return-value]
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="repbench")
+def main() -> None:
+    """Compare 3D map representations on one shared set of simulated captures."""
+
+
+@main.command("list")
+@click.option("--json", "as_json", is_flag=True, help="Print JSON on stdout for scripts.")
+@click.option("--errors/--no-errors", default=True, help="Show plugins that failed to load.")
+def list_cmd(as_json: bool, errors: bool) -> None:
+    """List every registered representation: description, parameters, capabilities."""
+    from repbench.core.listing import describe_registry, format_registry
+    from repbench.core.registry import load_registry
+
+    registry = load_registry()
+    if as_json:
+        click.echo(json.dumps(describe_registry(registry), indent=2))
+    else:
+        click.echo(format_registry(registry, show_errors=errors), nl=False)
+
+
+@main.command("capture")
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option(
+    "--object",
+    "obj",
+    default="r2d2.urdf",
+    show_default=True,
+    help="A pybullet_data name, a .urdf path, or a mesh file (.obj/.stl/.ply).",
+)
+@click.option("--views", default=106, show_default=True, help="Number of camera poses.")
+@click.option("--size", default=100, show_default=True, help="Image width and height in pixels.")
+@click.option("--fov", "fov_deg", default=17.70, show_default=True, help="Vertical field of view, degrees.")
+@click.option(
+    "--radius", type=float, default=None, help="Camera distance in metres (default: fit the object)."
+)
+@click.option("--ground/--no-ground", default=True, show_default=True, help="Add a ground plane.")
+@click.option(
+    "--test-fraction", default=0.1, show_default=True, help="Fraction of views held out for testing."
+)
+@click.option("--seed", default=0, show_default=True, help="Seed of the pose offset and the split.")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@input_errors_exit_2
+def capture_cmd(
+    out: Path,
+    obj: str,
+    views: int,
+    size: int,
+    fov_deg: float,
+    radius: float | None,
+    ground: bool,
+    test_fraction: float,
+    seed: int,
+    force: bool,
+    as_json: bool,
+) -> None:
+    """Render a capture set of an object with PyBullet (headless TinyRenderer) into OUT."""
+    from repbench.datasets.formats import save_captures
+    from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
+    from repbench.datasets.summary import capture_summary, format_summary
+
+    if out.exists() and not force:
+        raise InputError(f"{out} exists; pass --force to replace it")
+    opts = CaptureOptions(
+        object=obj,
+        views=views,
+        width=size,
+        height=size,
+        fov_deg=fov_deg,
+        radius=radius,
+        ground=ground,
+        test_fraction=test_fraction,
+        seed=seed,
+    )
+    captures = generate_captures(opts)
+    save_captures(captures, out)
+    summary = capture_summary(captures, out)
+    click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))

@@ -1,0 +1,178 @@
+"""The conformance suite: what every representation plugin must do.
+
+Built-in plugins run it parametrized over the registry (`tests/core/test_conformance.py`).
+A third-party author runs it on their own plugin::
+
+    from repbench.core.conformance import ConformanceSuite
+
+    class TestMyMap(ConformanceSuite):
+        representation = MyMap          # the class
+        profile = "smoke"               # Params from MyMap.profile_params("smoke")
+
+Each test builds on a tiny analytic capture (a sphere, 12 views of 32x32) made in memory.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+import typing
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import pytest
+
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError, ParamError
+from repbench.core.params import RepParams
+from repbench.core.representation import HasSurface, Renderable, Representation
+
+_SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
+
+
+def tiny_captures() -> CaptureSet:
+    """The conformance fixture: an analytic sphere, 12 views of 32x32 (9 train, 3 test)."""
+    from repbench.datasets.analytic import analytic_captures
+
+    return analytic_captures("sphere", size=0.5, views=12, width=32, height=32)
+
+
+def query_points(captures: CaptureSet, n: int = 2000, seed: int = 0) -> np.ndarray:
+    """(n, 3) float64 points uniform in the capture bounds, plus the centre and a far point."""
+    rng = np.random.default_rng(seed)
+    lo, hi = captures.bounds
+    pts = rng.uniform(lo, hi, size=(n, 3))
+    pts[0] = (lo + hi) / 2
+    pts[1] = hi + 10 * (hi - lo)  # far outside the bounds: must still answer
+    return pts
+
+
+def bad_values(params_cls: type[RepParams]) -> list[tuple[str, Any]]:
+    """(field, value) pairs that the field's declared bounds or type must reject."""
+    out: list[tuple[str, Any]] = []
+    hints = typing.get_type_hints(params_cls)
+    for f in dataclasses.fields(params_cls):
+        m, tp = f.metadata, hints[f.name]
+        if m.get("gt") is not None:
+            out.append((f.name, tp(m["gt"]) if tp in (int, float) else m["gt"]))
+        elif m.get("ge") is not None:
+            out.append((f.name, tp(m["ge"] - 1) if tp in (int, float) else m["ge"] - 1))
+        if m.get("lt") is not None:
+            out.append((f.name, tp(m["lt"]) if tp in (int, float) else m["lt"]))
+        elif m.get("le") is not None:
+            out.append((f.name, tp(m["le"] + 1) if tp in (int, float) else m["le"] + 1))
+        if m.get("choices") or typing.get_origin(tp) is typing.Literal:
+            out.append((f.name, "__not_a_choice__"))
+        if tp in (int, float):
+            out.append((f.name, "not-a-number"))
+    return out
+
+
+class ConformanceSuite:
+    """Subclass with `representation` set (or override the `rep_cls` fixture)."""
+
+    representation: ClassVar[type[Representation] | None] = None
+    profile: ClassVar[str] = "smoke"
+
+    @pytest.fixture
+    def rep_cls(self) -> type[Representation]:
+        if self.representation is None:
+            pytest.skip("ConformanceSuite subclass sets no representation")
+        return self.representation
+
+    @pytest.fixture
+    def captures(self) -> CaptureSet:
+        return tiny_captures()
+
+    @pytest.fixture
+    def built(self, rep_cls: type[Representation], captures: CaptureSet) -> Representation:
+        rep = rep_cls(rep_cls.profile_params(self.profile))
+        rep.build(captures)
+        return rep
+
+    # ------------------------------------------------------------------ metadata
+    def test_metadata(self, rep_cls: type[Representation]) -> None:
+        assert _SNAKE.match(rep_cls.name), f"name {rep_cls.name!r} must be snake_case"
+        assert rep_cls.description and "\n" not in rep_cls.description, "description must be one line"
+        assert rep_cls.suffix.startswith("."), f"suffix {rep_cls.suffix!r} must start with '.'"
+        params_cls: type[RepParams] = rep_cls.Params
+        dc_params = getattr(params_cls, "__dataclass_params__", None)
+        assert dc_params is not None and dc_params.frozen, "Params must be a frozen dataclass"
+        for info in params_cls.describe():
+            assert info.doc, f"{rep_cls.name}.Params.{info.name} has no doc line"
+        for profile in ("smoke", "quick", "paper"):
+            assert isinstance(rep_cls.profile_params(profile), params_cls)
+
+    def test_bad_params_name_the_field(self, rep_cls: type[Representation]) -> None:
+        for name, value in bad_values(rep_cls.Params):
+            with pytest.raises(ParamError, match=re.escape(name)):
+                if isinstance(value, str) and value == "not-a-number":
+                    rep_cls.Params.from_strings({name: value})
+                else:
+                    rep_cls.Params(**{name: value})
+        with pytest.raises(ParamError, match="no_such_param"):
+            rep_cls.Params.from_strings({"no_such_param": "1"})
+
+    # ------------------------------------------------------------------ query
+    def test_query_shape_dtype_range(self, built: Representation, captures: CaptureSet) -> None:
+        pts = query_points(captures)
+        occ = built.query(pts)
+        assert isinstance(occ, np.ndarray) and occ.shape == (len(pts),) and occ.dtype == np.float32
+        assert np.isfinite(occ).all() and (occ >= 0).all() and (occ <= 1).all()
+        assert built.query(pts.astype(np.float32)).shape == (len(pts),)
+        assert built.query(np.zeros((0, 3))).shape == (0,)
+
+    def test_query_rejects_bad_input(self, built: Representation) -> None:
+        with pytest.raises(InputError, match=r"\(N, 3\)"):
+            built.query(np.zeros((4, 2)))
+        with pytest.raises(InputError, match="NaN"):
+            built.query(np.array([[0.0, np.nan, 0.0]]))
+
+    # ------------------------------------------------------------------ files
+    def test_save_load_round_trip(self, built: Representation, captures: CaptureSet, tmp_path: Path) -> None:
+        path = built.save(tmp_path / f"map{built.suffix}")
+        assert path.is_file()
+        assert built.size() == path.stat().st_size, "size() must equal the saved file's bytes"
+        assert sorted(p.name for p in tmp_path.iterdir()) == [path.name], (
+            "save leaves one file, no temp files"
+        )
+        loaded = type(built).load(path)
+        pts = query_points(captures)
+        np.testing.assert_array_equal(loaded.query(pts), built.query(pts))
+        if isinstance(built, Renderable):
+            cam = captures.cameras[int(captures.test[0])]
+            np.testing.assert_array_equal(_nan0(loaded.render(cam)[0]), _nan0(built.render(cam)[0]))
+        assert loaded.size() == built.size()
+
+    def test_load_rejects_garbage(self, rep_cls: type[Representation], tmp_path: Path) -> None:
+        bad = tmp_path / f"garbage{rep_cls.suffix}"
+        bad.write_bytes(b"this is not a " + rep_cls.name.encode() + b" file\x00\x01")
+        with pytest.raises(Exception) as info:
+            rep_cls.load(bad)
+        assert not isinstance(info.value, (SystemExit, KeyboardInterrupt))
+        with pytest.raises((InputError, FileNotFoundError)):
+            rep_cls.load(tmp_path / f"missing{rep_cls.suffix}")
+
+    # ------------------------------------------------------------------ capabilities
+    def test_render(self, built: Representation, captures: CaptureSet) -> None:
+        if not isinstance(built, Renderable):
+            pytest.skip(f"{built.name} does not render")
+        cam = captures.cameras[int(captures.test[0])]
+        rgb, depth = built.render(cam)
+        h, w = cam.height, cam.width
+        assert rgb.shape == (h, w, 3) and rgb.dtype == np.float32
+        assert np.isfinite(rgb).all() and (rgb >= 0).all() and (rgb <= 1).all()
+        assert depth.shape == (h, w) and depth.dtype == np.float32
+        finite = depth[np.isfinite(depth)]
+        assert (finite > 0).all(), "depth is metres in front of the camera, NaN where nothing is hit"
+
+    def test_surface_points(self, built: Representation) -> None:
+        if not isinstance(built, HasSurface):
+            pytest.skip(f"{built.name} has no surface_points")
+        pts = built.surface_points(500)
+        assert pts.shape == (500, 3) and pts.dtype == np.float32 and np.isfinite(pts).all()
+
+
+def _nan0(a: np.ndarray) -> np.ndarray:
+    return np.nan_to_num(a, nan=-1.0)

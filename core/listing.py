@@ -1,0 +1,65 @@
+"""What `repbench list` prints: every plugin, its parameters and capabilities, and load errors."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from repbench.core.registry import Registry
+from repbench.core.representation import capabilities
+
+
+def describe_registry(registry: Registry) -> dict[str, Any]:
+    """A JSON-ready description of the registry."""
+    plugins = []
+    for name in registry.names():
+        cls = registry.representations[name]
+        plugins.append(
+            {
+                "name": name,
+                "description": cls.description,
+                "source": registry.sources[name],
+                "suffix": cls.suffix,
+                "capabilities": ["build", "save", "load", "size", "query", *capabilities(cls)],
+                "params": [
+                    {
+                        "name": p.name,
+                        "type": p.type,
+                        "default": p.default,
+                        "doc": p.doc,
+                        "constraint": p.constraint,
+                    }
+                    for p in cls.Params.describe()
+                ],
+            }
+        )
+    errors = [
+        {"entry_point": e.entry_point, "value": e.value, "distribution": e.distribution, "error": e.error}
+        for e in registry.errors
+    ]
+    return {"plugins": plugins, "errors": errors}
+
+
+def format_registry(registry: Registry, *, show_errors: bool = True) -> str:
+    """Human-readable listing, one block per plugin."""
+    desc = describe_registry(registry)
+    lines: list[str] = []
+    for p in desc["plugins"]:
+        extra = [c for c in p["capabilities"] if c in ("render", "surface_points")]
+        lines.append(f"{p['name']}  ({p['source']})")
+        lines.append(f"  {p['description']}")
+        lines.append(f"  saves: *{p['suffix']}   optional: {', '.join(extra) or 'none'}")
+        for q in p["params"]:
+            cons = f"  [{q['constraint']}]" if q["constraint"] else ""
+            lines.append(f"    {q['name']}: {q['type']} = {q['default']!r}{cons}")
+            lines.append(f"        {q['doc']}")
+        lines.append("")
+    if not desc["plugins"]:
+        lines.append("no representations registered")
+        lines.append("")
+    if show_errors and desc["errors"]:
+        lines.append("plugins that failed to load:")
+        for e in desc["errors"]:
+            dist = f" from {e['distribution']}" if e["distribution"] else ""
+            lines.append(f"  {e['entry_point']} ({e['value']}{dist}): {e['error']}")
+        lines.append("")
+    return "\n".join(lines)

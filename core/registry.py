@@ -1,0 +1,135 @@
+"""The plugin registry: pluggy, entry-point group `repbench`, one registrar hook.
+
+Built-in plugins are registered through the project's own entry points, exactly like third
+party ones. Nothing is loaded at import time: call `load_registry()`.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import traceback
+from dataclasses import dataclass, field
+
+import pluggy
+
+from repbench.core import hookspecs
+from repbench.core.errors import InputError
+from repbench.core.params import RepParams
+from repbench.core.representation import Representation
+
+ENTRY_POINT_GROUP = "repbench"
+
+
+@dataclass(frozen=True)
+class LoadError:
+    """An entry point that could not be imported or registered."""
+
+    entry_point: str
+    value: str
+    distribution: str
+    error: str
+    detail: str
+
+
+@dataclass
+class Registry:
+    """Representation classes by name, plus the plugins that failed to load."""
+
+    representations: dict[str, type[Representation]] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)
+    errors: list[LoadError] = field(default_factory=list)
+    _current_source: str = "(direct)"
+
+    def add(self, cls: type[Representation]) -> None:
+        """Register a representation class (called from the registrar hook).
+
+        Raises:
+            TypeError: not a concrete `Representation` with name, description, suffix, Params.
+            ValueError: the name is taken by another class.
+        """
+        if not (isinstance(cls, type) and issubclass(cls, Representation)):
+            raise TypeError(f"{cls!r} is not a Representation subclass")
+        for attr in ("name", "description", "suffix"):
+            if not isinstance(getattr(cls, attr, None), str) or not getattr(cls, attr):
+                raise TypeError(f"{cls.__qualname__}.{attr} must be a non-empty str")
+        if not (isinstance(cls.Params, type) and issubclass(cls.Params, RepParams)):
+            raise TypeError(f"{cls.__qualname__}.Params must subclass RepParams")
+        if getattr(cls, "__abstractmethods__", None):
+            missing = ", ".join(sorted(cls.__abstractmethods__))
+            raise TypeError(f"{cls.__qualname__} does not implement {missing}")
+        old = self.representations.get(cls.name)
+        if old is not None and old is not cls:
+            raise ValueError(
+                f"representation name {cls.name!r} from {self._current_source} is already "
+                f"registered by {self.sources[cls.name]}"
+            )
+        self.representations[cls.name] = cls
+        self.sources[cls.name] = self._current_source
+
+    def get(self, name: str) -> type[Representation]:
+        """The class registered as `name`.
+
+        Raises:
+            InputError: unknown name; the message lists the available ones.
+        """
+        try:
+            return self.representations[name]
+        except KeyError:
+            known = ", ".join(sorted(self.representations)) or "(none)"
+            raise InputError(f"unknown plugin {name!r}; available: {known}") from None
+
+    def names(self) -> list[str]:
+        """Registered names, sorted."""
+        return sorted(self.representations)
+
+
+def make_plugin_manager() -> pluggy.PluginManager:
+    """A fresh plugin manager with repbench's hook specs."""
+    pm = pluggy.PluginManager(hookspecs.PROJECT)
+    pm.add_hookspecs(hookspecs)
+    return pm
+
+
+def load_registry(extra_plugins: list[object] | None = None, *, entry_points: bool = True) -> Registry:
+    """Load every plugin and collect its representations.
+
+    Each entry point of the group `repbench` is imported and registered on its own: one that
+    fails (import error, misspelled hook, bad class) becomes a `LoadError` and the others load.
+
+    Args:
+        extra_plugins: plugin objects (modules or instances with hook impls) to add directly,
+            for tests and embedding.
+        entry_points: whether to load the installed entry points.
+    """
+    registry = Registry()
+    sources: list[tuple[str, object, importlib.metadata.EntryPoint | None]] = []
+    if entry_points:
+        found = importlib.metadata.entry_points(group=ENTRY_POINT_GROUP)
+        sources.extend((e.name, e.value, e) for e in sorted(found, key=lambda e: e.name))
+    for i, plugin in enumerate(extra_plugins or []):
+        sources.append((getattr(plugin, "__name__", f"plugin{i}"), plugin, None))
+
+    for name, plugin, entry in sources:
+        # one manager per plugin, so a misspelled hook in one cannot hide the others
+        pm = make_plugin_manager()
+        dist = (entry.dist.name if entry is not None and entry.dist is not None else "") or ""
+        try:
+            if entry is not None:
+                plugin = entry.load()
+            pm.register(plugin, name=name)
+            pm.check_pending()
+            registry._current_source = f"{name} ({dist})" if dist else name
+            pm.hook.repbench_register_representations(registry=registry)
+        except Exception as exc:
+            registry.errors.append(
+                LoadError(
+                    entry_point=name,
+                    value=entry.value if entry is not None else repr(plugin),
+                    distribution=dist,
+                    error=f"{type(exc).__name__}: {exc}",
+                    detail=traceback.format_exc(),
+                )
+            )
+        finally:
+            registry._current_source = "(direct)"
+    return registry

@@ -1,0 +1,1 @@
+"""Where captures come from: the PyBullet generator, poses, ground truth and file formats."""

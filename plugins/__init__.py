@@ -1,0 +1,1 @@
+"""Built-in representations, one module each, registered through the `repbench` entry points."""
