@@ -1,0 +1,539 @@
+"""Ray-cast point cloud: every train view's depth unprojected, filtered, saved as binary PLY.
+
+This is the paper's "point cloud" representation. Each train view's finite depth pixels are
+lifted to world points through their camera (`Camera.unproject`) with the pixel colours; the
+union is voxel down-sampled (Open3D, centroid and mean colour per voxel) and cleaned with
+Open3D's statistical outlier removal. The file is a plain binary little-endian PLY with one
+`vertex` element of float32 `x y z` and uchar `red green blue`: any PLY reader opens it.
+
+Queries ask how far the nearest point is (a SciPy KD-tree, built lazily); renders are
+z-buffered round splats whose world radius is tied to the point spacing.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+from repbench.core.atomic import atomic_path
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError
+from repbench.core.hookspecs import hookimpl
+from repbench.core.params import RepParams, param
+from repbench.core.representation import PROFILES, Representation, check_points
+
+#: the query radius is this many median nearest-neighbour spacings
+RADIUS_FACTOR = 1.5
+#: a splat's world radius is this many median spacings (a little over half the gap closes holes)
+SPLAT_FACTOR = 0.75
+#: the largest splat radius in pixels; keeps the (2R+1)^2 candidate fan bounded near the camera
+MAX_SPLAT_PX = 8
+#: the coarse "near the cloud" grid of `query` has at most this many cells per side
+MAX_GRID_CELLS = 256
+#: the seed of every deterministic sample this module draws
+SEED = 0
+
+VERTEX_DTYPE = np.dtype(
+    [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
+)
+FACE_DTYPE = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
+
+
+# ---------------------------------------------------------------------------------- building
+@dataclass(frozen=True)
+class CloudData:
+    """A filtered cloud with, per point, where it was seen from.
+
+    Attributes:
+        points: (N, 3) float64 world points, metres.
+        colors: (N, 3) float64 colours in [0, 1].
+        view_dirs: (N, 3) float64 unit vectors from the point towards the cameras that saw it
+            (the mean of the per-sample directions in its voxel, renormalised): the side a
+            surface normal must face.
+    """
+
+    points: NDArray[np.float64]
+    colors: NDArray[np.float64]
+    view_dirs: NDArray[np.float64]
+
+
+def unproject_views(captures: CaptureSet) -> CloudData:
+    """Every train view's finite depth as world points, colours and directions to its camera.
+
+    Args:
+        captures: the capture set; only `captures.train_set()` is read.
+
+    Returns:
+        The raw (unfiltered) cloud, in view order then row-major pixel order.
+
+    Raises:
+        InputError: no train view has a finite, positive depth pixel.
+    """
+    train = captures.train_set()
+    pts, cols, dirs = [], [], []
+    for i, cam in enumerate(train.cameras):
+        p, valid = cam.unproject(train.depth[i])
+        if len(p) == 0:
+            continue
+        pts.append(p)
+        cols.append(train.rgb[i][valid].astype(np.float64) / 255.0)
+        d = cam.origin - p
+        dirs.append(d / np.linalg.norm(d, axis=1, keepdims=True))
+    if not pts:
+        raise InputError(
+            f"the capture has no valid depth pixels in its {train.num_views} train views "
+            "(all depth is NaN or <= 0): nothing to build a point cloud from"
+        )
+    return CloudData(np.concatenate(pts), np.concatenate(cols), np.concatenate(dirs))
+
+
+def filter_cloud(cloud: CloudData, voxel_size: float, nb_neighbors: int, std_ratio: float) -> CloudData:
+    """Voxel down-sample, then drop statistical outliers (Open3D).
+
+    Open3D's `voxel_down_sample` averages positions, colours and normals per voxel; the view
+    directions ride along in the normals slot, so each voxel keeps the mean direction to the
+    cameras that saw its samples. The output is sorted lexicographically by position, so the
+    result does not depend on the hash order of Open3D's voxel map.
+
+    Args:
+        cloud: the raw cloud.
+        voxel_size: voxel edge in metres; 0 keeps every point.
+        nb_neighbors: neighbours for the outlier statistic; 0 disables outlier removal.
+        std_ratio: points whose mean neighbour distance exceeds mean + std_ratio * std go.
+    """
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(cloud.points)
+    pcd.colors = o3d.utility.Vector3dVector(cloud.colors)
+    pcd.normals = o3d.utility.Vector3dVector(cloud.view_dirs)
+    if voxel_size > 0:
+        pcd = pcd.voxel_down_sample(voxel_size)
+    if nb_neighbors > 0 and len(pcd.points) > nb_neighbors:
+        pcd, _ = pcd.remove_statistical_outlier(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
+    pts = np.asarray(pcd.points)
+    order = np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))
+    dirs = np.asarray(pcd.normals)[order]
+    norm = np.linalg.norm(dirs, axis=1, keepdims=True)
+    dirs = dirs / np.maximum(norm, 1e-12)
+    return CloudData(pts[order], np.clip(np.asarray(pcd.colors)[order], 0, 1), dirs)
+
+
+def build_cloud(captures: CaptureSet, voxel_size: float, nb_neighbors: int, std_ratio: float) -> CloudData:
+    """`unproject_views` then `filter_cloud`: the cloud both this plugin and poisson_mesh use."""
+    return filter_cloud(unproject_views(captures), voxel_size, nb_neighbors, std_ratio)
+
+
+def median_spacing(points: NDArray[np.float32]) -> float:
+    """Median distance from a point to its nearest other point, metres (exact, deterministic).
+
+    Every point is queried (k=2 on a KD-tree of all points; the first hit is the point
+    itself), so the value is a pure function of the stored float32 points.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(points) < 2:
+        return 0.0
+    d, _ = cKDTree(points).query(points, k=2)
+    return float(np.median(d[:, 1]))
+
+
+# ---------------------------------------------------------------------------------- PLY files
+def write_ply(
+    path: str | os.PathLike[str],
+    points: NDArray[np.float32],
+    colors: NDArray[np.uint8],
+    faces: NDArray[np.int32] | None = None,
+    comments: tuple[str, ...] = (),
+) -> Path:
+    """Write a binary little-endian PLY atomically: float32 xyz + uchar rgb (+ int32 faces).
+
+    Args:
+        path: the file to write.
+        points: (N, 3) float32 vertex positions, metres.
+        colors: (N, 3) uint8 vertex colours.
+        faces: optional (F, 3) int32 triangle vertex indices (a `face` element with a uchar
+            count and int `vertex_indices`, as Open3D, MeshLab and trimesh write).
+        comments: extra ASCII `comment` header lines (no newlines).
+    """
+    vert = np.empty(len(points), VERTEX_DTYPE)
+    for k, name in enumerate("xyz"):
+        vert[name] = points[:, k]
+    for k, name in enumerate(("red", "green", "blue")):
+        vert[name] = colors[:, k]
+    header = _header(len(vert), None if faces is None else len(faces), comments)
+    body = [vert.tobytes()]
+    if faces is not None:
+        face = np.empty(len(faces), FACE_DTYPE)
+        face["n"] = 3
+        face["v"] = faces
+        body.append(face.tobytes())
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(header + b"".join(body))
+    return Path(path)
+
+
+def _header(n_vertices: int, n_faces: int | None, comments: tuple[str, ...]) -> bytes:
+    lines = ["ply", "format binary_little_endian 1.0", "comment repbench"]
+    for c in comments:
+        if "\n" in c or "\r" in c:
+            raise ValueError(f"a PLY comment cannot hold a newline: {c!r}")
+        lines.append(f"comment {c}")
+    lines.append(f"element vertex {n_vertices}")
+    lines += [f"property float {c}" for c in "xyz"] + [
+        f"property uchar {c}" for c in ("red", "green", "blue")
+    ]
+    if n_faces is not None:
+        lines += [f"element face {n_faces}", "property list uchar int vertex_indices"]
+    lines.append("end_header")
+    return ("\n".join(lines) + "\n").encode("ascii")
+
+
+def ply_size(n_vertices: int, n_faces: int | None = None, comments: tuple[str, ...] = ()) -> int:
+    """The bytes `write_ply` writes for these counts and comments, without writing."""
+    body = n_vertices * VERTEX_DTYPE.itemsize + (0 if n_faces is None else n_faces * FACE_DTYPE.itemsize)
+    return len(_header(n_vertices, n_faces, comments)) + body
+
+
+@dataclass(frozen=True)
+class PlyData:
+    """What `read_ply` returns.
+
+    Attributes:
+        points: (N, 3) float32. colors: (N, 3) uint8. faces: (F, 3) int32 or None.
+        comments: the header's `comment` lines, without the word `comment`.
+    """
+
+    points: NDArray[np.float32]
+    colors: NDArray[np.uint8]
+    faces: NDArray[np.int32] | None
+    comments: tuple[str, ...]
+
+
+def read_ply(path: str | os.PathLike[str], *, faces: bool) -> PlyData:
+    """Read a PLY written by `write_ply`, strictly.
+
+    Only binary little-endian files with exactly a `vertex` element of float x, y, z and
+    uchar red, green, blue, and (when `faces`) a `face` element of triangles as a uchar-count
+    int list, are accepted; the body must be exactly as long as the header says.
+
+    Raises:
+        FileNotFoundError: no such file.
+        InputError: anything else wrong; the message names the file and the problem.
+    """
+    path = Path(path)
+    data = path.read_bytes()
+
+    def bad(why: str) -> InputError:
+        return InputError(f"{path.name}: not a repbench PLY file: {why}")
+
+    end = data.find(b"end_header\n")
+    if not data.startswith(b"ply\n") or end < 0:
+        raise bad("missing 'ply' magic or 'end_header'")
+    try:
+        lines = data[:end].decode("ascii").split("\n")
+    except UnicodeDecodeError:
+        raise bad("header is not ASCII") from None
+    comments = tuple(ln[len("comment ") :].strip() for ln in lines if ln.startswith("comment "))
+    lines = [ln.strip() for ln in lines[1:] if ln.strip() and not ln.startswith(("comment", "obj_info"))]
+    if not lines or lines[0] != "format binary_little_endian 1.0":
+        raise bad(f"format must be 'binary_little_endian 1.0', got {lines[0] if lines else 'nothing'!r}")
+    elements: list[tuple[str, int, list[str]]] = []
+    for ln in lines[1:]:
+        words = ln.split()
+        if words[0] == "element" and len(words) == 3 and words[2].isdigit():
+            elements.append((words[1], int(words[2]), []))
+        elif words[0] == "property" and elements:
+            elements[-1][2].append(" ".join(words[1:]))
+        else:
+            raise bad(f"unexpected header line {ln!r}")
+    want_vertex = [f"float {c}" for c in "xyz"] + [f"uchar {c}" for c in ("red", "green", "blue")]
+    want = [("vertex", want_vertex)] + ([("face", ["list uchar int vertex_indices"])] if faces else [])
+    got = [(name, props) for name, _, props in elements]
+    if got != want:
+        raise bad(f"elements must be {want}, got {got}")
+    n_vert = elements[0][1]
+    n_face = elements[1][1] if faces else 0
+    body = memoryview(data)[end + len(b"end_header\n") :]
+    expected = n_vert * VERTEX_DTYPE.itemsize + n_face * FACE_DTYPE.itemsize
+    if len(body) != expected:
+        raise bad(f"body has {len(body)} bytes, the header says {expected}")
+    vert = np.frombuffer(body, VERTEX_DTYPE, count=n_vert)
+    points = np.stack([vert[c] for c in "xyz"], axis=1).astype(np.float32)
+    colors = np.stack([vert[c] for c in ("red", "green", "blue")], axis=1).astype(np.uint8)
+    if not np.isfinite(points).all():
+        raise bad("vertex positions contain NaN or infinity")
+    tri: NDArray[np.int32] | None = None
+    if faces:
+        face = np.frombuffer(body, FACE_DTYPE, count=n_face, offset=n_vert * VERTEX_DTYPE.itemsize)
+        if (face["n"] != 3).any():
+            raise bad("faces must all be triangles")
+        tri = np.ascontiguousarray(face["v"], dtype=np.int32)
+        if len(tri) and (tri.min() < 0 or tri.max() >= n_vert):
+            raise bad(f"face indices must lie in [0, {n_vert})")
+    return PlyData(points, colors, tri, comments)
+
+
+def background_comment(background: NDArray[np.float32]) -> str:
+    """The header comment that records the render background (exact float32 reprs)."""
+    return "background " + " ".join(repr(float(c)) for c in np.asarray(background, np.float32))
+
+
+def parse_background(path: str | os.PathLike[str], comments: tuple[str, ...]) -> NDArray[np.float32]:
+    """The background from `background_comment`'s line, white when there is none.
+
+    Raises:
+        InputError: the line is there but malformed.
+    """
+    for c in comments:
+        if c.startswith("background"):
+            try:
+                bg = np.array([float(x) for x in c.split()[1:]], np.float32)
+            except ValueError:
+                bg = np.zeros(0, np.float32)
+            if bg.shape != (3,) or not np.isfinite(bg).all() or (bg < 0).any() or (bg > 1).any():
+                raise InputError(f"{Path(path).name}: malformed background comment {c!r}")
+            return bg
+    return np.ones(3, np.float32)
+
+
+# ---------------------------------------------------------------------------------- splatting
+def splat_render(
+    camera: Camera,
+    points: NDArray[np.float32],
+    colors: NDArray[np.float32],
+    world_radius: float,
+    background: NDArray[np.float32],
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Z-buffered round splats of constant world radius (vectorised NumPy).
+
+    Each point in front of the camera covers the pixels whose centres lie within
+    `fx * world_radius / depth` pixels (at least half a pixel, at most `MAX_SPLAT_PX`) of its
+    projection, at its own depth; per pixel the nearest candidate wins.
+
+    Args:
+        camera: the view.
+        points: (N, 3) float32 world points. colors: (N, 3) float32 in [0, 1].
+        world_radius: splat radius in metres.
+        background: (3,) colour of pixels no splat covers.
+
+    Returns:
+        rgb (H, W, 3) float32, depth (H, W) float32 metres (NaN where nothing is hit).
+    """
+    h, w = camera.height, camera.width
+    rgb = np.broadcast_to(np.asarray(background, np.float32), (h * w, 3)).copy()
+    depth = np.full(h * w, np.nan, np.float32)
+    uv, z = camera.project(points)
+    front = z > 1e-6
+    uv, z, idx = uv[front], z[front], np.nonzero(front)[0]
+    r_px = np.clip(camera.fx * world_radius / z, 0.5, MAX_SPLAT_PX)
+    reach = math.ceil(r_px.max()) if len(z) else 0
+    # the pixel that holds the projection, then every offset in the square fan around it
+    base_u = np.floor(uv[:, 0]).astype(np.int64)
+    base_v = np.floor(uv[:, 1]).astype(np.int64)
+    keep = (base_u >= -reach) & (base_u < w + reach) & (base_v >= -reach) & (base_v < h + reach)
+    base_u, base_v, uv, z, r_px, idx = base_u[keep], base_v[keep], uv[keep], z[keep], r_px[keep], idx[keep]
+    off = np.arange(-reach, reach + 1)
+    du, dv = (a.reshape(-1) for a in np.meshgrid(off, off))
+    pu = base_u[:, None] + du[None, :]
+    pv = base_v[:, None] + dv[None, :]
+    dist2 = (pu + 0.5 - uv[:, :1]) ** 2 + (pv + 0.5 - uv[:, 1:]) ** 2
+    hit = (dist2 <= r_px[:, None] ** 2) & (pu >= 0) & (pu < w) & (pv >= 0) & (pv < h)
+    # the projection's own pixel is always covered, so no point falls between pixel centres
+    hit |= (du == 0)[None, :] & (dv == 0)[None, :] & (pu >= 0) & (pu < w) & (pv >= 0) & (pv < h)
+    pix = (pv * w + pu)[hit]
+    cand_z = np.broadcast_to(z[:, None], hit.shape)[hit]
+    cand_i = np.broadcast_to(idx[:, None], hit.shape)[hit]
+    # nearest first (ties by point index, so the result is deterministic), first per pixel wins
+    order = np.lexsort((cand_i, cand_z, pix))
+    pix, cand_z, cand_i = pix[order], cand_z[order], cand_i[order]
+    first = np.ones(len(pix), bool)
+    first[1:] = pix[1:] != pix[:-1]
+    rgb[pix[first]] = colors[cand_i[first]]
+    depth[pix[first]] = cand_z[first]
+    return rgb.reshape(h, w, 3), depth.reshape(h, w)
+
+
+# ---------------------------------------------------------------------------------- plugin
+class PointCloud(Representation):
+    """Unprojected depth points with colours, voxel down-sampled and outlier-filtered.
+
+    Query: occupancy falls linearly with the distance `d` to the nearest point,
+    `clip(2 - d / r, 0, 1)`: 1 within `r` of a point, 0 beyond `2 r`, where
+    `r = RADIUS_FACTOR (1.5) x` the median nearest-neighbour spacing of the stored float32
+    points. The spacing is not stored in the file: it is recomputed (exactly, every point
+    queried, see `median_spacing`) the first time it is needed, so a loaded cloud answers
+    bit-identically to the one that was saved. The cloud is a shell: the inside of a closed
+    object is as free as the outside, only the surface is occupied.
+    """
+
+    name: ClassVar[str] = "point_cloud"
+    description: ClassVar[str] = "Ray-cast depth points with colours (binary PLY), voxel + outlier filtered"
+    suffix: ClassVar[str] = ".ply"
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        voxel_size: float = param(0.01, "Down-sampling voxel edge in metres; 0 keeps every point.", ge=0.0)
+        nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
+        std_ratio: float = param(
+            2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0
+        )
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        self.points: NDArray[np.float32] = np.zeros((0, 3), np.float32)
+        self.colors: NDArray[np.uint8] = np.zeros((0, 3), np.uint8)
+        self.background: NDArray[np.float32] = np.ones(3, np.float32)
+        self._spacing: float | None = None
+        self._tree: Any = None
+        self._near: tuple[NDArray[np.bool_], NDArray[np.float64], float] | None = None
+
+    @classmethod
+    def profile_params(cls, profile: str) -> RepParams:
+        """All profiles use the defaults: the build takes well under a second."""
+        if profile not in PROFILES:
+            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+        return cls.Params()
+
+    def build(self, captures: CaptureSet) -> None:
+        """Unproject every train view, down-sample, remove outliers (see module docstring)."""
+        p = self.params
+        assert isinstance(p, PointCloud.Params)
+        cloud = build_cloud(captures, p.voxel_size, p.nb_neighbors, p.std_ratio)
+        self._set(cloud.points.astype(np.float32), np.round(cloud.colors * 255).astype(np.uint8))
+        self.background = captures.background.astype(np.float32)
+
+    def _set(self, points: NDArray[np.float32], colors: NDArray[np.uint8]) -> None:
+        self.points, self.colors = points, colors
+        self._spacing, self._tree, self._near = None, None, None
+
+    # --------------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Binary PLY: float32 x, y, z and uchar red, green, blue per point; background in a comment."""
+        return write_ply(path, self.points, self.colors, comments=(background_comment(self.background),))
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a PLY written by `save` (strict; see `read_ply`); white background if unrecorded."""
+        ply = read_ply(path, faces=False)
+        rep = cls()
+        rep._set(ply.points, ply.colors)
+        rep.background = parse_background(path, ply.comments)
+        return rep
+
+    def size(self) -> int:
+        """The saved file's bytes, computed from the point count."""
+        return ply_size(len(self.points), None, (background_comment(self.background),))
+
+    # --------------------------------------------------------------------- queries
+    @property
+    def spacing(self) -> float:
+        """Median nearest-neighbour spacing of the points in metres (lazily computed)."""
+        if self._spacing is None:
+            self._spacing = median_spacing(self.points)
+        return self._spacing
+
+    @property
+    def radius(self) -> float:
+        """Query radius `r` in metres: RADIUS_FACTOR x spacing."""
+        return RADIUS_FACTOR * self.spacing
+
+    def _kdtree(self) -> Any:
+        from scipy.spatial import cKDTree
+
+        if self._tree is None:
+            self._tree = cKDTree(self.points.astype(np.float64))
+        return self._tree
+
+    def _near_grid(self) -> tuple[NDArray[np.bool_], NDArray[np.float64], float]:
+        """A coarse grid that marks every cell within 2r of some point (built lazily).
+
+        Cells are at least 2r wide (wider when 2r would need more than MAX_GRID_CELLS), and
+        each point marks its own cell and the 26 around it, so a point in an unmarked cell is
+        farther than 2r from the cloud: its occupancy is exactly 0 without a tree search.
+        """
+        if self._near is None:
+            lo = self.points.min(0).astype(np.float64) - 2 * self.radius
+            extent = float((self.points.max(0) - self.points.min(0)).max()) + 4 * self.radius
+            cell = max(2 * self.radius, extent / MAX_GRID_CELLS, 1e-9)
+            n = int(extent / cell) + 3
+            grid = np.zeros((n, n, n), bool)
+            idx = np.floor((self.points - lo) / cell).astype(np.int64)
+            for off in np.stack(np.meshgrid(*[np.arange(-1, 2)] * 3, indexing="ij"), -1).reshape(-1, 3):
+                j = np.clip(idx + off, 0, n - 1)
+                grid[j[:, 0], j[:, 1], j[:, 2]] = True
+            self._near = (grid, lo, cell)
+        return self._near
+
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Occupancy `clip(2 - d / r, 0, 1)` from the distance d to the nearest point.
+
+        Points in cells of a coarse grid that no stored point is near are answered 0 at once
+        (see `_near_grid`); the others go to the KD-tree, which stops searching at 2r.
+
+        Args:
+            points: (N, 3) world points, metres.
+
+        Returns:
+            (N,) float32 in [0, 1].
+        """
+        pts = check_points(points)
+        if len(pts) == 0 or len(self.points) == 0:
+            return np.zeros(len(pts), np.float32)
+        r = self.radius if self.radius > 0 else 1e-9
+        grid, lo, cell = self._near_grid()
+        idx = np.floor((pts - lo) / cell)
+        inside = ((idx >= 0) & (idx < grid.shape[0])).all(1)
+        cand = np.nonzero(inside)[0]
+        ci = idx[cand].astype(np.int64)
+        cand = cand[grid[ci[:, 0], ci[:, 1], ci[:, 2]]]
+        occ = np.zeros(len(pts), np.float32)
+        # beyond 2r the answer is 0 whatever the distance: the tree may stop looking there
+        d, _ = self._kdtree().query(pts[cand], k=1, distance_upper_bound=2 * r, workers=-1)
+        occ[cand] = np.nan_to_num(np.clip(2.0 - d / r, 0.0, 1.0), nan=0.0)
+        return occ
+
+    def query_reference(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """The same occupancy by brute force (all pairwise distances): the fast path's check."""
+        pts = check_points(points)
+        if len(pts) == 0 or len(self.points) == 0:
+            return np.zeros(len(pts), np.float32)
+        cloud = self.points.astype(np.float64)
+        d = np.array([np.sqrt(((cloud - q) ** 2).sum(1)).min() for q in pts])
+        return np.clip(2.0 - d / self.radius, 0.0, 1.0).astype(np.float32)
+
+    # --------------------------------------------------------------------- capabilities
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Z-buffered splats of world radius SPLAT_FACTOR x spacing (see `splat_render`)."""
+        return splat_render(
+            camera,
+            self.points,
+            self.colors.astype(np.float32) / 255.0,
+            SPLAT_FACTOR * self.spacing,
+            self.background,
+        )
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        """`n` of the stored points, drawn with seed 0 (without replacement when n <= N).
+
+        Raises:
+            InputError: the cloud is empty.
+        """
+        if len(self.points) == 0:
+            raise InputError("the point cloud is empty: no surface points to sample")
+        rng = np.random.default_rng(SEED)
+        idx = rng.choice(len(self.points), size=n, replace=n > len(self.points))
+        return self.points[idx].astype(np.float32)
+
+
+@hookimpl
+def repbench_register_representations(registry: Any) -> None:
+    """Register `PointCloud`."""
+    registry.add(PointCloud)

@@ -1,0 +1,347 @@
+"""Poisson surface mesh: screened Poisson reconstruction of the ray-cast point cloud.
+
+The cloud is the point_cloud plugin's (`build_cloud`: unproject every train view, voxel
+down-sample, statistical outlier removal). Normals are estimated with Open3D
+(`estimate_normals`, hybrid radius / k-NN search) and oriented towards the cameras that saw
+each point: every raw sample carries the unit direction to its camera, down-sampling averages
+them per voxel, and a normal whose dot product with that direction is negative is flipped.
+Open3D's `create_from_point_cloud_poisson` then meshes the oriented cloud (one thread: see
+`poisson`), and the vertices whose Poisson density is below the `trim_quantile` quantile are
+removed, which cuts away the surface Poisson invents where no camera looked.
+
+The file is a binary little-endian PLY: float32 vertex positions, uchar vertex colours and
+int32 triangles, readable by Open3D, MeshLab and trimesh.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError
+from repbench.core.hookspecs import hookimpl
+from repbench.core.params import RepParams, param
+from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins.point_cloud import (
+    SEED,
+    CloudData,
+    background_comment,
+    build_cloud,
+    median_spacing,
+    parse_background,
+    ply_size,
+    read_ply,
+    write_ply,
+)
+
+#: normals are fitted to the neighbours within this many point spacings (at most NORMAL_MAX_NN)
+NORMAL_RADIUS_FACTOR = 3.0
+NORMAL_MAX_NN = 30
+#: rays per occupancy query (odd): the majority of the parity votes decides, see `query`
+OCCUPANCY_RAYS = 3
+#: fixed ray directions of `query_reference` (not axis-aligned, so they rarely graze edges)
+REFERENCE_DIRS = np.array([[0.48, 0.6, 0.64], [-0.8, 0.36, 0.48], [0.28, -0.96, 0.0]])
+
+
+def poisson(
+    points: NDArray[np.float64],
+    normals: NDArray[np.float64],
+    colors: NDArray[np.float64],
+    depth: int,
+) -> tuple[NDArray[np.float64], NDArray[np.int64], NDArray[np.float64], NDArray[np.float64]]:
+    """Open3D screened Poisson reconstruction, single-threaded and quiet.
+
+    Open3D's Poisson is known to hang or crash when called repeatedly with several threads
+    (isl-org/Open3D issues on PoissonRecon's thread pool), so it always runs with
+    `n_threads=1`; one thread also makes the result reproducible bit for bit. Its progress
+    chatter is silenced with a verbosity context.
+
+    Args:
+        points, normals: (N, 3) float64 positions (metres) and unit outward normals.
+        colors: (N, 3) float64 in [0, 1], interpolated onto the vertices by PoissonRecon.
+        depth: octree depth (the finest grid is at most 2^depth per side).
+
+    Returns:
+        vertices (V, 3) float64, triangles (F, 3) int64, vertex colours (V, 3) float64,
+        densities (V,) float64 (how many samples support each vertex).
+    """
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(points)
+    pcd.normals = o3d.utility.Vector3dVector(normals)
+    pcd.colors = o3d.utility.Vector3dVector(colors)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        mesh, dens = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(pcd, depth=depth, n_threads=1)
+    return (
+        np.asarray(mesh.vertices),
+        np.asarray(mesh.triangles, np.int64),
+        np.asarray(mesh.vertex_colors),
+        np.asarray(dens),
+    )
+
+
+def oriented_normals(cloud: CloudData, radius: float) -> NDArray[np.float64]:
+    """Open3D normals (hybrid search), flipped to face the cameras that saw each point.
+
+    Args:
+        cloud: the filtered cloud with per-point view directions.
+        radius: neighbourhood radius in metres (at most NORMAL_MAX_NN neighbours).
+
+    Returns:
+        (N, 3) float64 unit normals n with n . view_dir >= 0.
+    """
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(cloud.points)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=NORMAL_MAX_NN))
+    n = np.asarray(pcd.normals).copy()
+    flip = (n * cloud.view_dirs).sum(1) < 0
+    n[flip] *= -1
+    return n
+
+
+def trim(
+    vertices: NDArray[np.float64], faces: NDArray[np.int64], densities: NDArray[np.float64], quantile: float
+) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
+    """Drop the vertices below the `quantile` quantile of the densities, and their faces.
+
+    Returns:
+        keep (V,) bool of kept vertices, faces (F', 3) int64 re-indexed into the kept ones.
+    """
+    keep = np.ones(len(vertices), bool) if quantile <= 0 else densities >= np.quantile(densities, quantile)
+    remap = np.cumsum(keep) - 1
+    faces = faces[keep[faces].all(1)]
+    return keep, remap[faces]
+
+
+def triangle_areas(vertices: NDArray[np.floating], faces: NDArray[np.integer]) -> NDArray[np.float64]:
+    """(F,) float64 triangle areas in square metres."""
+    v = vertices.astype(np.float64)
+    e1 = v[faces[:, 1]] - v[faces[:, 0]]
+    e2 = v[faces[:, 2]] - v[faces[:, 0]]
+    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
+
+
+def parity_occupancy(
+    vertices: NDArray[np.floating],
+    faces: NDArray[np.integer],
+    points: NDArray[np.float64],
+    direction: NDArray[np.float64],
+) -> NDArray[np.bool_]:
+    """Odd number of crossings of the ray `p + t d, t > 0` (NumPy Möller-Trumbore, all triangles).
+
+    A plain O(N F) reference, chunked; use on a few hundred points.
+    """
+    v = vertices.astype(np.float64)
+    a, b, c = v[faces[:, 0]], v[faces[:, 1]], v[faces[:, 2]]
+    e1, e2 = b - a, c - a
+    d = np.asarray(direction, np.float64) / np.linalg.norm(direction)
+    pvec = np.cross(d, e2)  # (F, 3), the same for every point: the direction is shared
+    det = (e1 * pvec).sum(1)
+    ok = np.abs(det) > 1e-14
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    out = np.zeros(len(points), bool)
+    for s in range(0, len(points), 64):
+        p = points[s : s + 64]
+        tvec = p[:, None, :] - a[None]  # (P, F, 3)
+        u = (tvec * pvec[None]).sum(2) * inv
+        qvec = np.cross(tvec, e1[None])
+        w = (qvec * d).sum(2) * inv
+        t = (qvec * e2[None]).sum(2) * inv
+        hit = ok & (u >= 0) & (w >= 0) & (u + w <= 1) & (t > 0)
+        out[s : s + 64] = hit.sum(1) % 2 == 1
+    return out
+
+
+class PoissonMesh(Representation):
+    """Screened Poisson mesh of the filtered, camera-oriented ray-cast cloud, low density trimmed.
+
+    Query: a point is inside when the majority of OCCUPANCY_RAYS (3) rays from it cross the
+    mesh an odd number of times (Open3D `RaycastingScene.compute_occupancy`, nsamples=3), so
+    the answer is 0 or 1. A trimmed Poisson mesh is not watertight (it is open where no
+    camera looked, e.g. under the object), so one ray can escape through a hole; the vote
+    over three directions makes a wrong answer need two escaping rays. `query_reference` is
+    the same vote in plain NumPy over three fixed directions.
+    """
+
+    name: ClassVar[str] = "poisson_mesh"
+    description: ClassVar[str] = "Screened Poisson mesh of the ray-cast cloud, density trimmed (binary PLY)"
+    suffix: ClassVar[str] = ".ply"
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        depth: int = param(8, "Poisson octree depth (finest grid at most 2^depth per side).", ge=4, le=12)
+        trim_quantile: float = param(
+            0.02, "Drop vertices below this quantile of the Poisson density.", ge=0.0, lt=1.0
+        )
+        voxel_size: float = param(
+            0.01, "Down-sampling voxel edge in metres before meshing; 0 keeps all.", ge=0.0
+        )
+        nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
+        std_ratio: float = param(
+            2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0
+        )
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        self.vertices: NDArray[np.float32] = np.zeros((0, 3), np.float32)
+        self.colors: NDArray[np.uint8] = np.zeros((0, 3), np.uint8)
+        self.faces: NDArray[np.int32] = np.zeros((0, 3), np.int32)
+        self.background: NDArray[np.float32] = np.ones(3, np.float32)
+        self._scene: Any = None
+
+    @classmethod
+    def profile_params(cls, profile: str) -> RepParams:
+        """smoke: depth 6 (the 32x32 fixtures have few points); quick and paper: the defaults."""
+        if profile not in PROFILES:
+            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+        return cls.Params(depth=6) if profile == "smoke" else cls.Params()
+
+    def build(self, captures: CaptureSet) -> None:
+        """Cloud, oriented normals, Poisson, density trim (see the module docstring).
+
+        Raises:
+            InputError: no valid depth pixels, or too few points left to mesh.
+        """
+        p = self.params
+        assert isinstance(p, PoissonMesh.Params)
+        cloud = build_cloud(captures, p.voxel_size, p.nb_neighbors, p.std_ratio)
+        if len(cloud.points) < 4:
+            raise InputError(f"only {len(cloud.points)} points survive filtering: too few to mesh")
+        spacing = max(p.voxel_size, median_spacing(cloud.points.astype(np.float32)))
+        normals = oriented_normals(cloud, NORMAL_RADIUS_FACTOR * spacing)
+        verts, faces, cols, dens = poisson(cloud.points, normals, cloud.colors, p.depth)
+        keep, faces = trim(verts, faces, dens, p.trim_quantile)
+        self._set(
+            verts[keep].astype(np.float32),
+            np.round(np.clip(cols[keep], 0, 1) * 255).astype(np.uint8),
+            faces.astype(np.int32),
+        )
+        self.background = captures.background.astype(np.float32)
+
+    def _set(
+        self, vertices: NDArray[np.float32], colors: NDArray[np.uint8], faces: NDArray[np.int32]
+    ) -> None:
+        self.vertices, self.colors, self.faces = vertices, colors, faces
+        self._scene = None
+
+    # --------------------------------------------------------------------- files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Binary PLY: float32 xyz + uchar rgb vertices, int32 triangles; background in a comment."""
+        return write_ply(
+            path, self.vertices, self.colors, self.faces, comments=(background_comment(self.background),)
+        )
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a PLY written by `save` (strict; see `point_cloud.read_ply`)."""
+        ply = read_ply(path, faces=True)
+        assert ply.faces is not None
+        rep = cls()
+        rep._set(ply.points, ply.colors, ply.faces)
+        rep.background = parse_background(path, ply.comments)
+        return rep
+
+    def size(self) -> int:
+        """The saved file's bytes, computed from the vertex and face counts."""
+        return ply_size(len(self.vertices), len(self.faces), (background_comment(self.background),))
+
+    # --------------------------------------------------------------------- queries
+    def _raycasting_scene(self) -> Any:
+        import open3d as o3d
+
+        if self._scene is None:
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.vertices)),
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.faces.astype(np.uint32))),
+            )
+            self._scene = scene
+        return self._scene
+
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Inside (1) or outside (0) by a 3-ray parity vote (see the class docstring).
+
+        Args:
+            points: (N, 3) world points, metres.
+
+        Returns:
+            (N,) float32, each 0 or 1.
+        """
+        import open3d as o3d
+
+        pts = check_points(points)
+        if len(pts) == 0 or len(self.faces) == 0:
+            return np.zeros(len(pts), np.float32)
+        q = o3d.core.Tensor.from_numpy(np.ascontiguousarray(pts, np.float32))
+        occ = self._raycasting_scene().compute_occupancy(q, nsamples=OCCUPANCY_RAYS).numpy()
+        return np.ascontiguousarray(occ, np.float32).reshape(len(pts))
+
+    def query_reference(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Majority of parity votes along REFERENCE_DIRS in plain NumPy (slow: a few hundred points)."""
+        pts = check_points(points)
+        if len(pts) == 0 or len(self.faces) == 0:
+            return np.zeros(len(pts), np.float32)
+        pts32 = pts.astype(np.float32).astype(np.float64)  # what the fast path sees
+        votes = np.zeros(len(pts32), np.int64)
+        for d in REFERENCE_DIRS:
+            votes += parity_occupancy(self.vertices, self.faces, pts32, d)
+        return (votes * 2 > len(REFERENCE_DIRS)).astype(np.float32)
+
+    # --------------------------------------------------------------------- capabilities
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Ray-cast every pixel; colour is the barycentric mix of the hit triangle's vertex colours.
+
+        Rays use `Camera.rays()` directions (scaled so t is depth), so `t_hit` is the depth.
+        """
+        import open3d as o3d
+
+        h, w = camera.height, camera.width
+        rgb = np.broadcast_to(self.background, (h * w, 3)).copy()
+        depth = np.full(h * w, np.nan, np.float32)
+        if len(self.faces):
+            o, d = camera.rays()
+            rays = o3d.core.Tensor.from_numpy(np.concatenate([o, d], 1).astype(np.float32))
+            ans = self._raycasting_scene().cast_rays(rays)
+            t = ans["t_hit"].numpy()
+            hit = np.isfinite(t)
+            prim = ans["primitive_ids"].numpy()[hit].astype(np.int64)
+            uv = ans["primitive_uvs"].numpy()[hit].astype(np.float32)
+            tri = self.faces[prim]
+            cols = self.colors.astype(np.float32) / 255.0
+            bary = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)[:, :, None]
+            rgb[hit] = np.clip((cols[tri] * bary).sum(1), 0, 1)
+            depth[hit] = t[hit]
+        return rgb.reshape(h, w, 3).astype(np.float32), depth.reshape(h, w)
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        """`n` points on the mesh, area-weighted, seed 0 (uniform barycentric sampling).
+
+        Raises:
+            InputError: the mesh has no area.
+        """
+        areas = triangle_areas(self.vertices, self.faces) if len(self.faces) else np.zeros(0)
+        if areas.sum() <= 0:
+            raise InputError("the mesh has no triangles with area: no surface points to sample")
+        rng = np.random.default_rng(SEED)
+        tri = rng.choice(len(areas), size=n, p=areas / areas.sum())
+        r1, r2 = rng.random(n), rng.random(n)
+        s = np.sqrt(r1)
+        v = self.vertices.astype(np.float64)[self.faces[tri]]
+        pts = (1 - s)[:, None] * v[:, 0] + (s * (1 - r2))[:, None] * v[:, 1] + (s * r2)[:, None] * v[:, 2]
+        return pts.astype(np.float32)
+
+
+@hookimpl
+def repbench_register_representations(registry: Any) -> None:
+    """Register `PoissonMesh`."""
+    registry.add(PoissonMesh)
