@@ -12,7 +12,7 @@ import os
 import tempfile
 from abc import ABC, abstractmethod
 from pathlib import Path
-from typing import ClassVar, Protocol, Self, runtime_checkable
+from typing import Any, ClassVar, Protocol, Self, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -82,6 +82,13 @@ class Representation(ABC):
         if profile not in PROFILES:
             raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
         return cls.Params()
+
+    def build_info(self) -> dict[str, Any]:
+        """JSON-ready facts about the last build that the harness records beside its own
+        measurements: e.g. a trained model's final loss and health ("ok", "collapsed",
+        "diverged"). Empty by default.
+        """
+        return {}
 
     def size(self) -> int:
         """Bytes on disk of what `save` writes: the paper's "memory space".

@@ -1,0 +1,200 @@
+"""The run folder: where a benchmark run writes each result as soon as it exists.
+
+Layout (every file written atomically, so an interrupted run keeps what finished)::
+
+    RUN_DIR/
+        run.json              the run's options: captures, profile, plugins and params, baselines
+        environment.json      versions, CPU, GPU, commit, seeds (core.environment)
+        results/<plugin>.json one row per plugin, written when its child process ends
+        results.csv           all rows so far, rewritten after each plugin
+        results.json          {"baselines": ..., "results": [rows]}, rewritten after each plugin
+        maps/<plugin><suffix> the saved representations (the files `size_bytes` measures)
+        renders/<plugin>/view_<k>.png     the first held-out views each renderer drew
+        renders/ground_truth/view_<k>.png the same views' targets
+        figures/*.png, report.md, report.html   written by core.report
+
+Rows are flat dicts (see `COLUMNS`). JSON has no infinity: an infinite value (the PSNR of a
+perfect image) is written as null and its key listed in the row's "infinite" list, from which
+`read_rows` restores `math.inf`.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+from repbench.core.atomic import write_json, write_text
+from repbench.core.errors import InputError
+
+# the columns of results.csv, in order; rows may hold more keys (results.json keeps them all)
+COLUMNS = (
+    "name",
+    "status",
+    "error",
+    "stage",
+    "size_bytes",
+    "file_bytes",
+    "build_s",
+    "cpu_s",
+    "peak_rss_bytes",
+    "baseline_rss_bytes",
+    "child_peak_rss_bytes",
+    "child_wall_s",
+    "query_rate",
+    "query_points",
+    "psnr",
+    "psnr_object",
+    "ssim",
+    "lpips",
+    "lpips_note",
+    "collapsed",
+    "render_s",
+    "test_views",
+    "chamfer_l1",
+    "fscore",
+    "precision",
+    "recall",
+    "fscore_threshold",
+    "iou",
+    "map_file",
+    "params",
+)
+
+STATUS_OK = "ok"
+STATUS_FAILED = "failed"
+
+
+class RunFolder:
+    """Paths and atomic writers of one run folder."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+
+    # paths -------------------------------------------------------------------
+    @property
+    def results_dir(self) -> Path:
+        return self.root / "results"
+
+    @property
+    def maps_dir(self) -> Path:
+        return self.root / "maps"
+
+    @property
+    def renders_dir(self) -> Path:
+        return self.root / "renders"
+
+    @property
+    def figures_dir(self) -> Path:
+        return self.root / "figures"
+
+    def result_path(self, name: str) -> Path:
+        """Where the row of plugin `name` is written."""
+        return self.results_dir / f"{name}.json"
+
+    def render_path(self, name: str, view: int) -> Path:
+        """The PNG of held-out view `view` (a capture index) as plugin `name` rendered it."""
+        return self.renders_dir / name / f"view_{view:03d}.png"
+
+    # writing -----------------------------------------------------------------
+    def create(self) -> None:
+        """Make the folder; refuse one that already holds a run (never mix two runs' rows).
+
+        Raises:
+            InputError: the folder exists and is not empty.
+        """
+        if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
+            raise InputError(f"{self.root} exists and is not empty; choose another --out")
+        for d in (self.root, self.results_dir, self.maps_dir, self.renders_dir):
+            d.mkdir(parents=True, exist_ok=True)
+
+    def write_run_info(self, info: dict[str, Any]) -> None:
+        write_json(self.root / "run.json", info)
+
+    def write_environment(self, env: dict[str, Any]) -> None:
+        write_json(self.root / "environment.json", env)
+
+    def write_result(self, row: dict[str, Any], order: list[str] | None = None) -> None:
+        """Write one plugin's row, then rewrite results.csv and results.json from all rows."""
+        write_json(self.result_path(str(row["name"])), encode_row(row))
+        rows = self.read_rows(order)
+        baselines = self.read_run_info().get("baselines", {})
+        write_json(
+            self.root / "results.json", {"baselines": baselines, "results": [encode_row(r) for r in rows]}
+        )
+        write_text(self.root / "results.csv", rows_to_csv(rows))
+
+    # reading -----------------------------------------------------------------
+    def read_run_info(self) -> dict[str, Any]:
+        return _read_json_or_empty(self.root / "run.json")
+
+    def read_environment(self) -> dict[str, Any]:
+        return _read_json_or_empty(self.root / "environment.json")
+
+    def read_rows(self, order: list[str] | None = None) -> list[dict[str, Any]]:
+        """Every finished row, in `order` (default: the run's plugin order, then by name)."""
+        if not self.results_dir.is_dir():
+            return []
+        rows = {}
+        for path in sorted(self.results_dir.glob("*.json")):
+            try:
+                rows[path.stem] = decode_row(json.loads(path.read_text()))
+            except (OSError, ValueError) as exc:
+                raise InputError(f"{path}: not a result file ({exc})") from None
+        if order is None:
+            order = [p["name"] for p in self.read_run_info().get("plugins", [])]
+        ranked = [n for n in order if n in rows] + sorted(n for n in rows if n not in order)
+        return [rows[n] for n in ranked]
+
+
+def encode_row(row: dict[str, Any]) -> dict[str, Any]:
+    """A JSON-ready row: infinite floats become null and are listed under "infinite"."""
+    out = dict(row)
+    inf = sorted(k for k, v in row.items() if isinstance(v, float) and math.isinf(v) and v > 0)
+    out["infinite"] = sorted(set(out.get("infinite") or []) | set(inf))
+    return out
+
+
+def decode_row(row: dict[str, Any]) -> dict[str, Any]:
+    """Inverse of `encode_row`: the keys listed under "infinite" become `math.inf` again."""
+    out = dict(row)
+    for key in out.get("infinite") or []:
+        out[key] = math.inf
+    return out
+
+
+def rows_to_csv(rows: list[dict[str, Any]]) -> str:
+    """CSV text of `COLUMNS` (inf written as "inf", missing as empty, params as JSON)."""
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(COLUMNS)
+    for row in rows:
+        cells = []
+        for col in COLUMNS:
+            v = row.get(col)
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                cells.append("")
+            elif isinstance(v, float) and math.isinf(v):
+                cells.append("inf" if v > 0 else "-inf")
+            elif isinstance(v, dict | list):
+                cells.append(json.dumps(v, sort_keys=True))
+            else:
+                cells.append(str(v))
+        writer.writerow(cells)
+    return buf.getvalue()
+
+
+def _read_json_or_empty(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        return {}
+    try:
+        doc = json.loads(path.read_text())
+    except ValueError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: expected a JSON object")
+    return doc

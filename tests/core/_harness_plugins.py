@@ -1,0 +1,137 @@
+"""Test-only plugins for the harness: one that works, and ones that crash, hang or raise.
+
+`BallMap` is a minimal but honest representation (a sphere fitted to the depth points), so the
+harness and report tests do not depend on the real plugins. The others fail on purpose in
+`build`, each in a different way the harness must survive.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+from repbench.core.atomic import atomic_path
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError
+from repbench.core.hookspecs import hookimpl
+from repbench.core.params import RepParams, param
+from repbench.core.representation import Representation, check_points
+
+
+class BallMap(Representation):
+    """A sphere fitted to the unprojected depth points, with one colour."""
+
+    name = "ball_map"
+    description = "Test reference: a sphere fitted to the depth points."
+    suffix = ".npy"
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        scale: float = param(1.0, "Factor on the fitted radius.", gt=0)
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        self.ball = np.zeros(7)  # cx, cy, cz, radius, r, g, b
+
+    def build(self, captures: CaptureSet) -> None:
+        pts = np.concatenate([cam.unproject(captures.depth[i])[0] for i, cam in enumerate(captures.cameras)])
+        # least squares on |p|^2 = 2 c.p + (r^2 - |c|^2): exact for points on a sphere
+        a = np.hstack([2 * pts, np.ones((len(pts), 1))])
+        sol, *_ = np.linalg.lstsq(a, (pts**2).sum(1), rcond=None)
+        centre = sol[:3]
+        radius = float(np.sqrt(sol[3] + centre @ centre)) * self.params.scale
+        colour = (captures.rgb[captures.mask].astype(np.float64) / 255).mean(0)
+        self.ball = np.concatenate([centre, [radius], colour])
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        with atomic_path(path) as tmp, open(tmp, "wb") as f:
+            np.save(f, self.ball, allow_pickle=False)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        try:
+            ball = np.load(path, allow_pickle=False)
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{path}: not a ball map ({exc})") from None
+        rep = cls()
+        rep.ball = np.asarray(ball, np.float64).reshape(7)
+        return rep
+
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        p = check_points(points)
+        return (np.linalg.norm(p - self.ball[:3], axis=1) <= self.ball[3]).astype(np.float32)
+
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        o, d = camera.rays()
+        oc = o - self.ball[:3]
+        a = (d * d).sum(1)
+        b = 2 * (oc * d).sum(1)
+        c = (oc * oc).sum(1) - self.ball[3] ** 2
+        disc = b * b - 4 * a * c
+        hit = disc >= 0
+        t = np.where(hit, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.nan)
+        rgb = np.where(hit[:, None], self.ball[4:], 1.0).astype(np.float32)
+        shape = (camera.height, camera.width)
+        return rgb.reshape(*shape, 3), t.astype(np.float32).reshape(shape)
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        # a Fibonacci lattice: deterministic and even
+        i = np.arange(n) + 0.5
+        phi = np.arccos(1 - 2 * i / n)
+        theta = np.pi * (1 + 5**0.5) * i
+        unit = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], 1)
+        return (self.ball[:3] + self.ball[3] * unit).astype(np.float32)
+
+
+class _Failing(BallMap):
+    suffix = ".npy"
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        pass
+
+
+class CrashMap(_Failing):
+    """Dies of a segmentation fault in build (a native library gone wrong)."""
+
+    name = "crash_map"
+    description = "Test plugin: segfaults in build."
+
+    def build(self, captures: CaptureSet) -> None:
+        ctypes.string_at(0)  # reads address 0: SIGSEGV
+
+
+class HangMap(_Failing):
+    """Never returns from build."""
+
+    name = "hang_map"
+    description = "Test plugin: hangs in build."
+
+    def build(self, captures: CaptureSet) -> None:
+        while True:
+            time.sleep(1.0)
+
+
+class RaiseMap(_Failing):
+    """Raises in build."""
+
+    name = "raise_map"
+    description = "Test plugin: raises in build."
+
+    def build(self, captures: CaptureSet) -> None:
+        raise RuntimeError("deliberate failure in build")
+
+
+@hookimpl
+def repbench_register_representations(registry: object) -> None:
+    for cls in (BallMap, CrashMap, HangMap, RaiseMap):
+        registry.add(cls)  # type: ignore[attr-defined]
