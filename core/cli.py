@@ -113,3 +113,8 @@ def capture_cmd(
     save_captures(captures, out)
     summary = capture_summary(captures, out)
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
+
+from repbench.core.cli_run import report_cmd, run_cmd  # noqa: E402
+
+main.add_command(run_cmd)
+main.add_command(report_cmd)
