@@ -1,0 +1,449 @@
+"""OctoMap occupancy octree (octomap-python) fused from the train views' depth.
+
+Every train view's depth points are endpoints (occupied) and the cells along each ray from
+its camera are free, with OctoMap's per-scan rule: each cell is updated once per view, and a
+cell that holds an endpoint in that view is not also updated as free. Log-odds are summed with
+`prob_hit` / `prob_miss` and clamped to [`clamping_min`, `clamping_max`].
+
+Speed (`free_space`): "full" is the reference, `OcTree.insertPointCloud` from the camera
+centre, which walks every ray its whole length from the camera (hundreds of cells at 1 cm; the
+issue reports over a minute on the default capture). "clipped" (default) does the same fusion in NumPy on a dense log-odds
+grid over the scene bounds, with each ray *clipped to the bounds* (exact 3D-DDA cell traversal
+from where the ray enters the bounds to its endpoint); the part of a ray outside the bounds
+only marks empty space the map does not cover. The result is then written into an
+`octomap.OcTree` (one `updateNodes` call for the occupied cells, one for the free cells,
+lazily, then `updateInnerOccupancy`). Inside the bounds both modes give the same map up to
+cells a ray only grazes (tested).
+
+File: OctoMap binary `.bt` (`writeBinary`), what octovis and ROS read. `.bt` keeps the
+maximum-likelihood state only (occupied / free / unknown), not probabilities, so the map keeps
+exactly that: query gives 1.0 for an occupied leaf, 0.0 for a free leaf, and `UNKNOWN` (0.5,
+"no evidence either way") where no ray reached, e.g. the inside of a solid object. The built
+tree is converted to maximum likelihood and pruned as `writeBinary` does, so a loaded file
+answers every query bit-identically.
+
+Fast query: at build/load time the leaves are copied once into a dense int8 grid over their
+key range (1 occupied, 0 free, -1 unknown), and a query is an index lookup with OctoMap's own
+key arithmetic (floor(coord / resolution)). `query_reference` is the per-point `tree.search`;
+they agree (tested). If the known region is too large for a dense grid (full rays at fine
+resolution), queries fall back to the binding's vectorised `getLabels`.
+
+Rendering ray-casts the occupied cells (the voxel plugin's 3D-DDA); `.bt` has no colour, so
+hit pixels are grey, shaded by the axis of the face hit.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+from repbench.core.atomic import atomic_path
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError
+from repbench.core.hookspecs import hookimpl
+from repbench.core.params import RepParams, param
+from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins.voxel_carving import grid_raycast, surface_mask
+
+UNKNOWN = 0.5
+_BT_MAGIC = b"# Octomap OcTree binary file"
+_GROUP = 16  # views traversed together
+_MAX_GRID_CELLS = 1 << 27  # dense lookup grids above this many cells fall back to getLabels
+_FACE_SHADE = np.array([0.75, 0.6, 0.45, 0.6], np.float32)  # x, y, z faces; last: started inside
+
+
+def _logodds(p: float) -> float:
+    return float(np.float32(np.log(p / (1 - p))))
+
+
+def clipped_fusion(
+    captures: CaptureSet,
+    resolution: float,
+    prob_hit: float,
+    prob_miss: float,
+    clamping_min: float,
+    clamping_max: float,
+    max_range: float,
+) -> tuple[NDArray[np.int64], NDArray[np.int8]]:
+    """OctoMap's per-scan log-odds fusion on a dense grid over `captures.bounds`.
+
+    Returns:
+        k0: (3,) int64 OctoMap cell index (floor(coord / resolution)) of grid cell (0, 0, 0).
+        state: (nx, ny, nz) int8: 1 occupied, 0 free, -1 never observed.
+    """
+    lo, hi = captures.bounds
+    k0 = np.floor(lo / resolution).astype(np.int64)
+    k1 = np.floor(hi / resolution).astype(np.int64) + 1
+    dims = k1 - k0
+    ncell = int(np.prod(dims))
+    box_lo, box_hi = k0 * resolution, k1 * resolution
+    logit = np.zeros(ncell, np.float32)
+    known = np.zeros(ncell, bool)
+    lhit, lmiss = np.float32(_logodds(prob_hit)), np.float32(_logodds(prob_miss))
+    cmin, cmax = np.float32(_logodds(clamping_min)), np.float32(_logodds(clamping_max))
+    views = list(range(captures.num_views))
+    for g in range(0, len(views), _GROUP):
+        # one lockstep traversal for a group of views amortises NumPy's per-call cost; the
+        # per-view sets (OctoMap updates a cell once per scan) are rows of a bool table
+        group = views[g : g + _GROUP]
+        origins, segs, hits, owner = [], [], [], []
+        for row, view in enumerate(group):
+            cam = captures.cameras[view]
+            pts, _ = cam.unproject(captures.depth[view])
+            seg = pts - cam.origin
+            length = np.linalg.norm(seg, axis=1)
+            hit_ok = np.ones(len(pts), bool)
+            if max_range > 0:
+                far = length > max_range
+                seg[far] *= (max_range / length[far])[:, None]
+                hit_ok = ~far
+            origins.append(np.broadcast_to(cam.origin, seg.shape))
+            segs.append(seg)
+            hits.append(hit_ok)
+            owner.append(np.full(len(pts), row, np.int64))
+        o_all, seg_all = np.concatenate(origins), np.concatenate(segs)
+        hit_all, own = np.concatenate(hits), np.concatenate(owner)
+        if len(o_all) == 0:
+            continue
+        free_rows, free_flat = _ray_cells(o_all, seg_all, own, box_lo, box_hi, resolution, k0, dims)
+        seen = np.zeros((len(group), ncell), bool)
+        seen[free_rows, free_flat] = True
+        kend = np.floor((o_all + seg_all)[hit_all] * (1.0 / resolution)).astype(np.int64) - k0
+        inside = ((kend >= 0) & (kend < dims)).all(1)
+        occ_flat = np.ravel_multi_index(kend[inside].T, dims)
+        occ_rows = own[hit_all][inside]
+        hit_tab = np.zeros((len(group), ncell), bool)
+        hit_tab[occ_rows, occ_flat] = True
+        for row in range(len(group)):
+            occ = np.flatnonzero(hit_tab[row])
+            fidx = np.flatnonzero(seen[row] & ~hit_tab[row])
+            logit[fidx] = np.clip(logit[fidx] + lmiss, cmin, cmax)
+            logit[occ] = np.clip(logit[occ] + lhit, cmin, cmax)
+            known[fidx] = True
+            known[occ] = True
+    state = np.full(ncell, -1, np.int8)
+    state[known] = (logit[known] >= 0).astype(np.int8)  # OctoMap: occupied iff log-odds >= logit(0.5)
+    return k0, state.reshape(tuple(dims))
+
+
+def _ray_cells(
+    o: NDArray[np.float64],
+    seg: NDArray[np.float64],
+    owner: NDArray[np.int64],
+    box_lo: NDArray[np.float64],
+    box_hi: NDArray[np.float64],
+    res: float,
+    k0: NDArray[np.int64],
+    dims: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Cells crossed by segments o -> o + seg inside the box, with repeats.
+
+    Args:
+        o, seg: (R, 3) ray starts and segments. owner: (R,) a label per ray (its view).
+
+    Returns:
+        (owner, flat grid index) of every crossed cell.
+
+    Exact traversal (Amanatides-Woo, as OctoMap's computeRayKeys) from the box entry to the
+    endpoint; the endpoint's cell is included (the caller removes endpoint cells, as OctoMap
+    does).
+    """
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / seg
+        t0 = (box_lo - o) * inv
+        t1 = (box_hi - o) * inv
+    tn = np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1)).max(1)
+    tf = np.where(np.isnan(t1), np.inf, np.maximum(t0, t1)).min(1)
+    s_in, s_out = np.maximum(tn, 0.0), np.minimum(tf, 1.0)
+    ok = s_out > s_in
+    if not ok.any():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    o, seg, s_in, s_out, owner = o[ok], seg[ok], s_in[ok], s_out[ok], owner[ok]
+    # 3D-DDA in lockstep over all rays, one cell per ray per iteration, on 1-D arrays per axis
+    # (elementwise ops only). A finished ray is frozen on its last cell, whose repeats are
+    # harmless (the caller builds sets); finished rays are dropped every few iterations.
+    kstart = np.floor((o + seg * s_in[:, None]) * (1.0 / res)).astype(np.int64) - k0
+    c = [kstart[:, a].copy() for a in range(3)]
+    st = [np.sign(seg[:, a]).astype(np.int64) for a in range(3)]
+    tn, td = [], []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for a in range(3):
+            inv = 1.0 / seg[:, a]
+            nxt = ((c[a] + k0[a] + (st[a] > 0)) * res - o[:, a]) * inv
+            tn.append(np.where(st[a] != 0, nxt, np.inf))
+            td.append(np.where(st[a] != 0, res * np.abs(inv), np.inf))
+    out_flat, out_own = [], []
+    it = 0
+    while len(owner):
+        ok = (c[0] >= 0) & (c[0] < dims[0]) & (c[1] >= 0) & (c[1] < dims[1]) & (c[2] >= 0) & (c[2] < dims[2])
+        out_flat.append(((c[0] * dims[1] + c[1]) * dims[2] + c[2])[ok])
+        out_own.append(owner[ok])
+        s_cur = np.minimum(tn[0], np.minimum(tn[1], tn[2]))
+        live = s_cur < s_out
+        mx = live & (tn[0] <= tn[1]) & (tn[0] <= tn[2])
+        my = live & ~mx & (tn[1] <= tn[2])
+        mz = live & ~mx & ~my
+        for a, m in enumerate((mx, my, mz)):
+            c[a] += st[a] * m
+            tn[a] = np.where(m, tn[a] + td[a], tn[a])
+        it += 1
+        if it % 4 == 0 or not live.all():
+            if not live.any():
+                break
+            if it % 4 == 0:
+                keep = live
+                c, st, tn, td = ([x[keep] for x in arr] for arr in (c, st, tn, td))
+                s_out, owner = s_out[keep], owner[keep]
+    return np.concatenate(out_own), np.concatenate(out_flat)
+
+
+class Octree(Representation):
+    """An OctoMap OcTree fused from the depth views (see the module docstring)."""
+
+    name: ClassVar[str] = "octree"
+    description: ClassVar[str] = "OctoMap occupancy octree fused from the depth views (octomap-python, .bt)."
+    suffix: ClassVar[str] = ".bt"
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        resolution: float = param(0.01, "Leaf edge length in metres.", gt=0.0)
+        prob_hit: float = param(0.7, "Occupancy probability of a hit (endpoint) update.", gt=0.5, lt=1.0)
+        prob_miss: float = param(0.4, "Occupancy probability of a miss (free-space) update.", gt=0.0, lt=0.5)
+        clamping_min: float = param(
+            0.1192, "Lower clamping threshold of the occupancy probability.", gt=0.0, lt=0.5
+        )
+        clamping_max: float = param(
+            0.971, "Upper clamping threshold of the occupancy probability.", gt=0.5, lt=1.0
+        )
+        max_range: float = param(
+            0.0, "Longest ray inserted, metres (0: unlimited); longer rays only free space.", ge=0.0
+        )
+        free_space: str = param(
+            "clipped",
+            "clipped: rays from the bounds entry (NumPy fusion); full: insertPointCloud from the camera.",
+            choices=("clipped", "full"),
+        )
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        import octomap
+
+        p = self.params
+        assert isinstance(p, Octree.Params)
+        self.tree = octomap.OcTree(p.resolution)
+        self._bt = b""
+        self._k0 = np.zeros(3, np.int64)
+        self._state = np.full((1, 1, 1), -1, np.int8)
+        self._dense = True
+        self.background = np.ones(3, np.float32)
+
+    @classmethod
+    def profile_params(cls, profile: str) -> RepParams:
+        """smoke: 5 cm leaves on the tiny fixtures; quick and paper: 1 cm (the issue's target)."""
+        if profile not in PROFILES:
+            return super().profile_params(profile)
+        return cls.Params(resolution=0.05) if profile == "smoke" else cls.Params()
+
+    def _configure(self, tree: Any) -> None:
+        p = self.params
+        assert isinstance(p, Octree.Params)
+        tree.setProbHit(p.prob_hit)
+        tree.setProbMiss(p.prob_miss)
+        tree.setClampingThresMin(p.clamping_min)
+        tree.setClampingThresMax(p.clamping_max)
+
+    def build(self, captures: CaptureSet) -> None:
+        """Fuse every train view's depth points (and the free space before them).
+
+        Raises:
+            InputError: no train view has a valid depth pixel.
+        """
+        import octomap
+
+        p = self.params
+        assert isinstance(p, Octree.Params)
+        train = captures.train_set()
+        if not (np.isfinite(train.depth) & (train.depth > 0)).any():
+            raise InputError("octree: no train view has a valid (finite, positive) depth pixel")
+        tree = octomap.OcTree(p.resolution)
+        self._configure(tree)
+        if p.free_space == "full":
+            for view, cam in enumerate(train.cameras):
+                pts, _ = cam.unproject(train.depth[view])
+                if len(pts):
+                    tree.insertPointCloud(
+                        pts, cam.origin, p.max_range if p.max_range > 0 else -1.0, True, False
+                    )
+        else:
+            k0, state = clipped_fusion(
+                train, p.resolution, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
+            )
+            for value in (0, 1):
+                idx = np.argwhere(state == value)
+                if len(idx):
+                    tree.updateNodes((idx + k0 + 0.5) * p.resolution, bool(value), True)
+        tree.updateInnerOccupancy()
+        self._bt = bytes(tree.writeBinary())  # max-likelihood + prune in place, as a loaded file is
+        self.tree = tree
+        self.background = train.background.copy()
+        self._index_leaves()
+
+    def _index_leaves(self) -> None:
+        res = self.tree.getResolution()
+        lows, sizes, occ = [], [], []
+        for leaf in self.tree.begin_leafs():
+            cells = round(leaf.getSize() / res)
+            lows.append(np.floor(leaf.getCoordinate() / res - cells / 2 + 0.5))
+            sizes.append(cells)
+            occ.append(self.tree.isNodeOccupied(leaf))
+        if not lows:
+            self._k0, self._state, self._dense = np.zeros(3, np.int64), np.full((1, 1, 1), -1, np.int8), True
+            return
+        lo = np.array(lows, np.int64)
+        n = np.array(sizes, np.int64)
+        state_v = np.array(occ, np.int8)
+        k0 = lo.min(0)
+        dims = (lo + n[:, None]).max(0) - k0
+        if int(np.prod(dims)) > _MAX_GRID_CELLS:
+            self._dense = False
+            occ_lo, occ_n = lo[state_v == 1], n[state_v == 1]
+            if len(occ_lo) == 0:
+                self._k0, self._state = np.zeros(3, np.int64), np.full((1, 1, 1), -1, np.int8)
+                return
+            lo, n, state_v = occ_lo, occ_n, state_v[state_v == 1]
+            k0 = lo.min(0)
+            dims = (lo + n[:, None]).max(0) - k0
+        else:
+            self._dense = True
+        grid = np.full(tuple(dims), -1, np.int8)
+        rel = lo - k0
+        one = n == 1
+        grid[rel[one, 0], rel[one, 1], rel[one, 2]] = state_v[one]
+        for (i, j, k), s, v in zip(rel[~one], n[~one], state_v[~one], strict=True):
+            grid[i : i + s, j : j + s, k : k + s] = v
+        self._k0, self._state = k0, grid
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the OctoMap binary `.bt` file (maximum-likelihood occupancy), atomically."""
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(self._bt)
+        return Path(path)
+
+    def size(self) -> int:
+        """Bytes of the `.bt` file (kept in memory since the build)."""
+        return len(self._bt)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a `.bt` file (`OcTree.readBinary`).
+
+        Raises:
+            FileNotFoundError: no such file. InputError: not an OctoMap binary file (names it).
+        """
+        import octomap
+
+        path = Path(path)
+        data = path.read_bytes()
+        if not data.startswith(_BT_MAGIC) or b"\ndata\n" not in data:
+            raise InputError(f"{path.name}: not an OctoMap binary (.bt) file")
+        res = _bt_resolution(data, path.name)
+        rep = cls(cls.Params(resolution=res))
+        tree = octomap.OcTree(res)
+        # readBinary reads a file by name; use a private copy so the path can have any characters
+        with tempfile.TemporaryDirectory(prefix="repbench-bt-") as tmp:
+            copy = Path(tmp) / "map.bt"
+            copy.write_bytes(data)
+            if not tree.readBinary(str(copy).encode()):
+                raise InputError(f"{path.name}: OctoMap could not read this .bt file")
+        rep.tree, rep._bt = tree, data
+        rep._index_leaves()
+        return rep
+
+    # ------------------------------------------------------------------ queries
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """1.0 occupied leaf, 0.0 free leaf, `UNKNOWN` (0.5) where never observed."""
+        pts = check_points(points)
+        lut = np.array([0.0, 1.0, UNKNOWN], np.float32)  # state -1 indexes the last entry
+        if not self._dense:
+            return lut[np.asarray(self.tree.getLabels(pts), np.int64)]
+        res = self.tree.getResolution()
+        k = np.floor(pts * (1.0 / res)) - self._k0
+        dims = np.array(self._state.shape)
+        inside = ((k >= 0) & (k < dims)).all(1)
+        out = np.full(len(pts), UNKNOWN, np.float32)
+        ki = k[inside].astype(np.int64)
+        out[inside] = lut[self._state[ki[:, 0], ki[:, 1], ki[:, 2]]]
+        return out
+
+    def query_reference(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """The same answer from one `tree.search` per point (slow; the fast path's reference)."""
+        import octomap
+
+        pts = check_points(points)
+        out = np.full(len(pts), UNKNOWN, np.float32)
+        for i, p in enumerate(pts):
+            node = self.tree.search(p)
+            with contextlib.suppress(octomap.NullPointerException):  # a null node: unknown space
+                out[i] = 1.0 if self.tree.isNodeOccupied(node) else 0.0
+        return out
+
+    def _occupied(self) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        res = self.tree.getResolution()
+        return self._state == 1, self._k0 * res
+
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Ray-cast the occupied cells: grey shaded by face axis, depth at the entry face."""
+        occ, origin = self._occupied()
+        o, d = camera.rays()
+        hit, t, _, axis = grid_raycast(occ, origin, self.tree.getResolution(), o, d)
+        rgb = np.broadcast_to(self.background, (len(o), 3)).astype(np.float32)
+        rgb[hit] = _FACE_SHADE[axis[hit]][:, None]
+        depth = np.where(hit, t, np.nan).astype(np.float32)
+        return rgb.reshape(camera.height, camera.width, 3), depth.reshape(camera.height, camera.width)
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        """`n` centres of occupied cells next to a non-occupied one, sampled with a fixed seed."""
+        occ, origin = self._occupied()
+        idx = np.argwhere(surface_mask(occ))
+        if len(idx) == 0:
+            raise InputError("octree: no occupied leaf; no surface to sample")
+        pick = np.random.default_rng(0).choice(len(idx), size=n, replace=len(idx) < n)
+        return (origin + (idx[pick] + 0.5) * self.tree.getResolution()).astype(np.float32)
+
+    def stats(self) -> dict[str, Any]:
+        """Counts for benchmark extra_info."""
+        return {
+            "leaves": int(self.tree.getNumLeafNodes()),
+            "occupied_cells": int((self._state == 1).sum()),
+            "free_cells": int((self._state == 0).sum()),
+            "resolution_m": self.tree.getResolution(),
+        }
+
+
+def _bt_resolution(data: bytes, name: str) -> float:
+    head = data[: data.find(b"\ndata\n")].decode("ascii", "replace").splitlines()
+    for line in head:
+        parts = line.split()
+        if len(parts) == 2 and parts[0] == "res":
+            try:
+                res = float(parts[1])
+            except ValueError:
+                break
+            if res > 0 and np.isfinite(res):
+                return res
+    raise InputError(f"{name}: .bt header has no valid 'res' line")
+
+
+@hookimpl
+def repbench_register_representations(registry: Any) -> None:
+    """Register `Octree`."""
+    registry.add(Octree)

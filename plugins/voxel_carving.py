@@ -1,0 +1,638 @@
+"""Voxel carving (shape from silhouette): a dense grid carved by every train view's mask.
+
+Rule (the plugin's carving): a voxel survives iff, in every train view, the pixel containing
+the projection of the voxel *centre* is an object pixel (pixel (i, j) covers
+[j, j+1) x [i, i+1), the `Camera` convention). A centre projecting outside a view's image, or
+behind its camera, counts as "not object" unless `keep_outside_image` is set; this matches
+Open3D's `carve_silhouette(..., keep_voxels_outside_image=False)` default, which removes them.
+
+Open3D's `VoxelGrid.carve_silhouette` (kept here as `open3d_carve`, the reference) differs on
+purpose in two ways, so the two agree only within a tolerance: (1) it keeps a voxel if *any*
+of its 8 corners lands on the silhouette (conservative: one extra shell of surface voxels),
+and (2) it samples the float mask bilinearly with pixel centres at integer coordinates, so any
+nonzero neighbour counts (a further half-pixel dilation), and its "inside the image" test is
+u in [0, W-1], v in [0, H-1]. Both make Open3D's hull a superset of the plugin's, larger by
+about one voxel shell plus half a pixel: at 128^3 on 100x100 views Open3D keeps 1.10x as many
+voxels on the analytic sphere and 1.22x on the default R2D2 capture (thin parts gain most); on
+the coarse 32x32 test fixture at 32^3, 1.45x (tested:
+plugin <= Open3D <= 1.6x plugin, and never a plugin voxel that Open3D carves).
+
+The fast carving (`carve_fast`) is hierarchical and exact for the centre rule: blocks of
+voxels are projected as boxes; with a per-view summed-area table of the mask a block whose
+footprint (the pixel rectangle around its projected centre box) has no object pixel is carved
+whole, one with only object pixels is settled for that view, and only mixed (block, view)
+pairs are split into 8 children. `carve_reference` is the plain per-voxel loop; they agree
+exactly (tested).
+
+Colour: each surface voxel (occupied with a free or out-of-grid 6-neighbour) averages the
+pixels its centre projects to over the train views where it is *visible*: in the silhouette
+and not behind the captured depth (voxel depth <= pixel depth + one voxel diagonal, so the
+visual hull's phantom volume in front of a concavity takes the colour of what the camera saw
+there, and voxels on the far side are skipped). Surface voxels seen by no view fall back to
+the average over views where the centre is in silhouette; interior voxels (never seen) take
+the mean surface colour.
+
+File format: binary little-endian PLY, one vertex per occupied voxel with `ushort x, y, z`
+(the voxel's integer index) and `uchar red, green, blue`, 9 bytes a voxel; the grid origin,
+voxel size and dims are `comment` lines (world centre = origin + (index + 0.5) * voxel_size).
+Any PLY reader (Open3D, MeshLab, CloudCompare) opens it as a coloured point cloud in grid
+units; it is 3-4x smaller than Open3D's float voxel PLY and needs no pickle.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+from repbench.core.atomic import atomic_path
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError
+from repbench.core.hookspecs import hookimpl
+from repbench.core.params import RepParams, param
+from repbench.core.representation import PROFILES, Representation, check_points
+
+_CORNERS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], np.int64)  # (8, 3) box corners
+_MAGIC = "comment repbench voxel_carving 1"
+_VERTEX = np.dtype([("x", "<u2"), ("y", "<u2"), ("z", "<u2"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+
+
+# ---------------------------------------------------------------------------------------- grid
+def grid_for_bounds(
+    bounds: NDArray[np.float64], resolution: int
+) -> tuple[NDArray[np.float64], float, tuple[int, int, int]]:
+    """The dense grid over an AABB: `resolution` voxels along its longest side.
+
+    Returns:
+        origin: (3,) lower corner, metres. voxel: edge length, metres. dims: voxels per axis
+        (round(extent / voxel), as Open3D's `create_dense`, at least 1).
+    """
+    lo, hi = np.asarray(bounds, np.float64)
+    extent = hi - lo
+    voxel = float(extent.max() / resolution)
+    dims = tuple(int(max(1, round(e / voxel))) for e in extent)
+    return lo.copy(), voxel, (dims[0], dims[1], dims[2])
+
+
+def projection_matrix(cam: Camera) -> NDArray[np.float64]:
+    """(3, 4) world-to-pixel matrix: [u*z, v*z, z] = P @ [x, y, z, 1], z = depth in front."""
+    w2c = np.linalg.inv(cam.c2w)
+    k = np.array([[cam.fx, 0.0, -cam.cx], [0.0, -cam.fy, -cam.cy], [0.0, 0.0, -1.0]])
+    return k @ w2c[:3, :]
+
+
+def _centres(idx: NDArray[np.int64], origin: NDArray[np.float64], voxel: float) -> NDArray[np.float64]:
+    return origin + (idx + 0.5) * voxel
+
+
+def carve_reference(
+    masks: NDArray[np.bool_],
+    cams: list[Camera],
+    origin: NDArray[np.float64],
+    voxel: float,
+    dims: tuple[int, int, int],
+    keep_outside_image: bool = False,
+) -> NDArray[np.bool_]:
+    """Plain centre-rule carving: project every surviving voxel centre into each view.
+
+    Returns:
+        (nx, ny, nz) bool occupancy.
+    """
+    idx = np.stack(np.meshgrid(*[np.arange(d) for d in dims], indexing="ij"), -1).reshape(-1, 3)
+    for mask, cam in zip(masks, cams, strict=True):
+        keep = _in_silhouette(mask, projection_matrix(cam), _centres(idx, origin, voxel), keep_outside_image)
+        idx = idx[keep]
+    occ = np.zeros(dims, bool)
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    return occ
+
+
+def _in_silhouette(
+    mask: NDArray[np.bool_], proj: NDArray[np.float64], pts: NDArray[np.float64], keep_outside: bool
+) -> NDArray[np.bool_]:
+    h, w = mask.shape
+    hom = pts @ proj[:, :3].T + proj[:, 3]
+    z = hom[:, 2]
+    front = z > 1e-12
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.floor(hom[:, 0] / z)
+        v = np.floor(hom[:, 1] / z)
+    inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    out = np.full(len(pts), keep_outside)
+    out[inside] = mask[v[inside].astype(np.int64), u[inside].astype(np.int64)]
+    return out
+
+
+def carve_fast(
+    masks: NDArray[np.bool_],
+    cams: list[Camera],
+    origin: NDArray[np.float64],
+    voxel: float,
+    dims: tuple[int, int, int],
+    keep_outside_image: bool = False,
+) -> NDArray[np.bool_]:
+    """Hierarchical centre-rule carving, identical in result to `carve_reference`.
+
+    Args:
+        masks: (V, H, W) bool silhouettes. cams: V cameras. origin, voxel, dims: the grid.
+        keep_outside_image: centres projecting outside an image (or behind the camera) count
+            as silhouette (True) or not (False, Open3D's default).
+
+    Returns:
+        (nx, ny, nz) bool occupancy.
+    """
+    nv, h, w = masks.shape
+    sat = np.zeros((nv, h + 1, w + 1), np.int32)
+    sat[:, 1:, 1:] = masks.astype(np.int32).cumsum(1).cumsum(2)
+    proj = np.stack([projection_matrix(c) for c in cams])  # (V, 3, 4)
+    dims_a = np.array(dims, np.int64)
+    size = 1
+    while size * 16 < dims_a.max():
+        size *= 2
+    nb = -(-dims_a // size)
+    blocks = np.stack(np.meshgrid(*[np.arange(n) for n in nb], indexing="ij"), -1).reshape(-1, 3) * size
+    pair_block = np.repeat(np.arange(len(blocks)), nv)
+    pair_view = np.tile(np.arange(nv), len(blocks))
+    carved_levels: list[tuple[int, NDArray[np.int64]]] = []
+    by_rank = _diverse_order(np.stack([c.origin for c in cams]))
+    rank = np.empty(nv, np.int64)
+    rank[by_rank] = np.arange(nv)
+    outside_val = 1 if keep_outside_image else 0
+    while True:
+        # view by view (most diverse first), dropping the pairs of blocks already carved: a
+        # block outside the hull is usually carved by the first few views
+        carved = np.zeros(len(blocks), bool)
+        all_out = np.zeros(len(pair_block), bool)
+        all_in = np.zeros(len(pair_block), bool)
+        order = np.argsort(rank[pair_view], kind="stable")
+        starts = np.searchsorted(rank[pair_view][order], np.arange(nv + 1))
+        centres = _centres(blocks, origin, voxel)
+        span = (np.minimum(blocks + size, dims_a) - 1 - blocks).astype(np.float64) * voxel
+        for r in range(nv):
+            sel = order[starts[r] : starts[r + 1]]
+            sel = sel[~carved[pair_block[sel]]]
+            if sel.size == 0:
+                continue
+            view = int(by_rank[r])
+            pb = pair_block[sel]
+            if size == 1:
+                out = ~_in_silhouette(masks[view], proj[view], centres[pb], keep_outside_image)
+                inn = ~out
+            else:
+                out, inn = _block_test(sat[view], proj[view], centres[pb], span[pb], outside_val)
+            all_out[sel], all_in[sel] = out, inn
+            carved[pb[out]] = True
+        carved_levels.append((size, blocks[carved]))
+        mixed = ~all_out & ~all_in & ~carved[pair_block]
+        if size == 1 or not mixed.any():
+            break
+        ublock, inv = np.unique(pair_block[mixed], return_inverse=True)
+        half = size // 2
+        kids = (blocks[ublock][:, None, :] + _CORNERS[None] * half).reshape(-1, 3)
+        kid_ok = np.asarray((kids < dims_a).all(1), bool)
+        kid_id = np.cumsum(kid_ok) - 1
+        pb = (inv[:, None] * 8 + np.arange(8)).reshape(-1)
+        pv = np.repeat(pair_view[mixed], 8)
+        keep = kid_ok[pb]
+        pair_block, pair_view = kid_id[pb[keep]], pv[keep]
+        blocks = kids[kid_ok]
+        size = half
+    occ = np.ones(dims, bool)
+    for lsize, cb in carved_levels:
+        # mark carved blocks on that level's coarse grid, then expand it to voxels
+        coarse = np.zeros(tuple(-(-dims_a // lsize)), bool)
+        cb = cb // lsize
+        coarse[cb[:, 0], cb[:, 1], cb[:, 2]] = True
+        if lsize > 1:
+            coarse = coarse.repeat(lsize, 0).repeat(lsize, 1).repeat(lsize, 2)
+        occ &= ~coarse[: dims[0], : dims[1], : dims[2]]
+    return occ
+
+
+def _diverse_order(points: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Greedy farthest-point order of the camera centres: early views see the object from far apart."""
+    order = [0]
+    dist = np.linalg.norm(points - points[0], axis=1)
+    for _ in range(len(points) - 1):
+        nxt = int(np.argmax(dist))
+        order.append(nxt)
+        dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=1))
+    return np.array(order, np.int64)
+
+
+def _block_test(
+    sat: NDArray[np.int32],
+    proj: NDArray[np.float64],
+    c0: NDArray[np.float64],
+    span: NDArray[np.float64],
+    outside_val: int,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per block, in one view: (no centre in the silhouette, every centre in it).
+
+    A block's voxel centres fill the box [c0, c0 + span]; its 8 projected corners bound the
+    projection of every centre inside (all in front of the camera), so the pixel rectangle
+    around them, widened by a hair, is a conservative footprint, counted with the view's
+    summed-area table `sat` ((H+1, W+1)). Pixels outside the image count as `outside_val`.
+    """
+    hp, wp = sat.shape
+    h, w = hp - 1, wp - 1
+    m = len(c0)
+    pts = (c0[:, None, :] + span[:, None, :] * _CORNERS[None]).reshape(-1, 3)
+    hom = (pts @ proj[:, :3].T + proj[:, 3]).reshape(m, 8, 3)
+    z = hom[..., 2]
+    front = (z > 1e-12).all(1)
+    zs = np.where(z > 1e-12, z, 1.0)
+    u = hom[..., 0] / zs
+    v = hom[..., 1] / zs
+    eps = 1e-7
+    j0 = np.clip(np.floor(u.min(1) - eps), -1, w).astype(np.int64)
+    j1 = np.clip(np.floor(u.max(1) + eps), -1, w).astype(np.int64)
+    i0 = np.clip(np.floor(v.min(1) - eps), -1, h).astype(np.int64)
+    i1 = np.clip(np.floor(v.max(1) + eps), -1, h).astype(np.int64)
+    cj0, cj1 = np.clip(j0, 0, w - 1), np.clip(j1, 0, w - 1)
+    ci0, ci1 = np.clip(i0, 0, h - 1), np.clip(i1, 0, h - 1)
+    nonempty = (j1 >= 0) & (j0 <= w - 1) & (i1 >= 0) & (i0 <= h - 1)
+    count = (sat[ci1 + 1, cj1 + 1] - sat[ci0, cj1 + 1] - sat[ci1 + 1, cj0] + sat[ci0, cj0]).astype(np.int64)
+    count *= nonempty
+    area = (j1 - j0 + 1) * (i1 - i0 + 1)
+    in_area = (cj1 - cj0 + 1) * (ci1 - ci0 + 1) * nonempty
+    eff = count + outside_val * (area - in_area)
+    # a block reaching behind the camera is never settled here; its voxels are tested one by one
+    return front & (eff == 0), front & (eff == area)
+
+
+def open3d_carve(
+    masks: NDArray[np.bool_],
+    cams: list[Camera],
+    origin: NDArray[np.float64],
+    voxel: float,
+    dims: tuple[int, int, int],
+    keep_outside_image: bool = False,
+) -> NDArray[np.bool_]:
+    """Reference: Open3D's `VoxelGrid.create_dense` + `carve_silhouette` on the same grid.
+
+    Open3D's camera is OpenCV (x right, y down, z forward; extrinsic world-to-camera) and its
+    image samples have pixel centres at integer coordinates, so the OpenGL c2w is flipped in y
+    and z, and the principal point shifted by half a pixel.
+    """
+    import open3d as o3d
+
+    grid = o3d.geometry.VoxelGrid.create_dense(
+        origin=np.asarray(origin, np.float64),
+        color=np.zeros(3),
+        voxel_size=voxel,
+        width=dims[0] * voxel,
+        height=dims[1] * voxel,
+        depth=dims[2] * voxel,
+    )
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])
+    for mask, cam in zip(masks, cams, strict=True):
+        params = o3d.camera.PinholeCameraParameters()
+        params.intrinsic = o3d.camera.PinholeCameraIntrinsic(
+            cam.width, cam.height, cam.fx, cam.fy, cam.cx - 0.5, cam.cy - 0.5
+        )
+        params.extrinsic = flip @ np.linalg.inv(cam.c2w)
+        grid.carve_silhouette(o3d.geometry.Image(mask.astype(np.float32)), params, keep_outside_image)
+    occ = np.zeros(dims, bool)
+    idx = np.array([v.grid_index for v in grid.get_voxels()], np.int64).reshape(-1, 3)
+    idx = idx[(idx >= 0).all(1) & (idx < np.array(dims)).all(1)]
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    return occ
+
+
+def surface_mask(occ: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Occupied voxels with at least one free (or out-of-grid) 6-neighbour."""
+    pad = np.pad(occ, 1, constant_values=False)
+    interior = np.ones_like(occ)
+    for a in range(3):
+        for s in (-1, 1):
+            interior &= np.roll(pad, s, axis=a)[1:-1, 1:-1, 1:-1]
+    return occ & ~interior
+
+
+def grid_raycast(
+    occ: NDArray[np.bool_],
+    origin: NDArray[np.float64],
+    voxel: float,
+    rays_o: NDArray[np.float64],
+    rays_d: NDArray[np.float64],
+) -> tuple[NDArray[np.bool_], NDArray[np.float64], NDArray[np.int64], NDArray[np.int64]]:
+    """First occupied voxel along each ray: a vectorised 3D-DDA (Amanatides-Woo).
+
+    Args:
+        occ: (nx, ny, nz) bool grid. origin: (3,) lower corner. voxel: edge, metres.
+        rays_o, rays_d: (N, 3) origins and directions (t measured in units of |d|).
+
+    Returns:
+        hit (N,) bool; t (N,) entry parameter of the hit voxel (NaN on a miss);
+        cell (N, 3) int64 index of the hit voxel; axis (N,) the axis of the face entered
+        (-1 when the ray starts inside the hit voxel).
+    """
+    n = len(rays_o)
+    dims = np.array(occ.shape, np.int64)
+    lo = np.asarray(origin, np.float64)
+    hi = lo + dims * voxel
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / rays_d
+        t0 = (lo - rays_o) * inv
+        t1 = (hi - rays_o) * inv
+    tmin = np.nanmax(np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1)), axis=1)
+    tmax = np.nanmin(np.where(np.isnan(t1), np.inf, np.maximum(t0, t1)), axis=1)
+    tenter = np.maximum(tmin, 0.0)
+    ok = tmax > tenter
+    hit = np.zeros(n, bool)
+    t_hit = np.full(n, np.nan)
+    cell_hit = np.zeros((n, 3), np.int64)
+    axis_hit = np.full(n, -1, np.int64)
+    act = np.flatnonzero(ok)
+    if act.size == 0:
+        return hit, t_hit, cell_hit, axis_hit
+    o, d, inva = rays_o[act], rays_d[act], inv[act]
+    tc = tenter[act]
+    p = o + d * tc[:, None]
+    cell = np.clip(np.floor((p - lo) / voxel).astype(np.int64), 0, dims - 1)
+    step = np.sign(d).astype(np.int64)
+    with np.errstate(invalid="ignore"):
+        tnext = np.where(step != 0, (lo + (cell + (step > 0)) * voxel - o) * inva, np.inf)
+        tdelta = np.where(step != 0, voxel * np.abs(inva), np.inf)
+    tend = tmax[act]
+    last_axis = np.where(tmin[act] > 0, np.argmax(np.minimum(t0[act], t1[act]), axis=1), -1)
+    flat_occ = occ.reshape(-1)
+    rows = np.arange(len(act))
+    while act.size:
+        inside = (cell >= 0).all(1) & (cell < dims).all(1) & (tc <= tend)
+        flat = np.where(inside, (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2], 0)
+        is_hit = inside & flat_occ[flat]
+        if is_hit.any():
+            gi = act[is_hit]
+            hit[gi] = True
+            t_hit[gi] = tc[is_hit]
+            cell_hit[gi] = cell[is_hit]
+            axis_hit[gi] = last_axis[is_hit]
+        keep = inside & ~is_hit
+        act, o, d, tc, cell, tnext, tdelta, tend, step, last_axis = (
+            x[keep] for x in (act, o, d, tc, cell, tnext, tdelta, tend, step, last_axis)
+        )
+        rows = np.arange(len(act))
+        ax = np.argmin(tnext, axis=1)
+        tc = tnext[rows, ax]
+        cell[rows, ax] += step[rows, ax]
+        tnext[rows, ax] += tdelta[rows, ax]
+        last_axis = ax
+    return hit, t_hit, cell_hit, axis_hit
+
+
+def colour_voxels(
+    occ: NDArray[np.bool_], origin: NDArray[np.float64], voxel: float, captures: CaptureSet
+) -> NDArray[np.uint8]:
+    """(K, 3) uint8 colours of the occupied voxels in `np.nonzero(occ)` order (see module doc)."""
+    idx = np.argwhere(occ)
+    surf = surface_mask(occ)[occ]
+    sidx = idx[surf]
+    pts = _centres(sidx, origin, voxel)
+    acc = np.zeros((len(pts), 3))
+    cnt = np.zeros(len(pts))
+    acc_any = np.zeros((len(pts), 3))
+    cnt_any = np.zeros(len(pts))
+    tol = voxel * np.sqrt(3.0)
+    h, w = captures.image_size
+    for i, cam in enumerate(captures.cameras):
+        hom = pts @ projection_matrix(cam)[:, :3].T + projection_matrix(cam)[:, 3]
+        z = hom[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.floor(hom[:, 0] / z)
+            v = np.floor(hom[:, 1] / z)
+        ins = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        sel = np.flatnonzero(ins)
+        ui, vi = u[sel].astype(np.int64), v[sel].astype(np.int64)
+        m = captures.mask[i, vi, ui]
+        sel, ui, vi = sel[m], ui[m], vi[m]
+        col = captures.rgb[i, vi, ui].astype(np.float64)
+        acc_any[sel] += col
+        cnt_any[sel] += 1
+        dep = captures.depth[i, vi, ui]
+        vis = ~(z[sel] > np.nan_to_num(dep, nan=np.inf) + tol)
+        acc[sel[vis]] += col[vis]
+        cnt[sel[vis]] += 1
+    with np.errstate(invalid="ignore", divide="ignore"):
+        colour = np.where(cnt[:, None] > 0, acc / cnt[:, None], acc_any / cnt_any[:, None])
+    colour = np.where(np.isfinite(colour), colour, np.nan)
+    mean = np.nanmean(colour, axis=0) if np.isfinite(colour).any() else np.full(3, 128.0)
+    colour = np.where(np.isfinite(colour), colour, mean)
+    out = np.empty((len(idx), 3))
+    out[:] = mean
+    out[surf] = colour
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
+# ---------------------------------------------------------------------------------------- plugin
+class VoxelCarving(Representation):
+    """A silhouette-carved dense voxel grid with per-voxel colour (see the module docstring)."""
+
+    name: ClassVar[str] = "voxel_carving"
+    description: ClassVar[str] = (
+        "Dense voxel grid carved by the train silhouettes (visual hull), coloured per voxel."
+    )
+    suffix: ClassVar[str] = ".ply"
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        resolution: int = param(128, "Voxels along the longest side of the scene bounds.", ge=1, le=4096)
+        keep_outside_image: bool = param(
+            False,
+            "Keep voxels whose centre projects outside a view's image (Open3D's keep_voxels_outside_image).",
+        )
+        carver: str = param(
+            "fast",
+            "fast: hierarchical exact carving; reference: per-voxel loop (same result).",
+            choices=("fast", "reference"),
+        )
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        self.origin = np.zeros(3)
+        self.voxel = 1.0
+        self.occ = np.zeros((1, 1, 1), bool)
+        self.colours = np.zeros((0, 3), np.uint8)
+        self.background = np.ones(3, np.float32)
+        self._colour_grid: NDArray[np.int64] | None = None
+
+    @classmethod
+    def profile_params(cls, profile: str) -> RepParams:
+        """smoke: 32^3 on the tiny fixtures; quick and paper: 128 voxels on the longest side."""
+        if profile not in PROFILES:
+            return super().profile_params(profile)
+        return cls.Params(resolution=32) if profile == "smoke" else cls.Params()
+
+    def build(self, captures: CaptureSet) -> None:
+        """Carve the grid over `captures.bounds` with every train silhouette, then colour it.
+
+        Raises:
+            InputError: no train view has a silhouette pixel.
+        """
+        p = self.params
+        assert isinstance(p, VoxelCarving.Params)
+        train = captures.train_set()
+        if not train.mask.any():
+            raise InputError("voxel_carving: no train view has any silhouette (mask) pixel")
+        origin, voxel, dims = grid_for_bounds(train.bounds, p.resolution)
+        carve = carve_fast if p.carver == "fast" else carve_reference
+        occ = carve(train.mask, train.cameras, origin, voxel, dims, p.keep_outside_image)
+        self.origin, self.voxel, self.occ = origin, voxel, occ
+        self.colours = colour_voxels(occ, origin, voxel, train)
+        self.background = train.background.copy()
+        self._colour_grid = None
+
+    # ------------------------------------------------------------------ files
+    def _header(self) -> bytes:
+        o = [float(x) for x in self.origin]  # repr of a Python float round-trips exactly
+        lines = [
+            "ply",
+            "format binary_little_endian 1.0",
+            _MAGIC,
+            f"comment origin {o[0]!r} {o[1]!r} {o[2]!r}",
+            f"comment voxel_size {float(self.voxel)!r}",
+            "comment dims {} {} {}".format(*self.occ.shape),
+            "comment background {!r} {!r} {!r}".format(*(float(b) for b in self.background)),
+            "comment x y z are voxel indices: world centre = origin + (index + 0.5) * voxel_size",
+            f"element vertex {int(self.occ.sum())}",
+            "property ushort x",
+            "property ushort y",
+            "property ushort z",
+            "property uchar red",
+            "property uchar green",
+            "property uchar blue",
+            "end_header",
+        ]
+        return ("\n".join(lines) + "\n").encode("ascii")
+
+    def _bytes(self) -> bytes:
+        idx = np.argwhere(self.occ)
+        rec = np.empty(len(idx), _VERTEX)
+        for a, k in enumerate("xyz"):
+            rec[k] = idx[:, a]
+        for a, k in enumerate(("red", "green", "blue")):
+            rec[k] = self.colours[:, a]
+        return self._header() + rec.tobytes()
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the binary PLY described in the module docstring, atomically."""
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(self._bytes())
+        return Path(path)
+
+    def size(self) -> int:
+        """Bytes of the saved PLY: header plus 9 bytes per occupied voxel (no file written)."""
+        return len(self._header()) + _VERTEX.itemsize * int(self.occ.sum())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a PLY written by `save`.
+
+        Raises:
+            FileNotFoundError: no such file. InputError: not a repbench voxel PLY (names the file).
+        """
+        path = Path(path)
+        data = path.read_bytes()
+        try:
+            return cls._parse(data)
+        except (ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:
+            raise InputError(f"{path.name}: not a repbench voxel_carving PLY ({exc})") from None
+
+    @classmethod
+    def _parse(cls, data: bytes) -> Self:
+        end = data.find(b"end_header\n")
+        if not data.startswith(b"ply\n") or end < 0:
+            raise ValueError("missing PLY header")
+        lines = data[:end].decode("ascii").splitlines()
+        if _MAGIC not in lines or "format binary_little_endian 1.0" not in lines:
+            raise ValueError("not written by repbench voxel_carving")
+        fields: dict[str, list[str]] = {}
+        for line in lines:
+            parts = line.split()
+            if parts[:1] == ["comment"] and len(parts) > 2:
+                fields.setdefault(parts[1], parts[2:])
+            elif parts[:2] == ["element", "vertex"]:
+                fields["vertex"] = parts[2:]
+        origin = np.array([float(x) for x in fields["origin"]], np.float64)
+        voxel = float(fields["voxel_size"][0])
+        dims = tuple(int(x) for x in fields["dims"])
+        background = np.array([float(x) for x in fields["background"]], np.float32)
+        n = int(fields["vertex"][0])
+        if (
+            origin.shape != (3,)
+            or len(dims) != 3
+            or min(dims) < 1
+            or not voxel > 0
+            or background.shape != (3,)
+        ):
+            raise ValueError("bad grid description")
+        body = data[end + len(b"end_header\n") :]
+        if len(body) != n * _VERTEX.itemsize:
+            raise ValueError(f"expected {n} voxels of {_VERTEX.itemsize} bytes, got {len(body)} bytes")
+        rec = np.frombuffer(body, _VERTEX)
+        idx = np.stack([rec["x"], rec["y"], rec["z"]], 1).astype(np.int64)
+        if n and (idx >= np.array(dims)).any():
+            raise ValueError("voxel index outside the grid")
+        occ = np.zeros(dims, bool)
+        occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+        if int(occ.sum()) != n:
+            raise ValueError("duplicate voxels")
+        order = np.lexsort((idx[:, 2], idx[:, 1], idx[:, 0]))  # argwhere order
+        rep = cls()
+        rep.origin, rep.voxel, rep.occ, rep.background = origin, voxel, occ, background
+        rep.colours = np.stack([rec["red"], rec["green"], rec["blue"]], 1)[order].astype(np.uint8)
+        rep.params = rep.params.replace(resolution=max(dims))
+        return rep
+
+    # ------------------------------------------------------------------ queries
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """1.0 where the containing voxel is occupied, else 0.0 (also outside the grid)."""
+        pts = check_points(points)
+        idx = np.floor((pts - self.origin) / self.voxel)
+        dims = np.array(self.occ.shape)
+        inside = ((idx >= 0) & (idx < dims)).all(1)
+        out = np.zeros(len(pts), np.float32)
+        ii = idx[inside].astype(np.int64)
+        out[inside] = self.occ[ii[:, 0], ii[:, 1], ii[:, 2]]
+        return out
+
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Ray-cast the voxels (3D-DDA): colour of the first occupied voxel, depth at its entry face."""
+        if self._colour_grid is None:
+            grid = np.full(self.occ.shape, -1, np.int64)
+            grid[self.occ] = np.arange(int(self.occ.sum()))
+            self._colour_grid = grid
+        o, d = camera.rays()
+        hit, t, cell, _ = grid_raycast(self.occ, self.origin, self.voxel, o, d)
+        rgb = np.broadcast_to(self.background, (len(o), 3)).astype(np.float32)
+        if hit.any():
+            ci = self._colour_grid[cell[hit, 0], cell[hit, 1], cell[hit, 2]]
+            rgb[hit] = self.colours[ci].astype(np.float32) / 255.0
+        depth = np.where(hit, t, np.nan).astype(np.float32)
+        h, w = camera.height, camera.width
+        return rgb.reshape(h, w, 3), depth.reshape(h, w)
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        """`n` centres of surface voxels, sampled with a fixed seed (with replacement if fewer)."""
+        idx = np.argwhere(surface_mask(self.occ))
+        if len(idx) == 0:
+            raise InputError("voxel_carving: the grid is empty; no surface to sample")
+        rng = np.random.default_rng(0)
+        pick = rng.choice(len(idx), size=n, replace=len(idx) < n)
+        return _centres(idx[pick], self.origin, self.voxel).astype(np.float32)
+
+    def stats(self) -> dict[str, Any]:
+        """Counts for benchmark extra_info."""
+        return {"dims": list(self.occ.shape), "occupied": int(self.occ.sum()), "voxel_m": self.voxel}
+
+
+@hookimpl
+def repbench_register_representations(registry: Any) -> None:
+    """Register `VoxelCarving`."""
+    registry.add(VoxelCarving)

@@ -1,0 +1,112 @@
+"""octree: OctoMap fusion on analytic captures, fast query vs tree.search, .bt round trip."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError, ParamError
+from repbench.datasets.analytic import analytic_captures, true_volume
+from repbench.plugins.octree import UNKNOWN, Octree
+
+RES = 0.05
+
+
+@pytest.fixture(scope="module")
+def sphere16() -> CaptureSet:
+    return analytic_captures("sphere", size=0.5, views=16, width=32, height=32)
+
+
+@pytest.fixture(scope="module")
+def built(sphere16: CaptureSet) -> Octree:
+    rep = Octree(Octree.Params(resolution=RES))
+    rep.build(sphere16)
+    return rep
+
+
+def _points(cap: CaptureSet, n: int = 4000) -> np.ndarray:
+    return np.random.default_rng(2).uniform(cap.bounds[0] - 0.1, cap.bounds[1] + 0.1, (n, 3))
+
+
+def test_fast_query_equals_tree_search(built: Octree, sphere16: CaptureSet) -> None:
+    pts = _points(sphere16)
+    q = built.query(pts)
+    np.testing.assert_array_equal(q, built.query_reference(pts))
+    assert set(np.unique(q)) == {0.0, UNKNOWN, 1.0}
+
+
+def test_clipped_rays_match_insert_point_cloud(built: Octree, sphere16: CaptureSet) -> None:
+    full = Octree(Octree.Params(resolution=RES, free_space="full"))
+    full.build(sphere16)
+    lo, hi = sphere16.bounds
+    pts = np.random.default_rng(3).uniform(lo, hi, (4000, 3))  # inside the bounds: the map's domain
+    agree = (built.query(pts) == full.query(pts)).mean()
+    assert agree >= 0.99, agree
+
+
+def test_centre_unknown_surface_occupied_outside_free(built: Octree, sphere16: CaptureSet) -> None:
+    # the inside of a solid is never reached by a depth ray: unknown, not free
+    assert built.query(np.zeros((1, 3)))[0] == UNKNOWN
+    dirs = np.stack([c.origin for c in sphere16.cameras])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    assert (built.query(dirs * 0.6) == 0.0).mean() >= 0.9  # in front of the surface, towards a camera
+    assert (built.query(dirs * 0.5) == 1.0).mean() >= 0.5  # on the surface facing a camera
+
+
+def test_volume(built: Octree, sphere16: CaptureSet) -> None:
+    gt = sphere16.ground_truth
+    assert gt is not None
+    q = built.query(gt.occupancy_centres())
+    inside = gt.occupancy.reshape(-1)
+    assert (q[inside] > 0).mean() >= 0.99  # the object is never carved as free
+    not_free = (q > 0).sum() * gt.occupancy_voxel**3
+    true = true_volume("sphere", 0.5)
+    # unknown + occupied: the sphere plus what no ray reached (under it, in the bounds' corners)
+    assert true <= not_free <= 1.8 * true
+
+
+def test_save_load_identical(built: Octree, sphere16: CaptureSet, tmp_path: Path) -> None:
+    path = built.save(tmp_path / "map.bt")
+    assert built.size() == path.stat().st_size
+    assert path.read_bytes().startswith(b"# Octomap OcTree binary file")
+    loaded = Octree.load(path)
+    pts = _points(sphere16)
+    np.testing.assert_array_equal(loaded.query(pts), built.query(pts))
+    cam = sphere16.cameras[int(sphere16.test[0])]
+    np.testing.assert_array_equal(loaded.render(cam)[0], built.render(cam)[0])
+    assert loaded.tree.getResolution() == pytest.approx(RES)
+
+
+def test_render_depth(built: Octree, sphere16: CaptureSet) -> None:
+    i = int(sphere16.test[0])
+    _, depth = built.render(sphere16.cameras[i])
+    true = sphere16.depth[i]
+    both = np.isfinite(depth) & np.isfinite(true)
+    assert both.sum() >= 0.8 * np.isfinite(true).sum()
+    assert np.percentile(np.abs(depth[both] - true[both]), 90) < 3 * RES
+
+
+def test_surface_points_near_sphere(built: Octree) -> None:
+    pts = built.surface_points(200)
+    np.testing.assert_array_equal(pts, built.surface_points(200))
+    assert np.abs(np.linalg.norm(pts, axis=1) - 0.5).max() < 2 * RES
+
+
+def test_bad_input(sphere16: CaptureSet, tmp_path: Path) -> None:
+    with pytest.raises(ParamError, match="resolution"):
+        Octree.Params(resolution=0.0)
+    empty = sphere16.subset(list(range(sphere16.num_views)))
+    empty.depth[:] = np.nan
+    with pytest.raises(InputError, match="depth"):
+        Octree(Octree.Params(resolution=RES)).build(empty)
+    rep = Octree(Octree.Params(resolution=0.2))
+    rep.build(sphere16)
+    with pytest.raises(InputError, match="NaN"):
+        rep.query(np.array([[0.0, np.nan, 0.0]]))
+    bad = tmp_path / "bad.bt"
+    bad.write_bytes(b"# Octomap OcTree binary file\nres nope\ndata\n")
+    with pytest.raises(InputError, match=r"bad\.bt"):
+        Octree.load(bad)

@@ -1,0 +1,133 @@
+"""voxel_carving: exact carving against the reference and Open3D, analytic volumes, files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError, ParamError
+from repbench.datasets.analytic import analytic_captures, true_volume
+from repbench.plugins.voxel_carving import (
+    VoxelCarving,
+    carve_fast,
+    carve_reference,
+    grid_for_bounds,
+    open3d_carve,
+    surface_mask,
+)
+
+
+@pytest.fixture(scope="module")
+def sphere16() -> CaptureSet:
+    return analytic_captures("sphere", size=0.5, views=16, width=32, height=32)
+
+
+@pytest.fixture(scope="module")
+def built(sphere16: CaptureSet) -> VoxelCarving:
+    rep = VoxelCarving(VoxelCarving.Params(resolution=40))
+    rep.build(sphere16)
+    return rep
+
+
+@pytest.mark.parametrize("keep_outside", [False, True])
+@pytest.mark.parametrize("shape", ["sphere", "box"])
+def test_fast_carving_equals_reference(shape: str, keep_outside: bool) -> None:
+    cap = analytic_captures(shape, size=0.45, views=10, width=24, height=24, fov_deg=40.0).train_set()
+    origin, voxel, dims = grid_for_bounds(cap.bounds, 37)  # not a power of two: partial blocks
+    fast = carve_fast(cap.mask, cap.cameras, origin, voxel, dims, keep_outside)
+    ref = carve_reference(cap.mask, cap.cameras, origin, voxel, dims, keep_outside)
+    np.testing.assert_array_equal(fast, ref)
+    assert 0 < fast.sum() < fast.size
+
+
+def test_agrees_with_open3d_carve_silhouette(sphere16: CaptureSet) -> None:
+    cap = sphere16.train_set()
+    origin, voxel, dims = grid_for_bounds(cap.bounds, 32)
+    ours = carve_fast(cap.mask, cap.cameras, origin, voxel, dims)
+    o3d = open3d_carve(cap.mask, cap.cameras, origin, voxel, dims)
+    # Open3D keeps a voxel if any corner lands on the (bilinearly dilated) mask: a superset
+    assert not (ours & ~o3d).any()
+    # (one voxel shell + half a pixel: 1.45x on this coarse 32x32 fixture, 1.10x at 100x100 and 128^3)
+    assert ours.sum() <= o3d.sum() <= 1.6 * ours.sum()
+
+
+def test_volume_bounds_the_sphere_from_both_sides(built: VoxelCarving) -> None:
+    vol = built.occ.sum() * built.voxel**3
+    true = true_volume("sphere", 0.5)
+    # the visual hull of 12 train views at 32x32 and 40^3; centre sampling loses up to ~half a voxel
+    assert 0.9 * true <= vol <= 1.6 * true
+
+
+def test_centre_occupied_outside_free(built: VoxelCarving, sphere16: CaptureSet) -> None:
+    pts = np.array([[0.0, 0.0, 0.0], [0.2, -0.1, 0.1], [0.6, 0.6, 0.6], [5.0, 0.0, 0.0], [-0.61, 0.0, 0.0]])
+    np.testing.assert_array_equal(built.query(pts), [1, 1, 0, 0, 0])
+
+
+def test_save_load_identical(built: VoxelCarving, sphere16: CaptureSet, tmp_path: Path) -> None:
+    path = built.save(tmp_path / "v.ply")
+    assert (
+        built.size()
+        == path.stat().st_size
+        == path.read_bytes().index(b"end_header\n") + 11 + 9 * built.occ.sum()
+    )
+    loaded = VoxelCarving.load(path)
+    pts = np.random.default_rng(1).uniform(-0.7, 0.7, (5000, 3))
+    np.testing.assert_array_equal(loaded.query(pts), built.query(pts))
+    np.testing.assert_array_equal(loaded.colours, built.colours)
+    cam = sphere16.cameras[int(sphere16.test[0])]
+    a, b = built.render(cam), loaded.render(cam)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(np.nan_to_num(a[1], nan=-1), np.nan_to_num(b[1], nan=-1))
+
+
+def test_ply_is_readable_by_open3d(built: VoxelCarving, tmp_path: Path) -> None:
+    import open3d as o3d
+
+    path = built.save(tmp_path / "v.ply")
+    pcd = o3d.io.read_point_cloud(path)
+    assert len(pcd.points) == built.occ.sum() and pcd.has_colors()
+    np.testing.assert_array_equal(np.asarray(pcd.points), np.argwhere(built.occ).astype(float))
+
+
+def test_render_matches_sphere_depth(built: VoxelCarving, sphere16: CaptureSet) -> None:
+    i = int(sphere16.test[0])
+    rgb, depth = built.render(sphere16.cameras[i])
+    true = sphere16.depth[i]
+    both = np.isfinite(depth) & np.isfinite(true)
+    assert both.sum() > 0.9 * np.isfinite(true).sum()
+    # the hull's surface lies a little outside the sphere: entry depth is in front, within a few voxels
+    err = true[both] - depth[both]
+    assert np.median(err) > -built.voxel and np.percentile(np.abs(err), 90) < 4 * built.voxel
+    assert (rgb[~np.isfinite(depth)] == 1.0).all()
+
+
+def test_surface_points_deterministic(built: VoxelCarving) -> None:
+    a, b = built.surface_points(300), built.surface_points(300)
+    np.testing.assert_array_equal(a, b)
+    r = np.linalg.norm(a, axis=1)
+    assert np.abs(r - 0.5).max() < 3 * built.voxel
+    assert surface_mask(built.occ).sum() < built.occ.sum()
+
+
+def test_bad_input(sphere16: CaptureSet) -> None:
+    with pytest.raises(ParamError, match="resolution"):
+        VoxelCarving.Params(resolution=0)
+    rep = VoxelCarving(VoxelCarving.Params(resolution=8))
+    empty = sphere16.subset(list(range(sphere16.num_views)))
+    empty.mask[:] = False
+    with pytest.raises(InputError, match="silhouette"):
+        rep.build(empty)
+    rep.build(sphere16)
+    with pytest.raises(InputError, match="NaN"):
+        rep.query(np.array([[np.nan, 0.0, 0.0]]))
+
+
+def test_load_rejects_truncated(built: VoxelCarving, tmp_path: Path) -> None:
+    path = built.save(tmp_path / "v.ply")
+    cut = tmp_path / "cut.ply"
+    cut.write_bytes(path.read_bytes()[:-5])
+    with pytest.raises(InputError, match=r"cut\.ply"):
+        VoxelCarving.load(cut)
