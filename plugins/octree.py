@@ -51,7 +51,7 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
-from repbench.plugins.voxel_carving import grid_raycast, surface_mask
+from repbench.plugins._grid import grid_raycast, surface_mask
 
 UNKNOWN = 0.5
 _BT_MAGIC = b"# Octomap OcTree binary file"

@@ -10,13 +10,13 @@ import pytest
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.datasets.analytic import analytic_captures, true_volume
+from repbench.plugins._grid import surface_mask
 from repbench.plugins.voxel_carving import (
     VoxelCarving,
     carve_fast,
     carve_reference,
     grid_for_bounds,
     open3d_carve,
-    surface_mask,
 )
 
 
