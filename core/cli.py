@@ -114,7 +114,10 @@ def capture_cmd(
     summary = capture_summary(captures, out)
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
 
-from repbench.core.cli_run import report_cmd, run_cmd  # noqa: E402
 
-main.add_command(run_cmd)
-main.add_command(report_cmd)
+# commands that live in their own modules; imported last because they use this module's helpers
+from repbench.core.cli_run import report_cmd, run_cmd  # noqa: E402
+from repbench.core.cli_sweep import sweep_cmd  # noqa: E402
+
+for _command in (run_cmd, report_cmd, sweep_cmd):
+    main.add_command(_command)

@@ -1,0 +1,522 @@
+"""Tables and figures of a sweep folder (see `core.sweep` for the layout).
+
+Table 1 has one row per run: its factors, final loss, PSNR, SSIM, LPIPS, build time, size,
+Chamfer-L1 and status (ok, collapsed, diverged or failed), with the paper's PSNR beside ours
+where the paper ran the same seed, lr and L. Table 2 has one row per combination of the
+non-seed factors: counts of each status and the mean, sample standard deviation and n of each
+metric over the ok runs only (a collapsed run's PSNR says nothing about the setting's quality,
+so it is counted, not averaged). Both are written as CSV and Markdown and rewritten after every
+run. Figures use matplotlib's Agg backend: a heatmap of mean PSNR over two factors (the paper's
+beside ours for its grid) and the rate-distortion figure of several plugins' sweeps.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import statistics
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from repbench.core.atomic import atomic_path, write_text
+from repbench.core.metrics import format_metric
+from repbench.core.sweep import (
+    PAPER_GRID,
+    PAPER_PLUGIN,
+    SEED_FACTOR,
+    SweepFolder,
+    format_value,
+    paper_psnr,
+    paper_status,
+    run_status,
+)
+
+# (column, digits) of the metrics in Table 1; build_info's final_loss first
+METRICS = (
+    ("final_loss", 5),
+    ("psnr", 4),
+    ("ssim", 4),
+    ("lpips", 4),
+    ("build_s", 2),
+    ("size_bytes", 0),
+    ("chamfer_l1", 5),
+)
+# the metrics Table 2 averages
+MEAN_METRICS = ("psnr", "ssim", "lpips", "final_loss", "build_s", "size_bytes", "chamfer_l1")
+
+
+def _num(value: Any) -> float | None:
+    """A finite-or-inf float, or None for missing/NaN/non-numbers."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return None
+    v = float(value)
+    return None if math.isnan(v) else v
+
+
+def metric_value(row: Mapping[str, Any], key: str) -> float | None:
+    """A metric of a row; `final_loss` comes from the plugin's `build_info`."""
+    if key == "final_loss":
+        info = row.get("build_info") or {}
+        return _num(info.get("final_loss")) if isinstance(info, Mapping) else None
+    return _num(row.get(key))
+
+
+def uses_paper(info: Mapping[str, Any]) -> bool:
+    """Whether the sweep can be set beside the paper's Table 1 (tiny_nerf over seed, lr, L)."""
+    return info.get("plugin") == PAPER_PLUGIN and all(k in (info.get("factors") or {}) for k in PAPER_GRID)
+
+
+def factor_names(info: Mapping[str, Any]) -> list[str]:
+    return list((info.get("factors") or {}).keys())
+
+
+def _sort_key(info: Mapping[str, Any], factors: Mapping[str, Any], names: Sequence[str]) -> tuple[Any, ...]:
+    """Order rows by each factor's position in the grid (as given), unknown values last."""
+    levels = info.get("factors") or {}
+    key = []
+    for n in names:
+        values = [format_value(v) for v in levels.get(n, [])]
+        text = format_value(factors.get(n))
+        key.append((values.index(text) if text in values else len(values), text))
+    return tuple(key)
+
+
+# ----------------------------------------------------------------------------- tables
+def table1(rows: Sequence[Mapping[str, Any]], info: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One record per run: run_id, factors, metrics, status, paper columns, error."""
+    names = factor_names(info)
+    baselines = info.get("baselines") or {}
+    paper = uses_paper(info)
+    out = []
+    for row in sorted(rows, key=lambda r: _sort_key(info, r.get("factors") or {}, names)):
+        factors = row.get("factors") or {}
+        rec: dict[str, Any] = {"run_id": row.get("run_id")}
+        rec.update({n: factors.get(n) for n in names})
+        rec.update({k: metric_value(row, k) for k, _ in METRICS})
+        if rec["size_bytes"] is not None:
+            rec["size_bytes"] = int(rec["size_bytes"])
+        rec["status"] = run_status(row, baselines)
+        if paper:
+            value = paper_psnr(str(info.get("plugin")), factors)
+            rec["paper_psnr"] = value
+            rec["paper_status"] = paper_status(value)
+        rec["error"] = row.get("error")
+        out.append(rec)
+    return out
+
+
+def table2(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Per combination of the non-seed factors: status counts, then mean/std/n over ok runs.
+
+    Args:
+        records: `table1` output.
+        info: the sweep's sweep.json.
+    """
+    names = [n for n in factor_names(info) if n != SEED_FACTOR]
+    groups: dict[tuple[str, ...], list[Mapping[str, Any]]] = {}
+    for rec in records:
+        groups.setdefault(tuple(format_value(rec.get(n)) for n in names), []).append(rec)
+    paper = uses_paper(info)
+    out = []
+    for recs in groups.values():
+        first = recs[0]
+        g: dict[str, Any] = {n: first.get(n) for n in names}
+        g["runs"] = len(recs)
+        for status in ("ok", "collapsed", "diverged", "failed"):
+            g[status] = sum(r["status"] == status for r in recs)
+        ok = [r for r in recs if r["status"] == "ok"]
+        for key in MEAN_METRICS:
+            vals = [v for v in (_num(r.get(key)) for r in ok) if v is not None and math.isfinite(v)]
+            g[f"{key}_mean"] = statistics.fmean(vals) if vals else None
+            g[f"{key}_std"] = statistics.stdev(vals) if len(vals) >= 2 else None
+            g[f"{key}_n"] = len(vals)
+        if paper:
+            pv = [r["paper_psnr"] for r in recs if r.get("paper_psnr") is not None]
+            pok = [v for v in pv if paper_status(v) == "ok"]
+            g["paper_psnr_mean"] = statistics.fmean(pok) if pok else None
+            g["paper_psnr_n"] = len(pok)
+            g["paper_failed"] = len(pv) - len(pok)  # collapsed or poor, as the paper counts
+        out.append(g)
+    return out
+
+
+TABLE2_SHOWN = ("psnr", "ssim", "lpips", "final_loss", "build_s")
+
+
+def _cell(key: str, value: Any) -> str:
+    if value is None:
+        return "-"
+    if key == "size_bytes" or key.startswith("size_bytes"):
+        return format_metric(value, 0) if isinstance(value, int) else f"{value:.0f}"
+    digits = dict(METRICS).get(key.split("_mean")[0].split("_std")[0], 4)
+    if isinstance(value, float):
+        return format_metric(value, digits)
+    if isinstance(value, bool | int | str):
+        return format_value(value) if not isinstance(value, str) else value
+    return str(value)
+
+
+def _factor_cell(value: Any) -> str:
+    return "-" if value is None else format_value(value)
+
+
+def to_csv(records: Sequence[Mapping[str, Any]]) -> str:
+    """CSV of records (the first record's keys as columns; missing empty, inf as "inf")."""
+    if not records:
+        return ""
+    cols = list(records[0].keys())
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for rec in records:
+        cells = []
+        for c in cols:
+            v = rec.get(c)
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                cells.append("")
+            elif isinstance(v, float):
+                cells.append("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
+            else:
+                cells.append(format_value(v))
+        w.writerow(cells)
+    return buf.getvalue()
+
+
+def markdown_table(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
+    """A GitHub-flavoured Markdown table (pipes in cells escaped)."""
+
+    def line(cells: Sequence[str]) -> str:
+        return "| " + " | ".join(str(c).replace("|", "\\|").replace("\n", " ") for c in cells) + " |"
+
+    return "\n".join([line(header), line(["---"] * len(header)), *(line(r) for r in body)]) + "\n"
+
+
+def table1_markdown(records: Sequence[Mapping[str, Any]]) -> str:
+    if not records:
+        return "(no finished runs)\n"
+    cols = [c for c in records[0] if c != "run_id"]
+    metric_cols = {k for k, _ in METRICS} | {"paper_psnr"}
+    body = []
+    for rec in records:
+        # factor values as given (5e-05, not a rounded metric)
+        cells = [_cell(c, rec.get(c)) if c in metric_cols else _factor_cell(rec.get(c)) for c in cols]
+        if rec.get("error"):
+            cells[cols.index("error")] = str(rec["error"])[:80]
+        body.append(cells)
+    return markdown_table(cols, body)
+
+
+def table2_markdown(groups: Sequence[Mapping[str, Any]], names: Sequence[str]) -> str:
+    """Table 2 with "mean ± std (n)" cells."""
+    if not groups:
+        return "(no finished runs)\n"
+    header = [*names, "runs", "ok", "collapsed", "diverged", "failed", *TABLE2_SHOWN]
+    paper = "paper_psnr_mean" in groups[0]
+    if paper:
+        header += ["paper psnr", "paper failed"]
+    body = []
+    for g in groups:
+        cells = [_factor_cell(g.get(n)) for n in names]
+        cells += [str(g[k]) for k in ("runs", "ok", "collapsed", "diverged", "failed")]
+        for key in TABLE2_SHOWN:
+            mean, std, n = g.get(f"{key}_mean"), g.get(f"{key}_std"), g.get(f"{key}_n", 0)
+            text = _cell(key, mean)
+            if mean is not None:
+                text += f" ± {_cell(key, std)} (n={n})" if std is not None else f" (n={n})"
+            cells.append(text)
+        if paper:
+            pm = g.get("paper_psnr_mean")
+            cells.append(f"{_cell('psnr', pm)} (n={g['paper_psnr_n']})" if pm is not None else "-")
+            cells.append(str(g.get("paper_failed")))
+        body.append(cells)
+    return markdown_table(header, body)
+
+
+def write_tables(root: str | Path, info: Mapping[str, Any] | None = None) -> dict[str, Path]:
+    """(Re)write table1/table2 as CSV and Markdown from the folder's rows."""
+    folder = SweepFolder(root)
+    info = info if info is not None else folder.read_info()
+    records = table1(folder.read_rows(), info)
+    groups = table2(records, info)
+    names = [n for n in factor_names(info) if n != SEED_FACTOR]
+    paths = {
+        "table1_csv": folder.root / "table1.csv",
+        "table1_md": folder.root / "table1.md",
+        "table2_csv": folder.root / "table2.csv",
+        "table2_md": folder.root / "table2.md",
+    }
+    write_text(paths["table1_csv"], to_csv(records))
+    write_text(paths["table1_md"], table1_markdown(records))
+    write_text(paths["table2_csv"], to_csv(groups))
+    write_text(paths["table2_md"], table2_markdown(groups, names))
+    return paths
+
+
+# ----------------------------------------------------------------------------- figures
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless; must precede pyplot
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> Path:
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    _plt().close(fig)
+    return path
+
+
+def heatmap_grid(
+    records: Sequence[Mapping[str, Any]], info: Mapping[str, Any], value_key: str = "psnr"
+) -> tuple[list[str], list[str], list[list[float | None]], list[list[str]]] | None:
+    """Mean of `value_key` over ok runs per (first, second) non-seed factor value.
+
+    Returns:
+        (row labels, column labels, means (None where no ok run), cell notes "k/n collapsed"),
+        or None when the sweep has no non-seed factor. With one factor the grid has one row.
+    """
+    names = [n for n in factor_names(info) if n != SEED_FACTOR]
+    if not names:
+        return None
+    levels = info.get("factors") or {}
+    rname, cname = (names[0], names[1]) if len(names) >= 2 else (None, names[0])
+    rows = [format_value(v) for v in levels.get(rname, [])] if rname else [""]
+    cols = [format_value(v) for v in levels.get(cname, [])]
+    means: list[list[float | None]] = []
+    notes: list[list[str]] = []
+    for r in rows:
+        mrow, nrow = [], []
+        for c in cols:
+            cell = [
+                x
+                for x in records
+                if (rname is None or format_value(x.get(rname)) == r) and format_value(x.get(cname)) == c
+            ]
+            vals = [
+                v
+                for v in (_num(x.get(value_key)) for x in cell if x["status"] == "ok")
+                if v is not None and math.isfinite(v)
+            ]
+            mrow.append(statistics.fmean(vals) if vals else None)
+            bad = sum(x["status"] in ("collapsed", "diverged") for x in cell)
+            nrow.append(f"{bad}/{len(cell)} coll." if cell else "not run")
+        means.append(mrow)
+        notes.append(nrow)
+    return [f"{rname}={r}" if rname else "" for r in rows], [f"{cname}={c}" for c in cols], means, notes
+
+
+def _paper_grid(info: Mapping[str, Any]) -> tuple[list[list[float | None]], list[list[str]]] | None:
+    """The paper's mean PSNR over its non-collapsed seeds, on lr x L (its own grid)."""
+    if not uses_paper(info):
+        return None
+    means, notes = [], []
+    for lr in PAPER_GRID["lr"]:
+        mrow, nrow = [], []
+        for L in PAPER_GRID["num_freqs"]:
+            vals = [
+                paper_psnr(PAPER_PLUGIN, {"seed": s, "lr": lr, "num_freqs": L}) for s in PAPER_GRID["seed"]
+            ]
+            ok = [v for v in vals if v is not None and paper_status(v) == "ok"]
+            mrow.append(statistics.fmean(ok) if ok else None)
+            nrow.append(f"{len(vals) - len(ok)}/{len(vals)} failed")
+        means.append(mrow)
+        notes.append(nrow)
+    return means, notes
+
+
+def figure_heatmap(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any], path: Path) -> Path | None:
+    """Heatmap of mean PSNR (ok runs) over the first two non-seed factors; the paper's beside it."""
+    grid = heatmap_grid(records, info)
+    if grid is None or not records:
+        return None
+    rlabels, clabels, means, notes = grid
+    panels = [("ours", rlabels, clabels, means, notes)]
+    names = [n for n in factor_names(info) if n != SEED_FACTOR]
+    paper = _paper_grid(info)
+    if paper is not None and names[:2] == ["lr", "num_freqs"]:
+        plabels = [f"lr={format_value(v)}" for v in PAPER_GRID["lr"]]
+        pcols = [f"num_freqs={v}" for v in PAPER_GRID["num_freqs"]]
+        panels.append(("paper (Table 1)", plabels, pcols, paper[0], paper[1]))
+    plt = _plt()
+    import numpy as np
+
+    fig, axes = plt.subplots(
+        1,
+        len(panels),
+        figsize=(5.4 * len(panels), 0.7 * len(rlabels) + 2.4),
+        squeeze=False,
+        layout="constrained",
+    )
+    finite = [v for p in panels for row in p[3] for v in row if v is not None]
+    vmin, vmax = (min(finite), max(finite)) if finite else (0.0, 1.0)
+    if vmin == vmax:
+        vmin, vmax = vmin - 1.0, vmax + 1.0
+    image = None
+    for ax, (title, rl, cl, m, nt) in zip(axes[0], panels, strict=True):
+        arr = np.array([[np.nan if v is None else v for v in row] for row in m], float)
+        cmap = plt.get_cmap("viridis").with_extremes(bad="#cccccc")  # grey: no ok run in the cell
+        image = ax.imshow(np.ma.masked_invalid(arr), cmap=cmap, vmin=vmin, vmax=vmax, aspect="auto")
+        ax.set_xticks(range(len(cl)), cl, rotation=30, ha="right")
+        ax.set_yticks(range(len(rl)), rl)
+        for i, row in enumerate(m):
+            for j, v in enumerate(row):
+                ax.text(
+                    j,
+                    i,
+                    f"{format_metric(v, 2)}\n{nt[i][j]}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if v is not None and v < (vmin + vmax) / 2 else "black",
+                )
+        ax.set_title(f"PSNR dB, mean of ok runs: {title}", fontsize=9)
+    if image is not None:
+        fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="PSNR (dB)")
+    return _save(fig, path)
+
+
+def figure_rate_distortion(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: Path) -> Path | None:
+    """Size against quality for every plugin's sweep: PSNR (renderers) and Chamfer-L1 (geometry).
+
+    Args:
+        curves: {plugin: table1 records}; ok runs are drawn as lines (sorted by size),
+            collapsed or diverged runs as crosses.
+        path: the PNG to write.
+    """
+    panels = (("psnr", "PSNR (dB), higher is better"), ("chamfer_l1", "Chamfer-L1 (m), lower is better"))
+    if not any(
+        _num(r.get(k)) is not None and _num(r.get("size_bytes"))
+        for recs in curves.values()
+        for r in recs
+        for k, _ in panels
+    ):
+        return None
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        drawn = False
+        for plugin, recs in curves.items():
+            pts = [
+                (float(r["size_bytes"]), _num(r.get(key)), r["status"])
+                for r in recs
+                if _num(r.get("size_bytes")) and _num(r.get(key)) is not None and r["status"] != "failed"
+            ]
+            ok = sorted((x, y) for x, y, s in pts if s == "ok")
+            bad = [(x, y) for x, y, s in pts if s != "ok"]
+            if ok:
+                line = ax.plot([p[0] for p in ok], [p[1] for p in ok], "o-", label=plugin)[0]
+                drawn = True
+                color = line.get_color()
+            else:
+                color = None
+            if bad:
+                ax.plot(
+                    [p[0] for p in bad],
+                    [p[1] for p in bad],
+                    "x",
+                    color=color,
+                    label=f"{plugin} (collapsed)" if not ok else None,
+                )
+                drawn = True
+        ax.set_xscale("log")
+        ax.set_xlabel("size on disk (bytes)")
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.3)
+        if drawn:
+            ax.legend(fontsize=8)
+        else:
+            ax.text(0.5, 0.5, "no plugin measured this", ha="center", va="center", transform=ax.transAxes)
+    fig.suptitle("Rate-distortion: size against quality")
+    return _save(fig, path)
+
+
+# ----------------------------------------------------------------------------- report
+def write_sweep_report(root: str | Path) -> dict[str, Path]:
+    """Tables, the heatmap and report.md of one sweep folder; returns the paths written."""
+    folder = SweepFolder(root)
+    info = folder.read_info()
+    paths = write_tables(folder.root, info)
+    records = table1(folder.read_rows(), info)
+    heat = figure_heatmap(records, info, folder.root / "heatmap.png") if records else None
+    if heat is not None:
+        paths["heatmap"] = heat
+    paths["report"] = write_text(folder.root / "report.md", _report_md(folder, info, records, heat))
+    return paths
+
+
+def _report_md(
+    folder: SweepFolder, info: Mapping[str, Any], records: Sequence[Mapping[str, Any]], heat: Path | None
+) -> str:
+    counts = {s: sum(r["status"] == s for r in records) for s in ("ok", "collapsed", "diverged", "failed")}
+    grid = ", ".join(
+        f"{k} ∈ {{{', '.join(format_value(v) for v in vs)}}}" for k, vs in (info.get("factors") or {}).items()
+    )
+    lines = [
+        f"# Sweep of {info.get('plugin')}",
+        "",
+        f"Grid: {grid}; profile {info.get('profile')}; key {info.get('key')}.",
+        f"Finished runs: {len(records)} ({', '.join(f'{v} {k}' for k, v in counts.items())}).",
+        f"Constant-prediction baselines (PSNR dB): {_baseline_text(info.get('baselines') or {})}; "
+        "a run within 0.05 dB of one is collapsed.",
+        "",
+        "## Table 1: every run",
+        "",
+        table1_markdown(records),
+        "## Table 2: per setting (mean ± std (n) over ok runs)",
+        "",
+        (folder.root / "table2.md").read_text(),
+    ]
+    if uses_paper(info):
+        lines += [
+            "The paper's numbers are its Table 1: 22 runs collapsed to 2.6257 dB and two more "
+            "ended far below the rest (10.36, 13.07 dB): 24 of 36 failed. Its mean is over the other 12.",
+            "",
+        ]
+    if heat is not None:
+        lines += ["## Heatmap", "", f"![PSNR heatmap]({heat.name})", ""]
+    return "\n".join(lines)
+
+
+def _baseline_text(baselines: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k} {format_metric(v, 4)}" for k, v in baselines.items()) or "-"
+
+
+def write_rate_distortion(root: str | Path, folders: Mapping[str, Path]) -> dict[str, Path]:
+    """rate_distortion.csv/.md/.png under `root` from each plugin's sweep folder."""
+    root = Path(root)
+    curves: dict[str, list[dict[str, Any]]] = {}
+    flat: list[dict[str, Any]] = []
+    for plugin, sub in folders.items():
+        f = SweepFolder(sub)
+        info = f.read_info()
+        recs = table1(f.read_rows(), info)
+        curves[plugin] = recs
+        for r in recs:
+            factor = factor_names(info)[0] if factor_names(info) else ""
+            flat.append(
+                {
+                    "plugin": plugin,
+                    "param": factor,
+                    "value": r.get(factor),
+                    "size_bytes": r.get("size_bytes"),
+                    "psnr": r.get("psnr"),
+                    "chamfer_l1": r.get("chamfer_l1"),
+                    "build_s": r.get("build_s"),
+                    "status": r["status"],
+                }
+            )
+    paths = {"csv": write_text(root / "rate_distortion.csv", to_csv(flat))}
+    header = ["plugin", "param", "value", "size_bytes", "psnr", "chamfer_l1", "build_s", "status"]
+    body = [[_factor_cell(r.get(h)) if h == "value" else _cell(h, r.get(h)) for h in header] for r in flat]
+    md = "# Rate-distortion\n\n" + (markdown_table(header, body) if flat else "(no finished runs)\n")
+    fig = figure_rate_distortion(curves, root / "rate_distortion.png")
+    if fig is not None:
+        paths["figure"] = fig
+        md += f"\n![rate-distortion]({fig.name})\n"
+    paths["report"] = write_text(root / "rate_distortion.md", md)
+    return paths
