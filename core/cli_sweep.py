@@ -22,6 +22,10 @@ from repbench.core.representation import PROFILES
 EXIT_INTERRUPTED = 130
 DEFAULT_TIMEOUT_S = {"smoke": 300.0, "quick": 900.0, "paper": 86400.0}
 
+# a sweep compares quality across settings; 100k points time the query well enough, and 1M
+# through a NeRF costs more than its training on a CPU
+SWEEP_QUERY_POINTS = 100_000
+
 
 def split_sets(values: Sequence[str], plugins: Sequence[str]) -> dict[str, dict[str, str]]:
     """`--set param=value` (one plugin) or `--set plugin.param=value`, grouped by plugin.
@@ -214,7 +218,10 @@ def sweep_cmd(
         grid = parse_grid(grids)
     profile = profile or ("paper" if paper else "quick")
     spec = make_spec(rep_cls, grid, split_sets(sets, [name])[name], profile)
-    options = MeasureOptions(timeout_s=timeout if timeout is not None else DEFAULT_TIMEOUT_S[profile])
+    options = MeasureOptions(
+        timeout_s=timeout if timeout is not None else DEFAULT_TIMEOUT_S[profile],
+        query_points=SWEEP_QUERY_POINTS,
+    )
     captures_dir = _captures_dir(captures)
     result = _run(spec, captures_dir, out, options, executor, workers, address, retry_failed, "")
     _finish([result.folder], as_json)
@@ -330,7 +337,10 @@ def _rate_distortion(
                 raise
             # a preset that no longer matches the plugin's params must not stop the others
             click.echo(f"skipping {n}: its rate-distortion preset does not fit its params ({exc})", err=True)
-    options = MeasureOptions(timeout_s=timeout if timeout is not None else DEFAULT_TIMEOUT_S[profile])
+    options = MeasureOptions(
+        timeout_s=timeout if timeout is not None else DEFAULT_TIMEOUT_S[profile],
+        query_points=SWEEP_QUERY_POINTS,
+    )
     captures_dir = _captures_dir(captures)
     root = out if out is not None else Path("sweeps") / f"rate-distortion-{profile}"
     folders = {

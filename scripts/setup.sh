@@ -30,5 +30,5 @@ TORCH_PIN="${REPBENCH_TORCH-2.13.0}"
 if [ -n "$TORCH_PIN" ] && ! .venv/bin/python -c "import torch" 2>/dev/null; then
   .venv/bin/python -m pip install -q "torch==$TORCH_PIN"
 fi
-.venv/bin/python -m pip install -q -e ".[dev]"
+.venv/bin/python -m pip install -q -e ".[dev,ray]"
 echo "setup: done ($(.venv/bin/python -c 'import torch, open3d, pybullet; print("torch", torch.__version__, "open3d", open3d.__version__)' 2>/dev/null | tail -1))" >&2
