@@ -1,0 +1,388 @@
+"""`tiny_nerf`: the paper's NeRF network as a representation, saved as safetensors.
+
+The file holds the network's float32 weights, the packed visual-hull grid (fast mode) and,
+in the safetensors metadata (a dict of str), the config, the train cameras' poses and
+intrinsics (so a loaded model can compute `surface_points`) and the training history.
+
+Fast-mode defaults, each kept because a measurement on the 2-core AMD EPYC (avx512_bf16,
+torch 2.13 CPU) showed it helps (see benchmarks/nerf_training.py and the report):
+visual-hull sampling with ray skipping (22 % of train rays meet the hull; the hull interval is
+0.37 m of the 1.23 m near..far), 32 samples inside the hull, 512 rays per step run as chunks
+of 4096 samples, bf16 autocast where detected, all cores (2 threads: 1.7x one thread on an
+idle machine; one thread wins only when other jobs load the cores).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from repbench.core.atomic import atomic_path
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError, ParamError
+from repbench.core.params import RepParams, param
+from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins.tiny_nerf import health
+from repbench.plugins.tiny_nerf import rays as R
+from repbench.plugins.tiny_nerf import train as T
+from repbench.plugins.tiny_nerf.model import TinyNeRF
+
+FORMAT = "repbench.tiny_nerf/1"
+
+
+class TinyNeRFMap(Representation):
+    """The paper's network (positional encoding, 6x256 + 64 ReLU MLP) fitted to the captures.
+
+    `query` gives occupancy `1 - exp(-sigma * delta)` with delta = (far - near) /
+    samples_per_ray metres (the opacity one training sample at that point would have); zero
+    outside the bounds and, in fast mode, outside the visual hull. `render` renders full
+    images in chunks; `surface_points` unprojects rendered depth of the train cameras.
+    """
+
+    name: ClassVar[str] = "tiny_nerf"
+    description: ClassVar[str] = (
+        "The paper's NeRF MLP (positional encoding, 8 layers), fast or reference training"
+    )
+    suffix: ClassVar[str] = ".safetensors"
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        mode: str = param(
+            "fast",
+            "Trainer: fast (hull sampling, bf16, small batches) or reference (paper).",
+            choices=("fast", "reference"),
+        )
+        num_freqs: int = param(9, "L, positional-encoding frequencies (input 3 + 6 L).", ge=1)
+        lr: float = param(5e-4, "Adam learning rate (peak, after warm-up).", gt=0)
+        seed: int = param(0, "Seed of the init, ray batches and sample jitter.", ge=0)
+        iterations: int = param(5000, "Training steps.", ge=1)
+        rays_per_batch: int = param(512, "Rays per step (fast mode; reference uses one whole image).", ge=1)
+        samples_per_ray: int = param(
+            32, "Samples per ray (reference: near..far; fast: inside the hull).", ge=1
+        )
+        near: float = param(0.0, "Near distance in metres; 0 takes the capture set's.", ge=0)
+        far: float = param(0.0, "Far distance in metres; 0 takes the capture set's.", ge=0)
+        device: str = param(
+            "auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda")
+        )
+        precision: str = param(
+            "auto",
+            "auto (bf16 autocast where the hardware has bf16), fp32 or bf16.",
+            choices=("auto", "fp32", "bf16"),
+        )
+        threads: int = param(
+            1, "torch CPU threads during build; 0 keeps torch's setting (1 measured fastest).", ge=0
+        )
+        chunk_points: int = param(
+            4096, "Samples per forward/backward chunk (fast mode; gradients accumulate).", ge=1
+        )
+        hull: bool = param(
+            True, "Fast mode: sample only inside the masks' visual hull, skip rays that miss it."
+        )
+        hull_resolution: int = param(64, "Visual-hull grid cells per axis (fast mode).", ge=4)
+        warmup_steps: int = param(100, "Learning-rate warm-up steps (fast mode).", ge=0)
+        lr_final: float = param(0.1, "Learning-rate factor reached at the last step (fast mode).", gt=0, le=1)
+        grad_clip: float = param(1.0, "Gradient-norm clip, 0 = off (fast mode).", ge=0)
+        log_every: int = param(25, "Steps between history entries.", ge=1)
+
+        def validate(self) -> None:
+            if self.near > 0 and self.far > 0 and self.far <= self.near:
+                raise ParamError(f"TinyNeRFMap.Params.far: must be > near ({self.near}), got {self.far}")
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        self.model: TinyNeRF | None = None
+        self.scene: T.Scene | None = None
+        self.cameras: list[Camera] = []
+        self.history = T.History()
+        self.bf16 = False
+
+    @classmethod
+    def profile_params(cls, profile: str) -> RepParams:
+        """Named profiles.
+
+        smoke: 30 steps of 64 rays x 16 samples on a 24^3 hull (about 1.5 s on a 32x32 capture).
+        quick: 3000 fast steps; measured 6.6-7.3 steps/s on the 2-core EPYC (bf16, 2 threads),
+            so about 7-8 minutes on the default capture (longer when the CPU is shared).
+        paper: 5000 steps of the paper's settings (L = 9, lr 5e-4) in fast mode, about 12 min.
+        """
+        if profile not in PROFILES:
+            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+        if profile == "smoke":
+            return cls.Params(
+                iterations=30,
+                rays_per_batch=64,
+                samples_per_ray=16,
+                hull_resolution=24,
+                warmup_steps=5,
+                log_every=10,
+            )
+        if profile == "quick":
+            return cls.Params(iterations=3000)
+        return cls.Params(iterations=5000)
+
+    # ------------------------------------------------------------------ build
+    @property
+    def p(self) -> Params:
+        assert isinstance(self.params, TinyNeRFMap.Params)
+        return self.params
+
+    def build(
+        self, captures: CaptureSet, callback: T.Callback | None = None, max_seconds: float | None = None
+    ) -> None:
+        """Train on `captures.train_set()`.
+
+        Args:
+            captures: the capture set; only its train split is used.
+            callback: called at each logged step as `callback(step, train_seconds, model)`;
+                return True to stop. Its own time is not counted as training time.
+            max_seconds: stop after this much training time.
+        """
+        p = self.p
+        train = captures.train_set()
+        dev = T.resolve_device(p.device)
+        self.bf16 = p.precision == "bf16" or (
+            p.precision == "auto" and p.mode == "fast" and T.bf16_supported(dev)
+        )
+        old_threads = torch.get_num_threads()
+        if p.threads > 0:
+            torch.set_num_threads(p.threads)
+        try:
+            torch.manual_seed(p.seed)
+            lo, hi = train.bounds
+            near = p.near or float(train.near)
+            far = p.far or float(train.far)
+            grid = None
+            if p.mode == "fast" and p.hull:
+                grid = torch.from_numpy(R.carve_visual_hull(train, p.hull_resolution)).to(dev)
+            self.scene = _scene(lo, hi, near, far, train.background, grid, dev)
+            self.model = TinyNeRF(p.num_freqs, 1.0 / self.scene.half).to(dev)
+            self.cameras = list(train.cameras)
+            cfg = T.TrainConfig(
+                mode=p.mode,
+                lr=p.lr,
+                seed=p.seed,
+                iterations=p.iterations,
+                rays_per_batch=p.rays_per_batch,
+                samples_per_ray=p.samples_per_ray,
+                bf16=self.bf16,
+                log_every=p.log_every,
+                max_seconds=max_seconds,
+                warmup_steps=p.warmup_steps if p.mode == "fast" else 0,
+                lr_final=p.lr_final if p.mode == "fast" else 1.0,
+                grad_clip=p.grad_clip if p.mode == "fast" else 0.0,
+                chunk_points=p.chunk_points if p.mode == "fast" else 1 << 62,
+            )
+            self.history = T.train(self.model, train, self.scene, cfg, callback)
+            self._check_health(train)
+        finally:
+            torch.set_num_threads(old_threads)
+
+    def _check_health(self, train: CaptureSet) -> None:
+        """Classify the run on up to two train views (build never sees the test split)."""
+        views = list(range(min(2, train.num_views)))
+        targets = np.stack([train.target_rgb(i) for i in views])
+        if self.history.status == "diverged":
+            return
+        preds = np.stack([self.render(train.cameras[i])[0] for i in views])
+        self.history.train_psnr = health.psnr(preds, targets)
+        self.history.baselines = health.constant_baselines(targets, train.background)
+        self.history.status = health.classify_run(
+            self.history.train_psnr, self.history.baselines, self.history.loss
+        )
+
+    def build_info(self) -> dict[str, Any]:
+        """The training run's health for the harness and sweeps: final loss, status ("ok",
+        "collapsed", "diverged"), train-view PSNR and its constant baselines, steps and seconds.
+        """
+        h = self.history
+        return {
+            "status": h.status,
+            "final_loss": h.loss[-1] if h.loss else None,
+            "train_psnr": h.train_psnr,
+            "baselines": dict(h.baselines),
+            "steps": h.step[-1] if h.step else 0,
+            "train_seconds": h.seconds[-1] if h.seconds else 0.0,
+        }
+
+    # ------------------------------------------------------------------ queries
+    def _ready(self) -> tuple[TinyNeRF, T.Scene]:
+        if self.model is None or self.scene is None:
+            raise RuntimeError("tiny_nerf: build() or load() first")
+        return self.model, self.scene
+
+    @property
+    def query_delta(self) -> float:
+        """The delta of `query`, metres: (far - near) / samples_per_ray."""
+        _, scene = self._ready()
+        return (scene.far - scene.near) / self.p.samples_per_ray
+
+    @torch.no_grad()
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        pts = check_points(points)
+        model, scene = self._ready()
+        out = np.zeros(len(pts), np.float32)
+        dev = scene.centre.device
+        delta = self.query_delta
+        model.eval()
+        for s in range(0, len(pts), 65536):
+            x = torch.from_numpy(pts[s : s + 65536].astype(np.float32)).to(dev)
+            inside = ((x >= scene.lo) & (x <= scene.hi)).all(-1) & scene.in_grid(x)
+            if not bool(inside.any()):
+                continue
+            idx = torch.nonzero(inside).squeeze(1)
+            _, sigma = model((x[idx] - scene.centre) / scene.half)
+            occ = torch.zeros(len(x), device=dev)
+            occ[idx] = 1.0 - torch.exp(-sigma.float() * delta)
+            out[s : s + len(x)] = occ.clamp(0, 1).cpu().numpy()
+        return out
+
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Full image, rendered in chunks of 4096 rays (bin-midpoint samples, deterministic).
+
+        Returns:
+            rgb (H, W, 3) float32 in [0, 1]; depth (H, W) float32 metres, NaN where the
+            opacity is below 0.5.
+        """
+        model, scene = self._ready()
+        return T.render_camera(model, scene, camera, self.p.samples_per_ray, self.bf16)
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        """(n, 3) points unprojected from the rendered depth of the train cameras.
+
+        Renders at most 8 train views (spread over the list), pools the points and draws
+        `n` of them with a fixed seed. If no pixel reaches opacity 0.5 (an untrained
+        model), falls back to the `n` highest-occupancy centres of a 32^3 grid of the bounds.
+        """
+        _, scene = self._ready()
+        rng = np.random.default_rng(0)
+        pts: list[NDArray[np.float64]] = []
+        if self.cameras:
+            for i in np.linspace(0, len(self.cameras) - 1, min(8, len(self.cameras))).round().astype(int):
+                cam = self.cameras[int(i)]
+                _, depth = self.render(cam)
+                pts.append(cam.unproject(depth)[0])
+        allp = np.concatenate(pts) if pts else np.zeros((0, 3))
+        if len(allp) == 0:
+            lo, hi = scene.lo.cpu().numpy(), scene.hi.cpu().numpy()
+            axes = [np.linspace(lo[k], hi[k], 32) for k in range(3)]
+            g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+            allp = g[np.argsort(-self.query(g), kind="stable")[: max(n, 1)]]
+        return allp[rng.integers(0, len(allp), n)].astype(np.float32)
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        from safetensors.torch import save_file
+
+        model, scene = self._ready()
+        tensors = {k: v.detach().float().cpu().contiguous() for k, v in model.state_dict().items()}
+        if scene.grid is not None:
+            tensors["hull_grid_bits"] = torch.from_numpy(np.packbits(scene.grid.cpu().numpy().reshape(-1)))
+        meta = {
+            "format": FORMAT,
+            "params": json.dumps(self.p.to_dict()),
+            "scene": json.dumps(
+                {
+                    "lo": scene.lo.tolist(),
+                    "hi": scene.hi.tolist(),
+                    "near": scene.near,
+                    "far": scene.far,
+                    "background": scene.background.tolist(),
+                    "grid_shape": list(scene.grid.shape) if scene.grid is not None else None,
+                }
+            ),
+            "num_freqs": str(model.num_freqs),
+            "density_scale": repr(model.density_scale),
+            "bf16": str(self.bf16),
+            "cameras": json.dumps([c.to_dict() for c in self.cameras]),
+            "history": json.dumps(_finite(self.history.to_dict())),
+        }
+        with atomic_path(path) as tmp:
+            save_file(tensors, str(tmp), metadata=meta)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        from safetensors import safe_open
+
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"tiny_nerf: no such file {path}")
+        try:
+            with safe_open(str(path), framework="pt") as f:
+                meta = f.metadata() or {}
+                tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+            if meta.get("format") != FORMAT:
+                raise InputError(f"{path.name}: not a tiny_nerf file (format {meta.get('format')!r})")
+            params = cls.Params(**json.loads(meta["params"]))
+            sc = json.loads(meta["scene"])
+            rep = cls(params)
+            dev = T.resolve_device(params.device)
+            grid = None
+            if sc["grid_shape"] is not None:
+                shape = tuple(sc["grid_shape"])
+                bits = np.unpackbits(tensors.pop("hull_grid_bits").numpy())[: int(np.prod(shape))]
+                grid = torch.from_numpy(bits.astype(bool).reshape(shape)).to(dev)
+            rep.scene = _scene(
+                np.array(sc["lo"]),
+                np.array(sc["hi"]),
+                sc["near"],
+                sc["far"],
+                np.array(sc["background"]),
+                grid,
+                dev,
+            )
+            model = TinyNeRF(int(meta["num_freqs"]), float(meta["density_scale"]))
+            model.load_state_dict(tensors, strict=True)
+            rep.model = model.to(dev)
+            rep.bf16 = meta.get("bf16") == "True"
+            rep.cameras = [_camera(c) for c in json.loads(meta["cameras"])]
+            rep.history = T.History.from_dict(json.loads(meta["history"]))
+        except InputError:
+            raise
+        except Exception as exc:  # safetensors raises its own error types on a bad header
+            raise InputError(f"{path.name}: cannot read tiny_nerf file: {exc}") from exc
+        return rep
+
+
+def _scene(
+    lo: Any, hi: Any, near: float, far: float, background: Any, grid: torch.Tensor | None, dev: torch.device
+) -> T.Scene:
+    lo_t = torch.tensor(np.asarray(lo, np.float32), device=dev)
+    hi_t = torch.tensor(np.asarray(hi, np.float32), device=dev)
+    centre = (lo_t + hi_t) / 2
+    half = float(((hi_t - lo_t) / 2).max())
+    bg = torch.tensor(np.asarray(background, np.float32), device=dev)
+    return T.Scene(centre, half, lo_t, hi_t, float(near), float(far), bg, grid)
+
+
+def _camera(d: dict[str, Any]) -> Camera:
+    return Camera(
+        float(d["fx"]),
+        float(d["fy"]),
+        float(d["cx"]),
+        float(d["cy"]),
+        int(d["width"]),
+        int(d["height"]),
+        np.asarray(d["c2w"], np.float64),
+    )
+
+
+def _finite(obj: Any) -> Any:
+    # JSON has no NaN: the metadata must stay readable by other languages
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    return obj

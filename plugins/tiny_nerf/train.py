@@ -1,0 +1,354 @@
+"""The two trainers: the paper's reference protocol and the default fast one.
+
+Both train the same `TinyNeRF` with Adam on the photometric MSE against
+`captures.target_rgb(i)` (object pixels, background elsewhere), composited on the known
+background colour.
+
+- `reference`: the original protocol plainly. Each step is one whole train image, `S`
+  stratified samples between near and far on every ray, constant learning rate, fp32, no
+  gradient clipping, no hull.
+- `fast`: the same network. Rays are drawn at random from all train pixels that meet the
+  visual hull (the others see the background and need no network); samples lie only inside
+  the hull interval of each ray and samples in carved voxels get zero density; small ray
+  batches that stay in cache; bf16 autocast where the CPU has bf16 instructions; a
+  learning-rate warm-up, an exponential decay and gradient-norm clipping.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.plugins.tiny_nerf import rays as R
+from repbench.plugins.tiny_nerf.model import TinyNeRF
+from repbench.plugins.tiny_nerf.volrend import composite
+
+
+def bf16_supported(device: torch.device) -> bool:
+    """Whether bf16 matmuls are fast here: CUDA with bf16, or a CPU with AVX512-BF16 / AMX.
+
+    Detected, not assumed: without these instructions bf16 autocast is many times slower.
+    """
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        fn = getattr(torch.cpu, probe, None)
+        if fn is not None:
+            with contextlib.suppress(Exception):
+                if fn():
+                    return True
+    return False
+
+
+def resolve_device(name: str) -> torch.device:
+    """ "auto" takes CUDA when present, else the CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+@dataclass
+class Scene:
+    """What the network needs to know about the scene, all on `device`.
+
+    Attributes:
+        centre, half: points are normalised as (x - centre) / half (half = largest half-extent).
+        lo, hi: (3,) bounds. near, far: sampling range (t = depth). background: (3,) colour.
+        grid: (R, R, R) bool visual hull, or None (reference mode: sample everywhere).
+    """
+
+    centre: torch.Tensor
+    half: float
+    lo: torch.Tensor
+    hi: torch.Tensor
+    near: float
+    far: float
+    background: torch.Tensor
+    grid: torch.Tensor | None
+
+    def in_grid(self, pts: torch.Tensor) -> torch.Tensor:
+        """(...,) bool: inside the hull (all True without a grid)."""
+        if self.grid is None:
+            return torch.ones(pts.shape[:-1], dtype=torch.bool, device=pts.device)
+        return R.grid_lookup(self.grid, self.lo, self.hi, pts)
+
+
+@dataclass
+class History:
+    """Training log: one entry per logged step. `status` is "ok", "collapsed" or "diverged"."""
+
+    step: list[int] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+    loss: list[float] = field(default_factory=list)
+    psnr: list[float] = field(default_factory=list)
+    status: str = "ok"
+    train_psnr: float = math.nan
+    baselines: dict[str, float] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "step": self.step,
+            "seconds": self.seconds,
+            "loss": self.loss,
+            "psnr": self.psnr,
+            "status": self.status,
+            "train_psnr": self.train_psnr,
+            "baselines": self.baselines,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> History:
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
+
+
+@dataclass
+class TrainConfig:
+    """Trainer settings (see `TinyNeRFMap.Params` for their meaning)."""
+
+    mode: str
+    lr: float
+    seed: int
+    iterations: int
+    rays_per_batch: int
+    samples_per_ray: int
+    bf16: bool
+    warmup_steps: int = 0
+    lr_final: float = 1.0
+    grad_clip: float = 0.0
+    log_every: int = 25
+    chunk_points: int = 1 << 62
+    max_seconds: float | None = None
+    progress: bool = True
+
+
+# callback(step, train_seconds, model) -> True to stop; its own time is not counted
+Callback = Callable[[int, float, TinyNeRF], bool]
+
+
+def sample_depths(
+    scene: Scene, o: torch.Tensor, d: torch.Tensor, samples: int, gen: torch.Generator | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Sample depths for rays: inside the hull interval with a grid, else near..far.
+
+    Returns:
+        t, dt: (N, S). hit: (N,) bool, False for rays that miss the hull (not to be evaluated).
+    """
+    if scene.grid is None:
+        t, dt = R.stratified_near_far(o.shape[0], scene.near, scene.far, samples, gen, o.device)
+        return t, dt, torch.ones(o.shape[0], dtype=torch.bool, device=o.device)
+    t0, t1, hit = R.hull_intervals(o, d, scene.near, scene.far, scene.grid, scene.lo, scene.hi)
+    t, dt = R.stratified_interval(t0, t1, samples, gen)
+    return t, dt, hit
+
+
+def render_batch(
+    model: TinyNeRF,
+    scene: Scene,
+    o: torch.Tensor,
+    d: torch.Tensor,
+    t: torch.Tensor,
+    dt: torch.Tensor,
+    bf16: bool,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Colour (N, 3), depth (N,) and opacity (N,) of rays with given sample depths."""
+    pts = o[:, None] + d[:, None] * t[..., None]
+    ctx = torch.autocast(o.device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+    with ctx:
+        rgb, sigma = model((pts - scene.centre) / scene.half)
+    sigma = sigma.float()
+    if scene.grid is not None:
+        sigma = sigma * scene.in_grid(pts)  # carved space is empty by construction
+    dist = dt * d.norm(dim=-1, keepdim=True)
+    return composite(rgb.float(), sigma, t, dist, scene.background)
+
+
+@torch.no_grad()
+def render_camera(
+    model: TinyNeRF, scene: Scene, camera: Camera, samples: int, bf16: bool, chunk: int = 4096
+) -> tuple[np.ndarray, np.ndarray]:
+    """Full image in chunks of `chunk` rays, bin-midpoint samples (deterministic).
+
+    Returns:
+        rgb (H, W, 3) float32 in [0, 1]; depth (H, W) float32, NaN where opacity < 0.5.
+    """
+    dev = scene.centre.device
+    on, dn = R.camera_rays(camera)
+    o_all, d_all = torch.from_numpy(on).to(dev), torch.from_numpy(dn).to(dev)
+    n = o_all.shape[0]
+    rgb = scene.background.expand(n, 3).clone()
+    depth = torch.full((n,), math.nan, device=dev)
+    was = model.training
+    model.eval()
+    for s in range(0, n, chunk):
+        o, d = o_all[s : s + chunk], d_all[s : s + chunk]
+        t, dt, hit = sample_depths(scene, o, d, samples, None)
+        if not bool(hit.any()):
+            continue
+        idx = torch.nonzero(hit).squeeze(1)
+        c, z, acc = render_batch(model, scene, o[idx], d[idx], t[idx], dt[idx], bf16)
+        rgb[s + idx] = c
+        depth[s + idx] = torch.where(acc >= 0.5, z, torch.full_like(z, math.nan))
+    model.train(was)
+    img = rgb.clamp(0, 1).reshape(camera.height, camera.width, 3).cpu().numpy().astype(np.float32)
+    return img, depth.reshape(camera.height, camera.width).cpu().numpy().astype(np.float32)
+
+
+def _train_pixels(captures: CaptureSet, dev: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(N*H*W, 3) origins, directions and target colours of every train pixel."""
+    os_, ds, cs = [], [], []
+    for i, cam in enumerate(captures.cameras):
+        o, d = R.camera_rays(cam)
+        os_.append(o)
+        ds.append(d)
+        cs.append(captures.target_rgb(i).reshape(-1, 3))
+    cat = lambda xs: torch.from_numpy(np.concatenate(xs)).to(dev)  # noqa: E731
+    return cat(os_), cat(ds), cat(cs)
+
+
+def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
+    """(N, H, W) bool masks grown by `px` pixels (4-neighbourhood steps)."""
+    m = mask.copy()
+    for _ in range(px):
+        g = m.copy()
+        g[:, 1:] |= m[:, :-1]
+        g[:, :-1] |= m[:, 1:]
+        g[:, :, 1:] |= m[:, :, :-1]
+        g[:, :, :-1] |= m[:, :, 1:]
+        m = g
+    return m
+
+
+def _lr_factor(step: int, cfg: TrainConfig) -> float:
+    """Linear warm-up from 10 % over `warmup_steps`, then exponential decay to `lr_final`."""
+    warm = min(1.0, 0.1 + 0.9 * step / cfg.warmup_steps) if cfg.warmup_steps > 0 else 1.0
+    return warm * cfg.lr_final ** (step / max(1, cfg.iterations))
+
+
+def _reference_batches(
+    captures: CaptureSet, scene: Scene, cfg: TrainConfig, gen: torch.Generator
+) -> Iterator[tuple[torch.Tensor, ...]]:
+    dev = scene.centre.device
+    o_all, d_all, c_all = _train_pixels(captures, dev)
+    hw = captures.image_size[0] * captures.image_size[1]
+    n_img = captures.num_views
+    while True:
+        i = int(torch.randint(n_img, (1,), generator=gen))
+        sl = slice(i * hw, (i + 1) * hw)
+        o, d = o_all[sl], d_all[sl]
+        t, dt, _ = sample_depths(scene, o, d, cfg.samples_per_ray, gen)
+        yield o, d, t, dt, c_all[sl]
+
+
+def _fast_batches(
+    captures: CaptureSet, scene: Scene, cfg: TrainConfig, gen: torch.Generator
+) -> Iterator[tuple[torch.Tensor, ...]]:
+    dev = scene.centre.device
+    o_all, d_all, c_all = _train_pixels(captures, dev)
+    if scene.grid is None:  # the no-hull lever: random rays from every pixel, near..far
+        while True:
+            idx = torch.randint(o_all.shape[0], (cfg.rays_per_batch,), generator=gen).to(dev)
+            t, dt = R.stratified_near_far(len(idx), scene.near, scene.far, cfg.samples_per_ray, gen, dev)
+            yield o_all[idx], d_all[idx], t, dt, c_all[idx]
+    # a ray through a pixel far from its view's mask cannot meet the hull (that view carved
+    # it), so only pixels within 2 px of the mask are probed: a 4x cheaper setup
+    near_mask = torch.from_numpy(_dilate(captures.mask, 2).reshape(-1)).to(dev)
+    cand = torch.nonzero(near_mask).squeeze(1)
+    o_all, d_all, c_all = o_all[cand], d_all[cand], c_all[cand]
+    t0, t1, hit = R.hull_intervals(o_all, d_all, scene.near, scene.far, scene.grid, scene.lo, scene.hi)
+    keep = torch.nonzero(hit).squeeze(1)
+    if keep.numel() == 0:  # nothing in the hull: train on everything (a degenerate capture)
+        keep = torch.arange(o_all.shape[0], device=dev)
+    o_all, d_all, c_all, t0, t1 = o_all[keep], d_all[keep], c_all[keep], t0[keep], t1[keep]
+    n = o_all.shape[0]
+    while True:
+        idx = torch.randint(n, (cfg.rays_per_batch,), generator=gen).to(dev)
+        t, dt = R.stratified_interval(t0[idx], t1[idx], cfg.samples_per_ray, gen)
+        yield o_all[idx], d_all[idx], t, dt, c_all[idx]
+
+
+def train(
+    model: TinyNeRF, captures: CaptureSet, scene: Scene, cfg: TrainConfig, callback: Callback | None = None
+) -> History:
+    """Train `model` in place on the train split `captures`; returns the history.
+
+    Stops early on a non-finite loss (status "diverged"), when `callback` returns True, or
+    once `cfg.max_seconds` of training time (callback time excluded) have passed.
+    """
+    from tqdm import tqdm  # imported late: no work at import time
+
+    gen = torch.Generator().manual_seed(cfg.seed)
+    batches = (
+        _reference_batches(captures, scene, cfg, gen)
+        if cfg.mode == "reference"
+        else _fast_batches(captures, scene, cfg, gen)
+    )
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    hist = History()
+    bar = tqdm(
+        total=cfg.iterations,
+        desc=f"tiny_nerf[{cfg.mode}]",
+        disable=not (cfg.progress and sys.stderr.isatty()),
+    )
+    train_s = 0.0
+    model.train()
+    try:
+        for step in range(1, cfg.iterations + 1):
+            t_start = time.perf_counter()
+            for g in opt.param_groups:
+                g["lr"] = cfg.lr * _lr_factor(step, cfg)
+            o, d, t, dt, target = next(batches)
+            opt.zero_grad(set_to_none=True)
+            # forward/backward in chunks of ~chunk_points samples, gradients accumulated:
+            # the same step as one big batch, but the activations stay in cache
+            n = o.shape[0]
+            per = max(1, cfg.chunk_points // t.shape[1])
+            loss_sum = torch.zeros(())
+            for s in range(0, n, per):
+                sl = slice(s, s + per)
+                colour, _, _ = render_batch(model, scene, o[sl], d[sl], t[sl], dt[sl], cfg.bf16)
+                part = torch.sum((colour - target[sl]) ** 2) / (3 * n)
+                part.backward()
+                loss_sum += part.detach()
+            loss = loss_sum
+            if cfg.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            lv = float(loss.detach())
+            train_s += time.perf_counter() - t_start
+            if not math.isfinite(lv):
+                hist.step.append(step)
+                hist.seconds.append(train_s)
+                hist.loss.append(lv)
+                hist.psnr.append(math.nan)
+                hist.status = "diverged"
+                break
+            bar.update(1)
+            if step % cfg.log_every == 0 or step == cfg.iterations:
+                p = -10 * math.log10(max(lv, 1e-12))
+                hist.step.append(step)
+                hist.seconds.append(train_s)
+                hist.loss.append(lv)
+                hist.psnr.append(p)
+                bar.set_postfix(loss=f"{lv:.4f}", psnr=f"{p:.2f}")
+                if callback is not None and callback(step, train_s, model):
+                    break
+            if cfg.max_seconds is not None and train_s >= cfg.max_seconds:
+                if not hist.step or hist.step[-1] != step:  # the history ends at the last step
+                    hist.step.append(step)
+                    hist.seconds.append(train_s)
+                    hist.loss.append(lv)
+                    hist.psnr.append(-10 * math.log10(max(lv, 1e-12)))
+                break
+    finally:
+        bar.close()
+    return hist
