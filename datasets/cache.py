@@ -24,7 +24,7 @@ def cached_capture_dir(object_name: str = "r2d2.urdf", **options: object) -> Pat
     from repbench.datasets.formats import TRANSFORMS, save_captures
     from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
 
-    opts = CaptureOptions(object=object_name, **options)  # type: ignore[arg-type]
+    opts = CaptureOptions(object=object_name, **options)
     key = hashlib.sha256(json.dumps(asdict(opts), sort_keys=True, default=str).encode()).hexdigest()[:12]
     stem = Path(object_name).stem.replace(".", "_")
     folder = cache_root() / "captures" / f"{stem}-{key}"

@@ -248,9 +248,8 @@ def load_transforms(folder: Path) -> CaptureSet:
         rgbs.append(img)
         masks.append(mask)
         depths.append(depth)
-        cams.append(
-            Camera(float(intr["fl_x"]), float(intr["fl_y"]), float(intr["cx"]), float(intr["cy"]), w, h, c2w)
-        )
+        fx, fy, cx, cy = (float(intr[k] or 0) for k in ("fl_x", "fl_y", "cx", "cy"))  # checked above
+        cams.append(Camera(fx, fy, cx, cy, w, h, c2w))
     sizes = {r.shape for r in rgbs}
     if len(sizes) > 1:
         raise CaptureError(f"{tpath}: images have different sizes {sorted(sizes)}; repbench needs one size")
