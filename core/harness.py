@@ -296,6 +296,7 @@ def child_main(conn: Any, job: PluginJob, captures_dir: str, run_dir: str, optio
     with contextlib.suppress(OSError, ValueError):
         sys.stdout.flush()
         os.dup2(2, 1)
+    _thread_lock_for_tqdm()
     stage = "import"
     partial: dict[str, Any] = {}
 
@@ -329,6 +330,19 @@ def child_main(conn: Any, job: PluginJob, captures_dir: str, run_dir: str, optio
     # skip interpreter teardown: a plugin's native library crashing at exit must not turn a
     # finished measurement into a failure
     os._exit(0)
+
+
+def _thread_lock_for_tqdm() -> None:
+    # tqdm's default lock is a multiprocessing semaphore; this process ends with os._exit, so
+    # it would never be released and the parent's resource tracker warns of a leak. A thread
+    # lock is all one process needs.
+    try:
+        import threading
+
+        from tqdm import tqdm
+    except ImportError:
+        return
+    tqdm.set_lock(threading.RLock())
 
 
 def resolve_class(job: PluginJob) -> type[Representation]:
