@@ -23,19 +23,10 @@ import numpy as np
 
 
 def load_default_captures() -> tuple[Any, str]:
-    """The default R2D2 capture, or an analytic 106-view 100x100 sphere if PyBullet's is missing."""
-    try:
-        from repbench.datasets.cache import default_captures
+    """The default R2D2 capture (generated once and cached) and a label for the report."""
+    from repbench.datasets.cache import default_captures
 
-        return default_captures(), "pybullet:r2d2.urdf (default CaptureOptions)"
-    except Exception as exc:  # the generator is optional here: say which capture was used
-        from repbench.datasets.analytic import analytic_captures
-
-        print(f"default capture unavailable ({exc}); using an analytic sphere", file=sys.stderr)
-        caps = analytic_captures(
-            "sphere", size=0.5, views=106, width=100, height=100, fov_deg=17.7, radius=4.0
-        )
-        return caps, "analytic:sphere 106 views 100x100"
+    return default_captures(), "pybullet:r2d2.urdf (default CaptureOptions)"
 
 
 def evaluate(rep: Any, captures: Any, views: list[int]) -> float:
