@@ -18,7 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from repbench.core.atomic import atomic_path, write_text
+from repbench.core.atomic import write_text
+from repbench.core.figures import pyplot, save_figure
 from repbench.core.metrics import format_metric
 from repbench.core.results import STATUS_OK, RunFolder
 
@@ -214,20 +215,6 @@ def _claims_lines(claims: list[dict[str, Any]]) -> list[str]:
 
 
 # ----------------------------------------------------------------------------- figures
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")  # headless; must precede pyplot
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    _plt().close(fig)
-    return path
 
 
 def figure_bars(
@@ -248,7 +235,7 @@ def figure_bars(
     ]
     if not data:
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(max(4.0, 1.1 * len(data) + 2), 3.4))
     names = [n for n, _ in data]
     xs = range(len(data))
@@ -274,7 +261,7 @@ def figure_bars(
     if log:
         ax.set_yscale("log")
     ax.grid(axis="y", alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def pareto_front(points: list[tuple[float, float]], higher_better: bool = True) -> list[int]:
@@ -313,7 +300,7 @@ def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
             used.append((key, label, hb, pts))
     if not used:
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(used), figsize=(5.2 * len(used), 3.8), squeeze=False)
     for ax, (_, label, hb, pts) in zip(axes[0], used, strict=True):
         front = pareto_front([(s, q) for _, s, q in pts], higher_better=hb)
@@ -329,7 +316,7 @@ def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
         ax.set_xlabel("size on disk, MB (log)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def figure_views(folder: RunFolder, rows: list[dict[str, Any]], views: list[int], path: Path) -> Path | None:
@@ -340,7 +327,7 @@ def figure_views(folder: RunFolder, rows: list[dict[str, Any]], views: list[int]
     if not views or not folder.render_path("ground_truth", views[0]).is_file():
         return None
     cols = ["ground_truth", *names]
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(
         len(views), len(cols), figsize=(1.9 * len(cols), 1.9 * len(views) + 0.3), squeeze=False
     )
@@ -358,7 +345,7 @@ def figure_views(folder: RunFolder, rows: list[dict[str, Any]], views: list[int]
             if c == 0:
                 ax.set_ylabel(f"view {v}", fontsize=8)
     fig.tight_layout()
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def write_figures(folder: RunFolder, rows: list[dict[str, Any]]) -> dict[str, Path]:

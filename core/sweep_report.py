@@ -20,7 +20,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from repbench.core.atomic import atomic_path, write_text
+from repbench.core.atomic import write_text
+from repbench.core.figures import pyplot, save_figure
 from repbench.core.metrics import format_metric
 from repbench.core.sweep import (
     PAPER_GRID,
@@ -255,20 +256,6 @@ def write_tables(root: str | Path, info: Mapping[str, Any] | None = None) -> dic
 
 
 # ----------------------------------------------------------------------------- figures
-def _plt() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")  # headless; must precede pyplot
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    _plt().close(fig)
-    return path
 
 
 def heatmap_grid(
@@ -342,7 +329,7 @@ def figure_heatmap(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any]
         plabels = [f"lr={format_value(v)}" for v in PAPER_GRID["lr"]]
         pcols = [f"num_freqs={v}" for v in PAPER_GRID["num_freqs"]]
         panels.append(("paper (Table 1)", plabels, pcols, paper[0], paper[1]))
-    plt = _plt()
+    plt = pyplot()
     import numpy as np
 
     fig, axes = plt.subplots(
@@ -377,7 +364,7 @@ def figure_heatmap(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any]
         ax.set_title(f"PSNR dB, mean of ok runs: {title}", fontsize=9)
     if image is not None:
         fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="PSNR (dB)")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def figure_rate_distortion(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: Path) -> Path | None:
@@ -396,7 +383,7 @@ def figure_rate_distortion(curves: Mapping[str, Sequence[Mapping[str, Any]]], pa
         for k, _ in panels
     ):
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     for ax, (key, label) in zip(axes, panels, strict=True):
         drawn = False
@@ -432,7 +419,7 @@ def figure_rate_distortion(curves: Mapping[str, Sequence[Mapping[str, Any]]], pa
         else:
             ax.text(0.5, 0.5, "no plugin measured this", ha="center", va="center", transform=ax.transAxes)
     fig.suptitle("Rate-distortion: size against quality")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 # ----------------------------------------------------------------------------- report
