@@ -25,6 +25,7 @@ import io
 import json
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -173,19 +174,20 @@ def rows_to_csv(rows: list[dict[str, Any]]) -> str:
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(COLUMNS)
     for row in rows:
-        cells = []
-        for col in COLUMNS:
-            v = row.get(col)
-            if v is None or (isinstance(v, float) and math.isnan(v)):
-                cells.append("")
-            elif isinstance(v, float) and math.isinf(v):
-                cells.append("inf" if v > 0 else "-inf")
-            elif isinstance(v, dict | list):
-                cells.append(json.dumps(v, sort_keys=True))
-            else:
-                cells.append(str(v))
-        writer.writerow(cells)
+        writer.writerow([csv_cell(row.get(col)) for col in COLUMNS])
     return buf.getvalue()
+
+
+def csv_cell(value: Any, text: Callable[[Any], str] = str) -> str:
+    """One CSV cell: missing and NaN empty, infinities "inf"/"-inf", dicts and lists as JSON,
+    anything else through `text`."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    if isinstance(value, dict | list):
+        return json.dumps(value, sort_keys=True)
+    return text(value)
 
 
 def _read_json_or_empty(path: Path) -> dict[str, Any]:

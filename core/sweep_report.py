@@ -23,6 +23,7 @@ from typing import Any
 from repbench.core.atomic import write_text
 from repbench.core.figures import pyplot, save_figure
 from repbench.core.metrics import format_metric
+from repbench.core.results import csv_cell
 from repbench.core.sweep import (
     PAPER_GRID,
     PAPER_PLUGIN,
@@ -172,16 +173,7 @@ def to_csv(records: Sequence[Mapping[str, Any]]) -> str:
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(cols)
     for rec in records:
-        cells = []
-        for c in cols:
-            v = rec.get(c)
-            if v is None or (isinstance(v, float) and math.isnan(v)):
-                cells.append("")
-            elif isinstance(v, float):
-                cells.append("inf" if v == math.inf else "-inf" if v == -math.inf else repr(v))
-            else:
-                cells.append(format_value(v))
-        w.writerow(cells)
+        w.writerow([csv_cell(rec.get(c), format_value) for c in cols])
     return buf.getvalue()
 
 
