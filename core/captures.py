@@ -28,6 +28,10 @@ class GroundTruth:
         occupancy: (R, R, R) bool, True inside the object, indexed [ix, iy, iz].
         occupancy_origin: (3,) float64 world position of voxel (0, 0, 0)'s lower corner.
         occupancy_voxel: voxel edge length in metres.
+        visible_points: (K, 3) float32 samples of the part of the surface that at least one
+            camera of the capture sees (computed at capture time from the mesh and all
+            cameras), or None for captures that do not carry it. Headline geometry metrics
+            compare against these; `surface_points` is the whole-surface figure.
     """
 
     vertices: NDArray[np.float64]
@@ -36,6 +40,7 @@ class GroundTruth:
     occupancy: NDArray[np.bool_]
     occupancy_origin: NDArray[np.float64]
     occupancy_voxel: float
+    visible_points: NDArray[np.float32] | None = None
 
     def occupancy_centres(self) -> NDArray[np.float64]:
         """(R^3, 3) world centres of the occupancy voxels, in `occupancy.reshape(-1)` order."""
