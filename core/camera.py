@@ -142,3 +142,31 @@ def look_at(
     c2w[:3, 2] = -forward
     c2w[:3, 3] = eye
     return c2w
+
+
+# a stored rotation is orthonormal to this many digits (JSON keeps 17, hand edits fewer)
+POSE_TOLERANCE = 1e-4
+
+
+def pose_problem(c2w: NDArray[np.floating], tol: float = POSE_TOLERANCE) -> str | None:
+    """Why `c2w` is not a rigid camera-to-world pose, or None if it is one.
+
+    A pose is a (4, 4) finite matrix whose upper-left 3x3 is a rotation (R^T R = I and
+    det R = 1 within `tol`) and whose last row is (0, 0, 0, 1). A scaled, sheared, mirrored or
+    singular matrix makes every ray and projection meaningless, so readers refuse it.
+    """
+    m = np.asarray(c2w, np.float64)
+    if m.shape != (4, 4):
+        return f"must be 4x4, got shape {m.shape}"
+    if not np.isfinite(m).all():
+        return "has a non-finite entry"
+    if np.abs(m[3] - [0, 0, 0, 1]).max() > tol:
+        return f"last row must be [0, 0, 0, 1], got {m[3].tolist()}"
+    r = m[:3, :3]
+    err = float(np.abs(r.T @ r - np.eye(3)).max())
+    if err > tol:
+        return f"rotation is not orthonormal (max |R^T R - I| = {err:.3g} > {tol})"
+    det = float(np.linalg.det(r))
+    if abs(det - 1) > tol:
+        return f"rotation has determinant {det:.6g}, expected 1 (a mirror image)"
+    return None

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.datasets.poses import hemisphere_poses, split_views
+from repbench.datasets.visibility import visible_points
 
 Shape = Literal["sphere", "box"]
 
@@ -59,6 +60,8 @@ def analytic_captures(
     train, test = split_views(views, test_fraction, seed)
     half = size
     bounds = np.array([[-half] * 3, [half] * 3]) * 1.25
+    gt = analytic_ground_truth(shape, size, grid=grid, bounds=bounds)
+    gt.visible_points = visible_points(gt.surface_points, gt.vertices, gt.faces, cams)  # no ground
     return CaptureSet(
         rgb=rgb,
         depth=depth,
@@ -70,7 +73,7 @@ def analytic_captures(
         background=np.ones(3, np.float32),
         train=train,
         test=test,
-        ground_truth=analytic_ground_truth(shape, size, grid=grid, bounds=bounds),
+        ground_truth=gt,
         metadata={"object": f"analytic:{shape}", "size": size, "seed": seed, "simulator": "analytic"},
     )
 

@@ -1,18 +1,30 @@
 """Capture sets on disk.
 
-Written: nerfstudio's `transforms.json` layout, so nerfstudio can train on it directly::
+Written: nerfstudio's `transforms.json` layout, so nerfstudio can train on it directly (its
+`nerfstudio_dataparser.py` and `data_utils.get_depth_image_from_path` are the reference)::
 
     transforms.json         fl_x fl_y cx cy w h, frames[] (file_path, transform_matrix,
-                            mask_path, depth_file_path), train/test_filenames, "repbench" block
+                            depth_file_path, "repbench": {mask_path, depth_path}),
+                            train/val/test_filenames, "repbench" block
     images/frame_00000.png  RGB, 8 bit
-    masks/frame_00000.png   8 bit, 255 on the object
-    depth/frame_00000.npy   float32 metres along the optical axis, NaN off the object
-    ground_truth/           mesh.ply, surface_points.npy, occupancy.npz (no pickles)
+    depth/frame_00000.png   16-bit depth in millimetres, 0 = unknown (off the object, or
+                            beyond 65.535 m): what nerfstudio reads with its default
+                            depth_unit_scale_factor of 1e-3
+    depth/frame_00000.npy   float32 metres along the optical axis, NaN off the object: the
+                            exact copy repbench reads (frames[i].repbench.depth_path)
+    masks/frame_00000.png   8 bit, 255 on the object (frames[i].repbench.mask_path)
+    ground_truth/           mesh.ply, surface_points.npy, visible_points.npy, occupancy.npz
 
-Read: that layout, the Blender NeRF-synthetic layout (`transforms_{train,val,test}.json`,
+No `mask_path` is written: nerfstudio reads it as "pixels to train on" (0 = ignore in the
+loss), so the object mask there would train it on the object only. `val_filenames` repeats
+the test views (nerfstudio evaluates on "val"); both are disjoint from the train views.
+
+Read: that layout (and format 1 of it, with the object mask in `mask_path` and .npy depth in
+`depth_file_path`), the Blender NeRF-synthetic layout (`transforms_{train,val,test}.json`,
 RGBA PNGs, `camera_angle_x`), and `tiny_nerf_data.npz` (images, poses, focal).
 
-Every path read from a file must stay inside the capture folder; every error names the file.
+Every path read from a file must stay inside the capture folder; every error names the file
+and field; declared sizes are checked before anything is allocated (`safe_read`).
 """
 
 from __future__ import annotations
@@ -20,6 +32,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -27,50 +41,76 @@ import numpy as np
 from numpy.typing import NDArray
 
 from repbench.core.atomic import atomic_dir
-from repbench.core.camera import Camera
+from repbench.core.camera import Camera, pose_problem
 from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.errors import CaptureError
+from repbench.datasets.safe_read import ply_element_counts, read_json, read_npy, read_npz
 
 TRANSFORMS = "transforms.json"
-FORMAT_VERSION = 1
+# 2: depth_file_path is 16-bit millimetres, object masks and float depth under frames[].repbench,
+# val_filenames, ground_truth.visible_points
+FORMAT_VERSION = 2
+STALE_TEMP_AGE_S = 600.0  # a save's temp folder without a live owner this old is abandoned
+# what a capture may declare before anything is read (repbench capture has the same caps)
+MAX_IMAGE_SIDE = 4096
+MAX_VIEWS = 10_000
+MAX_TOTAL_PIXELS = 2**27  # about 1.1 GB of rgb, depth and masks in memory
 
 
 # ----------------------------------------------------------------------------- writing
+def depth_to_mm(depth: NDArray[np.floating]) -> NDArray[np.uint16]:
+    """(H, W) metres (NaN = unknown) to uint16 millimetres, 0 = unknown, as nerfstudio reads.
+
+    Depth beyond 65.535 m, which 16 bits cannot hold, is written as 0 (unknown) rather than
+    clipped to a wrong value; the float32 copy keeps it.
+    """
+    mm = np.round(np.asarray(depth, np.float64) * 1000.0)
+    ok = np.isfinite(mm) & (mm >= 1) & (mm <= np.iinfo(np.uint16).max)
+    return np.where(ok, mm, 0).astype(np.uint16)
+
+
+def _frame_doc(captures: CaptureSet, i: int, stem: str) -> dict[str, Any]:
+    cam, cam0 = captures.cameras[i], captures.cameras[0]
+    frame: dict[str, Any] = {
+        "file_path": f"images/{stem}.png",
+        "depth_file_path": f"depth/{stem}.png",
+        "transform_matrix": cam.c2w.tolist(),
+        "repbench": {"mask_path": f"masks/{stem}.png", "depth_path": f"depth/{stem}.npy"},
+    }
+    intr = ("fx", "fy", "cx", "cy", "width", "height")
+    if any(getattr(cam, k) != getattr(cam0, k) for k in intr):
+        frame.update(fl_x=cam.fx, fl_y=cam.fy, cx=cam.cx, cy=cam.cy, w=cam.width, h=cam.height)
+    return frame
+
+
+def _write_view(captures: CaptureSet, i: int, tmp: Path, stem: str) -> None:
+    from PIL import Image
+
+    Image.fromarray(captures.rgb[i]).save(tmp / "images" / f"{stem}.png", optimize=False)
+    Image.fromarray(captures.mask[i].astype(np.uint8) * 255).save(tmp / "masks" / f"{stem}.png")
+    Image.fromarray(depth_to_mm(captures.depth[i])).save(tmp / "depth" / f"{stem}.png")
+    np.save(tmp / "depth" / f"{stem}.npy", captures.depth[i].astype(np.float32), allow_pickle=False)
+
+
 def save_captures(captures: CaptureSet, folder: str | os.PathLike[str]) -> Path:
     """Write `captures` to `folder` in the transforms.json layout, atomically.
 
     The folder appears complete or not at all; the files are byte-identical for equal input
-    (PNG written without timestamps, JSON with fixed key order).
+    (PNG written without timestamps, JSON with fixed key order). Temporary folders that an
+    earlier, killed save left beside `folder` are removed first (`remove_stale_temps`).
     """
-    from PIL import Image
-
     folder = Path(folder)
     cam0 = captures.cameras[0]
+    remove_stale_temps(folder)
     with atomic_dir(folder) as tmp:
         for sub in ("images", "masks", "depth"):
             (tmp / sub).mkdir()
         frames = []
-        for i, cam in enumerate(captures.cameras):
+        for i in range(captures.num_views):
             stem = f"frame_{i:05d}"
-            Image.fromarray(captures.rgb[i]).save(tmp / "images" / f"{stem}.png", optimize=False)
-            Image.fromarray(captures.mask[i].astype(np.uint8) * 255).save(tmp / "masks" / f"{stem}.png")
-            np.save(tmp / "depth" / f"{stem}.npy", captures.depth[i].astype(np.float32), allow_pickle=False)
-            frame: dict[str, Any] = {
-                "file_path": f"images/{stem}.png",
-                "mask_path": f"masks/{stem}.png",
-                "depth_file_path": f"depth/{stem}.npy",
-                "transform_matrix": cam.c2w.tolist(),
-            }
-            if (cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height) != (
-                cam0.fx,
-                cam0.fy,
-                cam0.cx,
-                cam0.cy,
-                cam0.width,
-                cam0.height,
-            ):
-                frame.update(fl_x=cam.fx, fl_y=cam.fy, cx=cam.cx, cy=cam.cy, w=cam.width, h=cam.height)
-            frames.append(frame)
+            _write_view(captures, i, tmp, stem)
+            frames.append(_frame_doc(captures, i, stem))
+        test_names = [frames[i]["file_path"] for i in captures.test]
         doc: dict[str, Any] = {
             "camera_model": "OPENCV",
             "fl_x": cam0.fx,
@@ -81,7 +121,8 @@ def save_captures(captures: CaptureSet, folder: str | os.PathLike[str]) -> Path:
             "h": cam0.height,
             "frames": frames,
             "train_filenames": [frames[i]["file_path"] for i in captures.train],
-            "test_filenames": [frames[i]["file_path"] for i in captures.test],
+            "val_filenames": test_names,
+            "test_filenames": test_names,
             "repbench": {
                 "format_version": FORMAT_VERSION,
                 "near": captures.near,
@@ -99,6 +140,43 @@ def save_captures(captures: CaptureSet, folder: str | os.PathLike[str]) -> Path:
     return folder
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's live process
+    return True
+
+
+def remove_stale_temps(folder: Path, max_age_s: float = STALE_TEMP_AGE_S) -> list[Path]:
+    """Remove the hidden temporary folders of saves into `folder` that can no longer finish.
+
+    `atomic_dir` names its temporary folder `.{name}.{pid}.{random}`: one whose process is
+    dead is stale at once; one without a pid (an older repbench) or whose pid may have been
+    reused once it is older than `max_age_s` seconds. Returns the removed paths.
+    """
+    removed: list[Path] = []
+    now = time.time()
+    if not folder.parent.is_dir():
+        return removed
+    for cand in folder.parent.iterdir():
+        if not cand.name.startswith(f".{folder.name}.") or not cand.is_dir() or cand.is_symlink():
+            continue
+        rest = cand.name[len(folder.name) + 2 :]
+        pid_part = rest.split(".", 1)[0]
+        try:
+            age = now - cand.stat().st_mtime
+        except OSError:
+            continue
+        dead = pid_part.isdigit() and not _pid_alive(int(pid_part))
+        if dead or age > max_age_s:
+            shutil.rmtree(cand, ignore_errors=True)
+            removed.append(cand)
+    return removed
+
+
 def _save_ground_truth(gt: GroundTruth, folder: Path) -> dict[str, Any]:
     import trimesh
 
@@ -112,11 +190,15 @@ def _save_ground_truth(gt: GroundTruth, folder: Path) -> dict[str, Any]:
         origin=gt.occupancy_origin,
         voxel=np.float64(gt.occupancy_voxel),
     )
-    return {
+    spec = {
         "mesh": "ground_truth/mesh.ply",
         "surface_points": "ground_truth/surface_points.npy",
         "occupancy": "ground_truth/occupancy.npz",
     }
+    if gt.visible_points is not None:
+        np.save(folder / "visible_points.npy", gt.visible_points.astype(np.float32), allow_pickle=False)
+        spec["visible_points"] = "ground_truth/visible_points.npy"
+    return spec
 
 
 # ----------------------------------------------------------------------------- reading
@@ -161,12 +243,7 @@ def resolve_inside(root: Path, rel: Any, where: str) -> Path:
 
 
 def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        doc = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise CaptureError(f"{path}: not valid JSON ({exc})") from None
-    except OSError as exc:
-        raise CaptureError(f"{path}: cannot read ({exc.strerror})") from None
+    doc = read_json(path)
     if not isinstance(doc, dict):
         raise CaptureError(f"{path}: expected a JSON object at the top level")
     return doc
@@ -182,97 +259,188 @@ def _field(doc: dict[str, Any], key: str, where: str, kind: type | tuple[type, .
 
 
 def _matrix(value: Any, where: str) -> NDArray[np.float64]:
+    """A checked camera-to-world pose from a 3x4 or 4x4 nested list."""
     try:
         m = np.asarray(value, np.float64)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise CaptureError(f"{where}: transform_matrix is not numeric") from None
     if m.shape == (3, 4):
         m = np.vstack([m, [0, 0, 0, 1]])
     if m.shape != (4, 4) or not np.isfinite(m).all():
         raise CaptureError(f"{where}: transform_matrix must be a finite 4x4 matrix, got shape {m.shape}")
+    problem = pose_problem(m)
+    if problem:
+        raise CaptureError(f"{where}: transform_matrix {problem}")
     return m
 
 
-def _read_image(path: Path, where: str) -> NDArray[np.uint8]:
-    from PIL import Image, UnidentifiedImageError
+_CHANNELS = {"1": 1, "L": 1, "P": 1, "I;16": 1, "I": 1, "LA": 2, "RGB": 3, "RGBA": 4}
+
+
+def _read_image(
+    path: Path, where: str, size: tuple[int, int] | None = None, channels: tuple[int, ...] = (3, 4)
+) -> NDArray[Any]:
+    """The pixels of the image `path`, after its size and channels have been checked.
+
+    Args:
+        size: required (H, W), checked on the header before any pixel is decoded (so a
+            small file that declares a huge image is refused without allocating it).
+        channels: allowed channel counts (1 for grey or 16-bit, 3 RGB, 4 RGBA).
+    """
+    from PIL import Image
 
     if not path.is_file():
         raise CaptureError(f"{where}: image file {path} does not exist")
     try:
         with Image.open(path) as im:
+            w, h = im.size
+            if size is not None and (h, w) != size:
+                raise CaptureError(
+                    f"{where}: image {path.name} is {h}x{w} pixels (HxW), expected {size[0]}x{size[1]}"
+                )
+            n = _CHANNELS.get(im.mode)
+            if n not in channels:
+                want = " or ".join(str(c) for c in channels)
+                raise CaptureError(
+                    f"{where}: image {path.name} has {n if n else 'unknown'} channel(s) (mode {im.mode}), "
+                    f"expected {want}"
+                )
             im.load()
-            arr = np.asarray(im)
-    except (UnidentifiedImageError, OSError) as exc:
-        raise CaptureError(f"{where}: cannot read image {path} ({exc})") from None
-    if arr.dtype != np.uint8:
-        raise CaptureError(f"{where}: {path} is not an 8-bit image (dtype {arr.dtype})")
+            arr = np.asarray(im.convert("L") if im.mode == "P" else im)
+    except CaptureError:
+        raise
+    except Exception as exc:  # PIL raises OSError, SyntaxError, DecompressionBombError, ...
+        raise CaptureError(f"{where}: cannot read image {path} ({type(exc).__name__}: {exc})") from None
     return arr
+
+
+def _intrinsics(
+    fr: dict[str, Any], doc: dict[str, Any], where: str
+) -> tuple[float, float, float, float, int, int]:
+    """(fx, fy, cx, cy, w, h) of a frame: its own fields, else the file's shared ones."""
+    intr: dict[str, Any] = {k: fr.get(k, doc.get(k)) for k in ("fl_x", "fl_y", "cx", "cy", "w", "h")}
+    for k, v in intr.items():
+        if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
+            raise CaptureError(f"{where}: camera field {k!r} missing or invalid ({v!r})")
+    for k in ("w", "h"):
+        v = intr[k]
+        if not float(v).is_integer():
+            raise CaptureError(f"{where}: camera field {k!r} must be a whole number of pixels, got {v!r}")
+        if v > MAX_IMAGE_SIDE:
+            raise CaptureError(f"{where}: camera field {k!r} = {v} is over the {MAX_IMAGE_SIDE} pixel limit")
+    fx, fy, cx, cy = (float(intr[k]) for k in ("fl_x", "fl_y", "cx", "cy"))
+    return fx, fy, cx, cy, int(intr["w"]), int(intr["h"])
+
+
+def _own(fr: dict[str, Any], where: str) -> dict[str, Any]:
+    own = fr.get("repbench", {})
+    if not isinstance(own, dict):
+        raise CaptureError(f"{where}: field 'repbench' must be an object")
+    return own
+
+
+def _frame_mask(folder: Path, fr: dict[str, Any], where: str, hw: tuple[int, int]) -> NDArray[np.bool_]:
+    """The object mask: repbench's own (format 2), else `mask_path` (format 1; for other
+    nerfstudio data the pixels to train on, the closest thing to an object mask), else all."""
+    own = _own(fr, where)
+    key, rel = (
+        ("repbench.mask_path", own["mask_path"]) if "mask_path" in own else ("mask_path", fr.get("mask_path"))
+    )
+    if rel is None:
+        return np.ones(hw, bool)
+    m = _read_image(resolve_inside(folder, rel, f"{where}.{key}"), f"{where}.{key}", hw, (1, 3, 4))
+    m = m[..., 0] if m.ndim == 3 else m
+    return np.asarray(m > 127)
+
+
+def _frame_depth(folder: Path, fr: dict[str, Any], where: str, hw: tuple[int, int]) -> NDArray[np.float32]:
+    """Depth in metres, NaN unknown: repbench's float32 copy if present, else depth_file_path."""
+    own = _own(fr, where)
+    if "depth_path" in own:
+        path = resolve_inside(folder, own["depth_path"], f"{where}.repbench.depth_path")
+        return _read_depth_npy(path, f"{where}.repbench.depth_path", hw)
+    if "depth_file_path" not in fr:
+        return np.full(hw, np.nan, np.float32)
+    where = f"{where}.depth_file_path"
+    path = resolve_inside(folder, fr["depth_file_path"], where)
+    if path.suffix == ".npy":  # format 1: float metres
+        return _read_depth_npy(path, where, hw)
+    mm = _read_image(path, where, hw, (1,))
+    if mm.dtype.kind not in "ui":
+        raise CaptureError(f"{where}: depth image {path.name} must hold integer millimetres, got {mm.dtype}")
+    depth = mm.astype(np.float32) / np.float32(1000.0)  # nerfstudio's depth_unit_scale_factor
+    return np.where(mm > 0, depth, np.nan).astype(np.float32)
+
+
+def _read_depth_npy(path: Path, where: str, hw: tuple[int, int]) -> NDArray[np.float32]:
+    if not path.is_file():
+        raise CaptureError(f"{where}: depth file {path} does not exist")
+    if path.suffix != ".npy":
+        raise CaptureError(f"{where}: depth file {path} must be a float32 .npy in metres")
+    try:
+        d = read_npy(path, kinds="f", ndim=2, expect=hw)
+    except CaptureError as exc:
+        raise CaptureError(f"{where}: {exc}") from None
+    return d.astype(np.float32)
+
+
+def _frame_list(doc: dict[str, Any], tpath: Path) -> list[dict[str, Any]]:
+    frames = doc.get("frames")
+    if not isinstance(frames, list) or not frames:
+        raise CaptureError(f"{tpath}: field 'frames' must be a non-empty list")
+    if len(frames) > MAX_VIEWS:
+        raise CaptureError(f"{tpath}: {len(frames)} frames is over the {MAX_VIEWS} view limit")
+    for i, fr in enumerate(frames):
+        if not isinstance(fr, dict):
+            raise CaptureError(f"{tpath}: frames[{i}]: expected an object")
+    return frames
 
 
 def load_transforms(folder: Path) -> CaptureSet:
     """Read the transforms.json layout written by `save_captures` (or by nerfstudio tools)."""
     tpath = folder / TRANSFORMS
     doc = _read_json(tpath)
-    frames = doc.get("frames")
-    if not isinstance(frames, list) or not frames:
-        raise CaptureError(f"{tpath}: field 'frames' must be a non-empty list")
-    rgbs, masks, depths, cams = [], [], [], []
-    for i, fr in enumerate(frames):
-        where = f"{tpath}: frames[{i}]"
-        if not isinstance(fr, dict):
-            raise CaptureError(f"{where}: expected an object")
-        intr = {k: fr.get(k, doc.get(k)) for k in ("fl_x", "fl_y", "cx", "cy", "w", "h")}
-        for k, v in intr.items():
-            if not isinstance(v, int | float) or isinstance(v, bool) or not math.isfinite(v) or v <= 0:
-                raise CaptureError(f"{where}: camera field {k!r} missing or invalid ({v!r})")
-        w, h = int(intr["w"] or 0), int(intr["h"] or 0)
-        c2w = _matrix(fr.get("transform_matrix"), where)
-        img = _read_image(resolve_inside(folder, fr.get("file_path"), f"{where}.file_path"), where)
-        if img.ndim == 3 and img.shape[2] == 4:
-            img = img[..., :3]
-        if img.ndim != 3 or img.shape[:2] != (h, w):
-            raise CaptureError(f"{where}: image {fr['file_path']} is {img.shape[:2]}, expected {(h, w)}")
-        if "mask_path" in fr:
-            m = _read_image(resolve_inside(folder, fr["mask_path"], f"{where}.mask_path"), where)
-            m = m[..., 0] if m.ndim == 3 else m
-            if m.shape != (h, w):
-                raise CaptureError(f"{where}: mask {fr['mask_path']} is {m.shape}, expected {(h, w)}")
-            mask = m > 127
-        else:
-            mask = np.ones((h, w), bool)
-        if "depth_file_path" in fr:
-            dpath = resolve_inside(folder, fr["depth_file_path"], f"{where}.depth_file_path")
-            depth = _read_depth(dpath, where, (h, w))
-        else:
-            depth = np.full((h, w), np.nan, np.float32)
-        rgbs.append(img)
-        masks.append(mask)
-        depths.append(depth)
-        fx, fy, cx, cy = (float(intr[k] or 0) for k in ("fl_x", "fl_y", "cx", "cy"))  # checked above
-        cams.append(Camera(fx, fy, cx, cy, w, h, c2w))
-    sizes = {r.shape for r in rgbs}
+    frames = _frame_list(doc, tpath)
+    intrinsics = [_intrinsics(fr, doc, f"{tpath}: frames[{i}]") for i, fr in enumerate(frames)]
+    sizes = {(it[5], it[4]) for it in intrinsics}
     if len(sizes) > 1:
         raise CaptureError(f"{tpath}: images have different sizes {sorted(sizes)}; repbench needs one size")
+    (h, w) = sizes.pop()
+    if len(frames) * h * w > MAX_TOTAL_PIXELS:
+        raise CaptureError(
+            f"{tpath}: {len(frames)} frames of {h}x{w} is over the {MAX_TOTAL_PIXELS} total pixel limit"
+        )
     extra = doc.get("repbench", {})
     if not isinstance(extra, dict):
         raise CaptureError(f"{tpath}: field 'repbench' must be an object")
-    n = len(frames)
+    metadata = extra.get("metadata", {})
+    if not isinstance(metadata, dict):
+        raise CaptureError(
+            f"{tpath}: field 'repbench.metadata' must be an object, got {type(metadata).__name__}"
+        )
     train, test = _split_from(doc, extra, frames, tpath)
-    rgb = np.stack(rgbs)
+    bg = _background(extra, tpath)
+    rgbs, masks, depths, cams = [], [], [], []
+    for i, fr in enumerate(frames):
+        where = f"{tpath}: frames[{i}]"
+        fx, fy, cx, cy, _, _ = intrinsics[i]
+        c2w = _matrix(fr.get("transform_matrix"), where)
+        img = _read_image(resolve_inside(folder, fr.get("file_path"), f"{where}.file_path"), where, (h, w))
+        rgbs.append(img[..., :3])
+        masks.append(_frame_mask(folder, fr, where, (h, w)))
+        depths.append(_frame_depth(folder, fr, where, (h, w)))
+        cams.append(Camera(fx, fy, cx, cy, w, h, c2w))
+    n = len(frames)
     depth = np.stack(depths)
-    mask = np.stack(masks)
     near, far = _near_far(extra, cams, depth, tpath)
     bounds = _bounds(extra, cams, depth, near, far, tpath)
     gt = _load_ground_truth(folder, extra.get("ground_truth"), tpath) if "ground_truth" in extra else None
-    bg = np.asarray(extra.get("background", [1.0, 1.0, 1.0]), np.float32)
-    if bg.shape != (3,):
-        raise CaptureError(f"{tpath}: repbench.background must be 3 numbers")
     if train.size + test.size == 0:
         train = np.arange(n)
     return CaptureSet(
-        rgb=rgb,
+        rgb=np.stack(rgbs),
         depth=depth,
-        mask=mask,
+        mask=np.stack(masks),
         cameras=cams,
         near=near,
         far=far,
@@ -281,22 +449,50 @@ def load_transforms(folder: Path) -> CaptureSet:
         train=train,
         test=test,
         ground_truth=gt,
-        metadata=dict(extra.get("metadata", {}), source=str(folder)),
+        metadata=dict(metadata, source=str(folder)),
     )
 
 
-def _read_depth(path: Path, where: str, shape: tuple[int, int]) -> NDArray[np.float32]:
-    if not path.is_file():
-        raise CaptureError(f"{where}: depth file {path} does not exist")
-    if path.suffix != ".npy":
-        raise CaptureError(f"{where}: depth file {path} must be a float32 .npy in metres")
-    try:
-        d = np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as exc:
-        raise CaptureError(f"{where}: cannot read depth {path} ({exc})") from None
-    if d.shape != shape:
-        raise CaptureError(f"{where}: depth {path.name} is {d.shape}, expected {shape}")
-    return d.astype(np.float32)
+def _background(extra: dict[str, Any], where: Path) -> NDArray[np.float32]:
+    value = extra.get("background", [1.0, 1.0, 1.0])
+    ok = (
+        isinstance(value, list)
+        and len(value) == 3
+        and all(isinstance(x, int | float) and not isinstance(x, bool) and 0 <= x <= 1 for x in value)
+    )
+    if not ok:
+        raise CaptureError(f"{where}: repbench.background must be 3 numbers in [0, 1], got {value!r}")
+    return np.asarray(value, np.float32)
+
+
+def _index_list(value: Any, n: int, where: str) -> NDArray[np.int64]:
+    if not isinstance(value, list) or not all(isinstance(x, int) and not isinstance(x, bool) for x in value):
+        raise CaptureError(f"{where} must be a list of view indices")
+    arr = np.asarray(value, np.int64)
+    if arr.size and (arr.min() < 0 or arr.max() >= n):
+        raise CaptureError(f"{where} has an index outside 0..{n - 1}")
+    if np.unique(arr).size != arr.size:
+        raise CaptureError(f"{where} lists a view more than once")
+    return arr
+
+
+def _names_list(doc: dict[str, Any], key: str, index: dict[Any, int], where: Path) -> NDArray[np.int64]:
+    names = doc.get(key, [])
+    if not isinstance(names, list) or not all(isinstance(x, str) for x in names):
+        raise CaptureError(f"{where}: {key} must be a list of file names")
+    missing = [x for x in names if x not in index]
+    if missing:
+        raise CaptureError(f"{where}: {key} names unknown frame {missing[0]!r}")
+    return np.asarray([index[x] for x in names], np.int64)
+
+
+def _disjoint(splits: dict[str, NDArray[np.int64]], where: Path) -> None:
+    # val and test may name the same views (nerfstudio evaluates on val); train must not
+    for other in ("val", "test"):
+        if other in splits:
+            both = np.intersect1d(splits["train"], splits[other])
+            if both.size:
+                raise CaptureError(f"{where}: train and {other} splits share view(s) {both[:5].tolist()}")
 
 
 def _split_from(
@@ -304,25 +500,18 @@ def _split_from(
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     n = len(frames)
     if "train" in extra or "test" in extra:
-        try:
-            train = np.asarray(extra.get("train", []), np.int64)
-            test = np.asarray(extra.get("test", []), np.int64)
-        except (TypeError, ValueError):
-            raise CaptureError(f"{where}: repbench.train/test must be lists of view indices") from None
-        for name, arr in (("train", train), ("test", test)):
-            if arr.size and (arr.min() < 0 or arr.max() >= n):
-                raise CaptureError(f"{where}: repbench.{name} has an index outside 0..{n - 1}")
-        return train, test
+        splits = {k: _index_list(extra.get(k, []), n, f"{where}: repbench.{k}") for k in ("train", "test")}
+        _disjoint(splits, where)
+        return splits["train"], splits["test"]
     if "train_filenames" in doc:
         index = {fr.get("file_path"): i for i, fr in enumerate(frames)}
-        out = []
-        for key in ("train_filenames", "test_filenames"):
-            names = doc.get(key, [])
-            missing = [x for x in names if x not in index]
-            if missing:
-                raise CaptureError(f"{where}: {key} names unknown frame {missing[0]!r}")
-            out.append(np.asarray([index[x] for x in names], np.int64))
-        return out[0], out[1]
+        splits = {
+            k: _names_list(doc, f"{k}_filenames", index, where)
+            for k in ("train", "val", "test")
+            if k == "train" or f"{k}_filenames" in doc
+        }
+        _disjoint(splits, where)
+        return splits["train"], splits.get("test", np.zeros(0, np.int64))
     return np.arange(n, dtype=np.int64), np.zeros(0, np.int64)
 
 
@@ -366,37 +555,79 @@ def _bounds(
     return np.array([[-r] * 3, [r] * 3], np.float64) * 0.5
 
 
-def _load_ground_truth(folder: Path, spec: Any, where: Path) -> GroundTruth:
+def _gt_path(folder: Path, spec: dict[str, Any], key: str, where: Path) -> Path:
+    path = resolve_inside(folder, spec.get(key), f"{where}: repbench.ground_truth.{key}")
+    if not path.is_file():
+        raise CaptureError(f"{where}: ground-truth file {path} does not exist")
+    return path
+
+
+def _gt_points(path: Path) -> NDArray[np.float32]:
+    pts = read_npy(path, kinds="f", ndim=2, expect=(None, 3))
+    if not len(pts):
+        raise CaptureError(f"{path}: no surface points (shape {pts.shape})")
+    if not np.isfinite(pts).all():
+        raise CaptureError(f"{path}: surface points must be finite")
+    return pts.astype(np.float32)
+
+
+def _gt_mesh(path: Path) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     import trimesh
 
+    ply_element_counts(path)  # bounds what trimesh allocates by the file's size
+    try:
+        mesh: Any = trimesh.load(path, force="mesh", process=False)
+        vertices = np.asarray(mesh.vertices, np.float64)
+        faces = np.asarray(mesh.faces, np.int64)
+    except Exception as exc:  # trimesh raises many kinds on a corrupt PLY
+        raise CaptureError(f"{path}: cannot read the mesh ({type(exc).__name__}: {exc})") from None
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or not len(vertices):
+        raise CaptureError(f"{path}: mesh has no vertices")
+    if not np.isfinite(vertices).all():
+        raise CaptureError(f"{path}: mesh vertices must be finite")
+    if faces.ndim != 2 or faces.shape[1] != 3 or not len(faces):
+        raise CaptureError(f"{path}: mesh has no triangles (faces of shape {faces.shape})")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise CaptureError(f"{path}: face indices must be in 0..{len(vertices) - 1}")
+    return vertices, faces
+
+
+def _gt_occupancy(path: Path) -> tuple[NDArray[np.bool_], NDArray[np.float64], float]:
+    z = read_npz(
+        path,
+        {
+            "occupancy": {"kinds": "bui", "ndim": 3, "expect": None},
+            "origin": {"kinds": "f", "ndim": 1, "expect": (3,)},
+            "voxel": {"kinds": "f", "ndim": 0, "expect": ()},
+        },
+    )
+    occ, origin, voxel = z["occupancy"].astype(bool), z["origin"].astype(np.float64), float(z["voxel"])
+    if min(occ.shape) < 2:
+        raise CaptureError(f"{path}: occupancy grid {occ.shape} needs at least 2 voxels per axis")
+    if not np.isfinite(origin).all():
+        raise CaptureError(f"{path}: occupancy origin must be finite")
+    if not (math.isfinite(voxel) and voxel > 0):
+        raise CaptureError(f"{path}: occupancy voxel must be a finite length > 0, got {voxel}")
+    return occ, origin, voxel
+
+
+def _load_ground_truth(folder: Path, spec: Any, where: Path) -> GroundTruth:
     if not isinstance(spec, dict):
         raise CaptureError(f"{where}: repbench.ground_truth must be an object")
-    mesh_path = resolve_inside(folder, spec.get("mesh"), f"{where}: repbench.ground_truth.mesh")
-    pts_path = resolve_inside(
-        folder, spec.get("surface_points"), f"{where}: repbench.ground_truth.surface_points"
+    vertices, faces = _gt_mesh(_gt_path(folder, spec, "mesh", where))
+    pts = _gt_points(_gt_path(folder, spec, "surface_points", where))
+    occ, origin, voxel = _gt_occupancy(_gt_path(folder, spec, "occupancy", where))
+    visible = (
+        _gt_points(_gt_path(folder, spec, "visible_points", where)) if "visible_points" in spec else None
     )
-    occ_path = resolve_inside(folder, spec.get("occupancy"), f"{where}: repbench.ground_truth.occupancy")
-    for p in (mesh_path, pts_path, occ_path):
-        if not p.is_file():
-            raise CaptureError(f"{where}: ground-truth file {p} does not exist")
-    try:
-        mesh: Any = trimesh.load(mesh_path, force="mesh", process=False)
-        pts = np.load(pts_path, allow_pickle=False)
-        with np.load(occ_path, allow_pickle=False) as z:
-            occ, origin, voxel = z["occupancy"].astype(bool), z["origin"], float(z["voxel"])
-    except Exception as exc:
-        raise CaptureError(f"{where}: cannot read ground truth ({type(exc).__name__}: {exc})") from None
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise CaptureError(f"{pts_path}: surface points must be (M, 3), got {pts.shape}")
-    if occ.ndim != 3:
-        raise CaptureError(f"{occ_path}: occupancy must be a 3-D array, got {occ.shape}")
     return GroundTruth(
-        vertices=np.asarray(mesh.vertices, np.float64),
-        faces=np.asarray(mesh.faces, np.int64),
-        surface_points=pts.astype(np.float32),
+        vertices=vertices,
+        faces=faces,
+        surface_points=pts,
         occupancy=occ,
-        occupancy_origin=np.asarray(origin, np.float64),
+        occupancy_origin=origin,
         occupancy_voxel=voxel,
+        visible_points=visible,
     )
 
 
@@ -501,6 +732,10 @@ def load_tiny_nerf_npz(path: Path, test_views: int = 5) -> CaptureSet:
         raise CaptureError(f"{path}: focal must be > 0, got {focal}")
     n, h, w = images.shape[:3]
     rgb = images if images.dtype == np.uint8 else np.round(np.clip(images, 0, 1) * 255).astype(np.uint8)
+    for i in range(n):
+        problem = pose_problem(poses[i])
+        if problem:
+            raise CaptureError(f"{path}: poses[{i}] {problem}")
     cams = [Camera(focal, focal, w / 2, h / 2, w, h, poses[i].astype(np.float64)) for i in range(n)]
     k = min(test_views, n - 1)
     return CaptureSet(

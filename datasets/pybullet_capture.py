@@ -27,6 +27,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.datasets.ground_truth import body_parts, object_ground_truth, parts_mesh
 from repbench.datasets.poses import hemisphere_poses, split_views
+from repbench.datasets.visibility import visible_points
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 # PyBullet reads these mesh formats itself; others are converted to .obj for it first
@@ -327,6 +328,10 @@ def generate_captures(opts: CaptureOptions | None = None) -> CaptureSet:
             api = p.getAPIVersion(physicsClientId=client)
     finally:
         p.disconnect(physicsClientId=client)
+    # plane.urdf lies at z = 0, under the object's lowest point: it hides what is beneath
+    gt.visible_points = visible_points(
+        gt.surface_points, gt.vertices, gt.faces, cams, ground_z=0.0 if opts.ground else None
+    )
     train, test = split_views(n, opts.test_fraction, opts.seed)
     return CaptureSet(
         rgb=rgb,

@@ -40,7 +40,9 @@ def test_nerfstudio_fields_and_determinism(saved: Path, box_captures: CaptureSet
     doc = json.loads((saved / "transforms.json").read_text())
     assert {"fl_x", "fl_y", "cx", "cy", "w", "h", "frames", "train_filenames", "test_filenames"} <= set(doc)
     fr = doc["frames"][0]
-    assert set(fr) == {"file_path", "mask_path", "depth_file_path", "transform_matrix"}
+    # no mask_path: nerfstudio reads it as the pixels to train on, not as the object
+    assert set(fr) == {"file_path", "depth_file_path", "transform_matrix", "repbench"}
+    assert set(fr["repbench"]) == {"mask_path", "depth_path"}
     again = save_captures(box_captures, tmp_path / "again")
     files = sorted(p.relative_to(saved) for p in saved.rglob("*") if p.is_file())
     assert files == sorted(p.relative_to(again) for p in again.rglob("*") if p.is_file())
@@ -87,8 +89,15 @@ def _edit(folder: Path, fn) -> Path:  # type: ignore[no-untyped-def]
         (lambda d: d["repbench"].update(near=5.0, far=1.0), r"repbench\.near/far must satisfy"),
         (lambda d: d["repbench"].update(test=[999]), r"repbench\.test has an index outside"),
         (
-            lambda d: d["frames"][3].update(depth_file_path="images/frame_00003.png"),
-            r"frames\[3\]: depth file .* must be a float32 \.npy",
+            lambda d: d["frames"][3]["repbench"].update(depth_path="images/frame_00003.png"),
+            r"frames\[3\]\.repbench\.depth_path: depth file .* must be a float32 \.npy",
+        ),
+        (
+            lambda d: (
+                d["frames"][3]["repbench"].pop("depth_path"),
+                d["frames"][3].update(depth_file_path="images/frame_00003.png"),
+            ),
+            r"frames\[3\]\.depth_file_path: image frame_00003\.png has 3 channel\(s\) \(mode RGB\), expected 1",
         ),
     ],
 )
@@ -117,7 +126,7 @@ def test_symlink_escape_is_refused(saved: Path, tmp_path: Path) -> None:
 def test_mismatched_image_size_names_the_image(saved: Path) -> None:
     Image.new("RGB", (16, 16)).save(saved / "images" / "frame_00004.png")
     with pytest.raises(
-        CaptureError, match=r"frames\[4\]: image images/frame_00004\.png is \(16, 16\), expected \(32, 32\)"
+        CaptureError, match=r"frames\[4\]: image frame_00004\.png is 16x16 pixels \(HxW\), expected 32x32"
     ):
         load_captures(saved)
 
