@@ -38,6 +38,12 @@ def capture_summary(captures: CaptureSet, folder: Path | None = None) -> dict[st
             "occupancy_grid": list(gt.occupancy.shape),
             "occupied_volume_m3": round(float(gt.occupancy.sum() * gt.occupancy_voxel**3), 6),
         }
+        if gt.visible_points is not None:
+            # surface samples are area-weighted, so the count ratio is the seen share of the area
+            out["ground_truth"]["visible_samples"] = len(gt.visible_points)
+            out["ground_truth"]["visible_fraction"] = round(
+                len(gt.visible_points) / len(gt.surface_points), 4
+            )
     if folder is not None:
         out["folder"] = str(folder)
         out["bytes"] = sum(p.stat().st_size for p in Path(folder).rglob("*") if p.is_file())

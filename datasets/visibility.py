@@ -18,10 +18,11 @@ from numpy.typing import NDArray
 
 from repbench.core.camera import Camera
 
-# a sample counts as seen when the ray's first hit is at most this fraction of the mesh's
-# bounding-box diagonal before it: float32 ray casting and samples on a finely tessellated
-# (not exact) surface differ by far less, real occluders are farther
-VISIBILITY_TOLERANCE = 1e-3
+# a sample counts as seen when the ray's first hit is at most this far before it: a fraction
+# of the mesh's bounding-box diagonal plus a fraction of the ray's length (float32 ray casting
+# errs by about 1e-7 of it); real occluders are farther, and samples lie on the mesh's triangles
+VISIBILITY_TOLERANCE = 1e-4
+RAY_TOLERANCE = 1e-5
 # half-size of the ground quad, in multiples of the farthest camera distance: large enough
 # that no ray from a camera to the object leaves it
 GROUND_EXTENT = 10.0
@@ -65,7 +66,7 @@ def _unoccluded(
     dirs = offset / np.maximum(dist, 1e-12)[:, None]
     rays = np.concatenate([np.broadcast_to(origin, points.shape), dirs], axis=1).astype(np.float32)
     t_hit = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))["t_hit"].numpy()
-    return np.asarray(t_hit >= dist - tol)  # inf (no hit at all) also counts as seen
+    return np.asarray(t_hit >= dist * (1 - RAY_TOLERANCE) - tol)  # inf (no hit) is seen too
 
 
 def visible_mask(
@@ -83,8 +84,9 @@ def visible_mask(
         points: (N, 3) samples on the mesh's surface, world frame, metres.
         vertices: (V, 3) ground-truth mesh vertices, metres. faces: (F, 3) triangle indices.
         cameras: every camera of the capture (train and test views alike).
-        ground_z: height of the ground plane (an infinite-enough occluder), or None if the
-            scene has no ground.
+        ground_z: height of the ground plane (a large quad, an occluder for cameras below it),
+            or None if the scene has no ground. Samples on the ground (within the tolerance),
+            such as the face an object stands on, are hidden by it from every camera.
         tolerance: allowed gap between the first hit and the sample, as a fraction of the
             mesh's bounding-box diagonal.
 
@@ -97,10 +99,12 @@ def visible_mask(
         return seen
     v = np.asarray(vertices, np.float64)
     tol = tolerance * float(np.linalg.norm(v.max(0) - v.min(0)))
+    # a contact face coincides with the ground: ray casting cannot tell which one it hits
+    hidden = np.zeros(len(pts), bool) if ground_z is None else pts[:, 2] <= ground_z + tol
     far = max(float(np.linalg.norm(c.origin - pts.mean(0))) for c in cameras)
     scene = _scene(v, np.asarray(faces, np.int64), ground_z, GROUND_EXTENT * max(far, 1.0))
     for cam in cameras:
-        todo = np.flatnonzero(~seen)  # samples already seen need no more rays
+        todo = np.flatnonzero(~seen & ~hidden)  # samples already seen need no more rays
         if not todo.size:
             break
         cand = todo[_in_image(cam, pts[todo])]

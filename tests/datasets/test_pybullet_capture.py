@@ -268,3 +268,13 @@ def test_winding_number_matches_closed_mesh() -> None:
     w = winding_number(pts, np.asarray(mesh.triangles))
     assert np.array_equal(w > 0.5, np.linalg.norm(pts, axis=1) < 1)
     np.testing.assert_allclose(w, np.round(w), atol=1e-6)
+
+
+def test_visible_ground_truth_is_the_seen_part_of_the_surface(r2d2: CaptureSet) -> None:
+    gt = r2d2.ground_truth
+    assert gt is not None and gt.visible_points is not None
+    frac = len(gt.visible_points) / len(gt.surface_points)
+    assert 0.3 < frac < 1.0  # the underside and the feet's soles are never seen
+    # the ground plane hides what touches it; every kept point lies above it
+    assert gt.visible_points[:, 2].min() > 0
+    assert (gt.surface_points[:, 2] < 1e-4).any()
