@@ -91,11 +91,18 @@ def capture_cmd(
     force: bool,
     as_json: bool,
 ) -> None:
-    """Render a capture set of an object with PyBullet (headless TinyRenderer) into OUT."""
-    from repbench.datasets.formats import save_captures
+    """Render a capture set of an object with PyBullet (headless TinyRenderer) into OUT.
+
+    At most 10000 views, 4096 pixels a side and 2^27 pixels in all (about 1.1 GB in memory);
+    a progress bar on stderr when it is a terminal.
+    """
+    from tqdm import tqdm
+
+    from repbench.datasets.formats import check_output_folder, save_captures
     from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
     from repbench.datasets.summary import capture_summary, format_summary
 
+    check_output_folder(out)
     if out.exists() and not force:
         raise InputError(f"{out} exists; pass --force to replace it")
     opts = CaptureOptions(
@@ -109,7 +116,14 @@ def capture_cmd(
         test_fraction=test_fraction,
         seed=seed,
     )
-    captures = generate_captures(opts)
+    with tqdm(
+        total=views, desc="render", unit="view", file=sys.stderr, disable=not sys.stderr.isatty()
+    ) as bar:
+
+        def step(done: int, total: int) -> None:
+            bar.update(done - bar.n)
+
+        captures = generate_captures(opts, progress=step)
     save_captures(captures, out)
     summary = capture_summary(captures, out)
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))

@@ -10,6 +10,8 @@ from pathlib import Path
 
 from repbench.core.captures import CaptureSet
 
+LOCK_TIMEOUT_S = 3600.0  # generating the default set takes about a minute; a stuck lock ends in an error
+
 
 def cache_root() -> Path:
     """Where generated capture sets are kept: `$REPBENCH_CACHE` or `~/.cache/repbench`."""
@@ -19,17 +21,27 @@ def cache_root() -> Path:
 def cached_capture_dir(object_name: str = "r2d2.urdf", **options: object) -> Path:
     """The capture folder for these generator options, generated now if absent.
 
-    The folder name carries a hash of the options, so changing any option makes a new set.
+    The folder name carries a hash of the options and of the file format's version, so
+    changing either makes a new set. A lock file beside the folder (`filelock`) makes a
+    second process that asks for the same set at the same time wait for the first and reuse
+    its folder, instead of generating it again and replacing it under the first's readers.
     """
-    from repbench.datasets.formats import TRANSFORMS, save_captures
+    from filelock import FileLock
+
+    from repbench.datasets.formats import FORMAT_VERSION, TRANSFORMS, save_captures
     from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
 
     opts = CaptureOptions(object=object_name, **options)
-    key = hashlib.sha256(json.dumps(asdict(opts), sort_keys=True, default=str).encode()).hexdigest()[:12]
+    spec = {"options": asdict(opts), "format_version": FORMAT_VERSION}
+    key = hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:12]
     stem = Path(object_name).stem.replace(".", "_")
     folder = cache_root() / "captures" / f"{stem}-{key}"
-    if not (folder / TRANSFORMS).is_file():
-        save_captures(generate_captures(opts), folder)
+    if (folder / TRANSFORMS).is_file():
+        return folder  # the common case takes no lock
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    with FileLock(str(folder.parent / f".{folder.name}.lock"), timeout=LOCK_TIMEOUT_S):
+        if not (folder / TRANSFORMS).is_file():  # another process may have made it meanwhile
+            save_captures(generate_captures(opts), folder)
     return folder
 
 

@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from repbench.core.atomic import atomic_dir
 from repbench.core.camera import Camera, pose_problem
 from repbench.core.captures import CaptureSet, GroundTruth
-from repbench.core.errors import CaptureError
+from repbench.core.errors import CaptureError, InputError
 from repbench.datasets.safe_read import ply_element_counts, read_json, read_npy, read_npz
 
 TRANSFORMS = "transforms.json"
@@ -101,6 +101,7 @@ def save_captures(captures: CaptureSet, folder: str | os.PathLike[str]) -> Path:
     """
     folder = Path(folder)
     cam0 = captures.cameras[0]
+    check_output_folder(folder)
     remove_stale_temps(folder)
     with atomic_dir(folder) as tmp:
         for sub in ("images", "masks", "depth"):
@@ -138,6 +139,18 @@ def save_captures(captures: CaptureSet, folder: str | os.PathLike[str]) -> Path:
             doc["repbench"]["ground_truth"] = _save_ground_truth(captures.ground_truth, tmp / "ground_truth")
         (tmp / TRANSFORMS).write_text(json.dumps(doc, indent=2) + "\n")
     return folder
+
+
+def check_output_folder(folder: Path) -> None:
+    """Refuse an output folder that cannot be made: it, or a folder above it, is a file.
+
+    Raises:
+        InputError: naming the file in the way.
+    """
+    for p in (folder, *folder.parents):
+        if p.exists() and not p.is_dir():
+            what = "is a file" if p == folder else f"is under {p}, which is a file"
+            raise InputError(f"{folder}: cannot write a capture folder there: it {what}")
 
 
 def _pid_alive(pid: int) -> bool:

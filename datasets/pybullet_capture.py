@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -25,6 +26,7 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
+from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEWS
 from repbench.datasets.ground_truth import body_parts, object_ground_truth, parts_mesh
 from repbench.datasets.poses import hemisphere_poses, split_views
 from repbench.datasets.visibility import visible_points
@@ -40,6 +42,8 @@ RENDER_FAR = 50.0
 LIGHT_DIRECTION = (0.4, -0.5, 1.0)
 LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR = 0.6, 0.45, 0.0
 MESH_RGBA = (0.85, 0.55, 0.3, 1.0)  # colour of mesh-file objects, so they stand out on white
+MAX_GT_GRID = 512  # 512^3 bool is 128 MB
+MAX_GT_SAMPLES = 10_000_000
 FRAME_MARGIN = 1.15  # default radius: the bounding sphere fills 1/1.15 of the half height
 
 
@@ -85,15 +89,29 @@ class CaptureOptions:
 
 
 def _check_options(opts: CaptureOptions) -> None:
+    """Refuse options that are invalid or that would allocate more than the stated caps.
+
+    Caps (shared with the readers, `repbench.datasets.formats`): `MAX_VIEWS` views,
+    `MAX_IMAGE_SIDE` pixels a side, `MAX_TOTAL_PIXELS` pixels over all views (about 1.1 GB of
+    rgb, depth and masks), `MAX_GT_GRID` voxels a side, `MAX_GT_SAMPLES` surface samples.
+    """
+
     def bad(name: str, value: Any, why: str) -> InputError:
         return InputError(f"capture option {name}={value!r}: {why}")
 
-    if not isinstance(opts.views, int) or opts.views < 1:
-        raise bad("views", opts.views, "must be an integer >= 1")
+    if not isinstance(opts.views, int) or not 1 <= opts.views <= MAX_VIEWS:
+        raise bad("views", opts.views, f"must be an integer in 1..{MAX_VIEWS} (--views)")
     for name in ("width", "height"):
         v = getattr(opts, name)
-        if not isinstance(v, int) or v < 8:
-            raise bad(name, v, "image size must be an integer >= 8 pixels")
+        if not isinstance(v, int) or not 8 <= v <= MAX_IMAGE_SIDE:
+            raise bad(name, v, f"image size must be an integer in 8..{MAX_IMAGE_SIDE} pixels (--size)")
+    total = opts.views * opts.width * opts.height
+    if total > MAX_TOTAL_PIXELS:
+        raise bad(
+            "views x width x height",
+            (opts.views, opts.width, opts.height),
+            f"{total} pixels in all is over the {MAX_TOTAL_PIXELS} limit; use fewer --views or a smaller --size",
+        )
     if not 0 < opts.fov_deg < 180:
         raise bad("fov_deg", opts.fov_deg, "vertical field of view must be in (0, 180) degrees")
     if opts.radius is not None and not (math.isfinite(opts.radius) and opts.radius > 0):
@@ -106,10 +124,10 @@ def _check_options(opts: CaptureOptions) -> None:
             (opts.min_elevation_deg, opts.max_elevation_deg),
             "need -90 <= min <= max <= 90 degrees",
         )
-    if opts.gt_grid < 1:
-        raise bad("gt_grid", opts.gt_grid, "must be >= 1")
-    if opts.gt_samples < 1:
-        raise bad("gt_samples", opts.gt_samples, "must be >= 1")
+    if not 2 <= opts.gt_grid <= MAX_GT_GRID:
+        raise bad("gt_grid", opts.gt_grid, f"must be in 2..{MAX_GT_GRID}")
+    if not 1 <= opts.gt_samples <= MAX_GT_SAMPLES:
+        raise bad("gt_samples", opts.gt_samples, f"must be in 1..{MAX_GT_SAMPLES}")
 
 
 def _resolve_object(name: str) -> tuple[str, Path]:
@@ -243,7 +261,9 @@ def render_view(
     return rgb, depth, np.asarray(seg, np.int64).reshape(h, w).astype(np.int32)
 
 
-def generate_captures(opts: CaptureOptions | None = None) -> CaptureSet:
+def generate_captures(
+    opts: CaptureOptions | None = None, progress: Callable[[int, int], None] | None = None
+) -> CaptureSet:
     """Render the capture set that `opts` describes, with ground truth.
 
     The object is placed with its lowest point on z = 0 and its AABB centred on x = y = 0;
@@ -254,6 +274,10 @@ def generate_captures(opts: CaptureOptions | None = None) -> CaptureSet:
         CaptureSet with rgb (N, H, W, 3) uint8 (white sky, ground visible), depth (N, H, W)
         float32 metres (NaN off the object), mask (N, H, W) bool, near/far tight around the
         object's bounding sphere, bounds = object AABB padded by 5% of its largest extent.
+
+    Args:
+        opts: what to render (the paper's defaults if None).
+        progress: called as `progress(done, total)` after each rendered view.
 
     Raises:
         InputError: a bad option (the message names it), or no view sees the object.
@@ -315,6 +339,8 @@ def generate_captures(opts: CaptureOptions | None = None) -> CaptureSet:
                 rgb[i] = img
                 mask[i] = obj
                 depth[i] = np.where(obj, z, np.nan).astype(np.float32)
+                if progress is not None:
+                    progress(i + 1, n)
             if not mask.any():
                 raise InputError(
                     f"capture option object={opts.object!r}: no view sees the object "
