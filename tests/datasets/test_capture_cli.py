@@ -130,3 +130,39 @@ def test_two_processes_share_one_cache_generation(
         t.join()
     assert len(calls) == 1
     assert len(out) == 2 and out[0] == out[1] and (out[0] / TRANSFORMS).is_file()
+
+
+def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    # a new pty is 0 columns wide, in which tqdm draws an empty bar; a terminal has a size
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 80, 0, 0))
+    chunks: list[bytes] = []
+
+    def drain() -> None:  # read while the child writes: a pty drops what is left at close
+        while True:
+            try:
+                data = os.read(master, 65536)
+            except OSError:
+                return
+            if not data:
+                return
+            chunks.append(data)
+
+    reader = threading.Thread(target=drain)
+    reader.start()
+    code = "import sys; from repbench.core.cli import main; sys.exit(main())"
+    args = ["capture", str(tmp_path / "cap"), "--views", "3", "--size", "8"]
+    proc = subprocess.run(
+        [sys.executable, "-c", code, *args], stderr=slave, stdout=subprocess.PIPE, timeout=120, check=False
+    )
+    os.close(slave)
+    reader.join(timeout=10)
+    os.close(master)
+    assert proc.returncode == 0
+    err = b"".join(chunks).decode(errors="replace")
+    assert "render" in err and "3/3" in err, err
