@@ -307,6 +307,10 @@ def _read_image(
     try:
         with Image.open(path) as im:
             w, h = im.size
+            if max(h, w) > MAX_IMAGE_SIDE:
+                raise CaptureError(
+                    f"{where}: image {path.name} is {h}x{w} pixels, over the {MAX_IMAGE_SIDE} limit"
+                )
             if size is not None and (h, w) != size:
                 raise CaptureError(
                     f"{where}: image {path.name} is {h}x{w} pixels (HxW), expected {size[0]}x{size[1]}"
@@ -727,22 +731,21 @@ def load_tiny_nerf_npz(path: Path, test_views: int = 5) -> CaptureSet:
     OpenGL. The notebook holds out view 101 for testing; here the last `test_views` views are
     the test split. No masks or depth: every pixel counts, near/far are its 2 and 6.
     """
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in ("images", "poses", "focal") if k not in z.files]
-            if missing:
-                raise CaptureError(f"{path}: missing array {missing[0]!r} (has {', '.join(z.files)})")
-            images, poses, focal = z["images"], z["poses"], float(z["focal"])
-    except CaptureError:
-        raise
-    except Exception as exc:
-        raise CaptureError(f"{path}: not a readable .npz ({type(exc).__name__}: {exc})") from None
+    z = read_npz(
+        path,
+        {
+            "images": {"kinds": "fu", "ndim": 4, "expect": None},
+            "poses": {"kinds": "f", "ndim": 3, "expect": None},
+            "focal": {"kinds": "fiu", "ndim": 0, "expect": ()},
+        },
+    )
+    images, poses, focal = z["images"], z["poses"], float(z["focal"])
     if images.ndim != 4 or images.shape[-1] != 3:
         raise CaptureError(f"{path}: images must be (N, H, W, 3), got {images.shape}")
     if poses.shape != (images.shape[0], 4, 4):
         raise CaptureError(f"{path}: poses must be ({images.shape[0]}, 4, 4), got {poses.shape}")
-    if not focal > 0:
-        raise CaptureError(f"{path}: focal must be > 0, got {focal}")
+    if not (math.isfinite(focal) and focal > 0):
+        raise CaptureError(f"{path}: focal must be a finite number > 0, got {focal}")
     n, h, w = images.shape[:3]
     rgb = images if images.dtype == np.uint8 else np.round(np.clip(images, 0, 1) * 255).astype(np.uint8)
     for i in range(n):

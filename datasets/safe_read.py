@@ -149,7 +149,8 @@ def read_npz(path: Path, specs: dict[str, dict[str, Any]]) -> dict[str, NDArray[
                 try:
                     info = z.getinfo(f"{name}.npy")
                 except KeyError:
-                    raise CaptureError(f"{where} is missing") from None
+                    have = ", ".join(n.removesuffix(".npy") for n in z.namelist())
+                    raise CaptureError(f"{path}: missing array {name!r} (has {have})") from None
                 if info.file_size > MAX_ARRAY_BYTES + 4096:
                     raise CaptureError(f"{where}: {info.file_size} bytes uncompressed is over the limit")
                 with z.open(info) as f:

@@ -166,3 +166,28 @@ def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
     assert proc.returncode == 0
     err = b"".join(chunks).decode(errors="replace")
     assert "render" in err and "3/3" in err, err
+
+
+def test_two_real_processes_generate_the_cache_once(tmp_path: Path) -> None:
+    # each child replaces the generator by a slow fake that logs its call, then asks the cache
+    code = (
+        "import sys, time\n"
+        "from repbench.datasets.analytic import analytic_captures\n"
+        "import repbench.datasets.pybullet_capture as pc\n"
+        "from repbench.datasets import cache\n"
+        "def fake(opts):\n"
+        f"    open({str(tmp_path / 'calls.log')!r}, 'a').write('x')\n"
+        "    time.sleep(1.0)\n"
+        "    return analytic_captures('box', views=4, width=8, height=8)\n"
+        "pc.generate_captures = fake\n"
+        "print(cache.cached_capture_dir(views=4))\n"
+    )
+    env = {**os.environ, "REPBENCH_CACHE": str(tmp_path / "cache")}
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=env)
+        for _ in range(2)
+    ]
+    outs = [p.communicate(timeout=120)[0].strip() for p in procs]
+    assert [p.returncode for p in procs] == [0, 0]
+    assert outs[0] == outs[1] and (Path(outs[0]) / TRANSFORMS).is_file()
+    assert (tmp_path / "calls.log").read_text() == "x"

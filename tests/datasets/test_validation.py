@@ -212,3 +212,41 @@ def test_the_cli_turns_a_bad_capture_into_exit_2(saved: Path, tmp_path: Path) ->
     res = CliRunner().invoke(main, ["capture", str(tmp_path / "file" / "cap"), "--views", "2", "--size", "8"])
     assert res.exit_code == 2, res.output
     assert "which is a file" in res.output
+
+
+def test_tiny_nerf_npz_declaring_a_huge_array_is_refused_unread(tmp_path: Path) -> None:
+    import io
+    import zipfile
+
+    header = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        header, {"descr": "<f4", "fortran_order": False, "shape": (100000, 1000, 1000, 3)}
+    )
+    with zipfile.ZipFile(tmp_path / "tiny_nerf_data.npz", "w") as z:
+        z.writestr("images.npy", header.getvalue())  # 1.2 TB declared, no data
+        z.writestr("poses.npy", b"")
+        z.writestr("focal.npy", b"")
+    with pytest.raises(CaptureError, match=r"array 'images'.* would need 1200000000000 bytes"):
+        load_captures(tmp_path)
+
+
+def test_tiny_nerf_npz_with_a_singular_pose_is_refused(tmp_path: Path) -> None:
+    poses = np.zeros((3, 4, 4))
+    np.savez(
+        tmp_path / "tiny_nerf_data.npz", images=np.zeros((3, 8, 8, 3), np.float32), poses=poses, focal=10.0
+    )
+    with pytest.raises(CaptureError, match=r"poses\[0\] rotation is not orthonormal|poses\[0\] last row"):
+        load_captures(tmp_path)
+
+
+def test_an_image_declaring_a_huge_size_is_refused_before_decoding(saved: Path) -> None:
+    import struct
+    import zlib
+
+    path = saved / "images" / "frame_00002.png"
+    data = bytearray(path.read_bytes())
+    data[16:24] = struct.pack(">II", 5000, 5000)  # under PIL's own bomb limit
+    data[29:33] = struct.pack(">I", zlib.crc32(bytes(data[12:29])))
+    path.write_bytes(bytes(data))
+    with pytest.raises(CaptureError, match=r"frame_00002\.png is 5000x5000 pixels, over the 4096 limit"):
+        load_captures(saved)
