@@ -379,6 +379,8 @@ def generate_captures(
             "pybullet_api_version": int(api),
             "seed": opts.seed,
             "simulator": "pybullet/TinyRenderer",
+            # how ground_truth.visible_points was made (repbench.datasets.visibility)
+            "visibility": {"cameras": "all views", "ground_occludes": opts.ground},
         },
     )
 
