@@ -14,6 +14,7 @@ import base64
 import html
 import math
 import os
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -53,22 +54,118 @@ CLAIMS = (
     ("more time", "Tiny-NeRF needs {r}x more time than the voxel map", "tiny_nerf", "voxel_carving", "time"),
 )
 
-# (key, header, scale, digits) of the results table
-TABLE_COLUMNS = (
-    ("name", "plugin", None, 0),
-    ("status", "status", None, 0),
-    ("size_bytes", "size", None, 0),
-    ("build_s", "build s", 1.0, 2),
-    ("cpu_s", "CPU s", 1.0, 2),
-    ("peak_rss_bytes", "peak RSS MB", MB, 0),
-    ("query_rate", "query Mpt/s", MB, 3),
-    ("psnr", "PSNR dB", 1.0, 2),
-    ("psnr_object", "PSNR obj dB", 1.0, 2),
-    ("ssim", "SSIM", 1.0, 4),
-    ("lpips", "LPIPS", 1.0, 4),
-    ("chamfer_l1", "Chamfer mm", 1e-3, 2),
-    ("fscore", "F-score", 1.0, 3),
-    ("iou", "IoU", 1.0, 3),
+
+# (header, cell function) columns; a cell function gets the row and returns text or a Link
+@dataclass(frozen=True)
+class Link:
+    """A table cell that links to a file of the run folder (Markdown link, HTML anchor)."""
+
+    text: str
+    href: str
+
+
+Cell = str | Link
+Column = tuple[str, Callable[[dict[str, Any]], Cell]]
+
+
+def _num(row: dict[str, Any], key: str) -> float | None:
+    """A numeric field of a row as float, None when missing or not a number."""
+    v = row.get(key)
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        return None
+    return float(v)
+
+
+def _metric(key: str, digits: int, scale: float = 1.0) -> Callable[[dict[str, Any]], Cell]:
+    def cell(row: dict[str, Any]) -> Cell:
+        v = _num(row, key)
+        return format_metric(v / scale if v is not None else row.get(key), digits)
+
+    return cell
+
+
+def _status(row: dict[str, Any]) -> Cell:
+    return str(row.get("status")) if row.get("status") == STATUS_OK else "FAILED"
+
+
+def _psnr_headline(row: dict[str, Any]) -> Cell:
+    """Mean of the per-view PSNR "± std" (the spread over test views), "(collapsed)" flagged."""
+    text = format_metric(row.get("psnr"), 2)
+    std = _num(row, "psnr_std")
+    if std is not None and text != "-":
+        text += f" ± {format_metric(std, 2)}"
+    return f"{text} (collapsed)" if row.get("collapsed") else text
+
+
+def _over_baseline(row: dict[str, Any]) -> Cell:
+    """peak_rss_bytes - baseline_rss_bytes in MB: what the build itself added."""
+    peak, base = _num(row, "peak_rss_bytes"), _num(row, "baseline_rss_bytes")
+    if peak is None or base is None:
+        return "-"
+    return format_metric((peak - base) / MB, 0)
+
+
+def map_link(row: dict[str, Any]) -> Cell:
+    """The saved map as a link relative to the run folder; plain text when it lies outside."""
+    name = row.get("map_file")
+    if not isinstance(name, str) or not name:
+        return "-"
+    rel = Path(name)
+    if rel.is_absolute() or ".." in rel.parts:
+        return name  # not inside the run folder: a link would break when the folder moves
+    return Link(rel.name, rel.as_posix())
+
+
+NAME_COLUMNS: tuple[Column, ...] = (("plugin", lambda r: str(r.get("name"))), ("status", _status))
+COST_COLUMNS: tuple[Column, ...] = (
+    ("size", lambda r: size_text(r.get("size_bytes"))),
+    ("build s", _metric("build_s", 2)),
+    ("CPU s", _metric("cpu_s", 2)),
+    ("peak RSS MB", _metric("peak_rss_bytes", 0, MB)),
+    ("over baseline MB", _over_baseline),
+    ("query Mpt/s", _metric("query_rate", 3, MB)),
+)
+IMAGE_COLUMNS: tuple[Column, ...] = (
+    ("PSNR dB (mean ± std)", _psnr_headline),
+    ("PSNR pooled dB", _metric("psnr_pooled", 2)),
+    ("PSNR obj dB", _metric("psnr_object", 2)),
+    ("PSNR obj pooled dB", _metric("psnr_object_pooled", 2)),
+    ("SSIM", _metric("ssim", 4)),
+    ("LPIPS", _metric("lpips", 4)),
+)
+GEOMETRY_COLUMNS: tuple[Column, ...] = (
+    ("surface", lambda r: str(r.get("geometry_reference") or "-")),
+    ("Chamfer mm", _metric("chamfer_l1", 2, 1e-3)),
+    ("F-score", _metric("fscore", 3)),
+    ("precision", _metric("precision", 3)),
+    ("recall", _metric("recall", 3)),
+    ("Chamfer whole mm", _metric("chamfer_l1_whole", 2, 1e-3)),
+    ("F-score whole", _metric("fscore_whole", 3)),
+    ("precision whole", _metric("precision_whole", 3)),
+    ("recall whole", _metric("recall_whole", 3)),
+    ("IoU", _metric("iou", 3)),
+)
+# the terminal's one table: the headline of each group
+TABLE_COLUMNS: tuple[Column, ...] = (
+    *NAME_COLUMNS,
+    *COST_COLUMNS,
+    *IMAGE_COLUMNS[:3],
+    IMAGE_COLUMNS[4],
+    IMAGE_COLUMNS[5],
+    GEOMETRY_COLUMNS[1],
+    GEOMETRY_COLUMNS[2],
+    GEOMETRY_COLUMNS[5],
+    GEOMETRY_COLUMNS[6],
+    GEOMETRY_COLUMNS[9],
+)
+GEOMETRY_NOTE = (
+    "Chamfer-L1, F-score, precision and recall (surface: visible) compare with the ground-truth "
+    "surface seen by at least one camera of the capture; the 'whole' columns compare with the "
+    "whole simulator mesh, surfaces no camera saw included. IoU is on the ground-truth occupancy grid."
+)
+MEMORY_NOTE = (
+    "peak RSS is the build's own high-water mark; over baseline is that peak less the child's "
+    "memory before the build (the captures and libraries it had loaded)."
 )
 
 
@@ -84,24 +181,19 @@ def size_text(n: Any) -> str:
     return f"{n / 1e6:.2f} MB"
 
 
-def _cell(row: dict[str, Any], key: str, scale: float | None, digits: int) -> str:
-    v = row.get(key)
-    if key == "size_bytes":
-        return size_text(v)
-    if key == "status" and v != STATUS_OK:
-        return "FAILED"
-    if key == "psnr" and row.get("collapsed"):
-        return f"{format_metric(v, digits)} (collapsed)"
-    if isinstance(v, int | float) and not isinstance(v, bool) and scale:
-        v = float(v) / scale
-    return format_metric(v, digits) if not isinstance(v, str) else v
+def cells_of(rows: list[dict[str, Any]], columns: tuple[Column, ...]) -> tuple[list[str], list[list[Cell]]]:
+    """Header and cells of `columns` over `rows`."""
+    return [h for h, _ in columns], [[fn(r) for _, fn in columns] for r in rows]
+
+
+def _text(cell: Cell) -> str:
+    return cell.text if isinstance(cell, Link) else cell
 
 
 def table_cells(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
-    """Header and text cells of the results table ("inf" for infinite, "-" for missing)."""
-    header = [h for _, h, _, _ in TABLE_COLUMNS]
-    body = [[_cell(r, k, s, d) for k, _, s, d in TABLE_COLUMNS] for r in rows]
-    return header, body
+    """Header and text cells of the terminal's results table ("inf" for infinite, "-" for missing)."""
+    header, body = cells_of(rows, TABLE_COLUMNS)
+    return header, [[_text(c) for c in r] for r in body]
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
@@ -120,24 +212,166 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def _markdown_table(header: list[str], body: list[list[str]]) -> str:
+def _md_cell(cell: Cell) -> str:
+    if isinstance(cell, Link):
+        return f"[{cell.text}]({cell.href.replace(' ', '%20')})".replace("|", "\\|")
+    return cell.replace("|", "\\|")
+
+
+def _markdown_table(header: list[str], body: Sequence[Sequence[Cell]]) -> str:
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in r) + " |" for r in body]
+    lines += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in body]
     return "\n".join(lines)
 
 
-def _html_table(header: list[str], body: list[list[str]]) -> str:
+def _html_cell(cell: Cell) -> str:
+    if isinstance(cell, Link):
+        return f'<a href="{html.escape(cell.href)}">{html.escape(cell.text)}</a>'
+    return html.escape(cell)
+
+
+def _html_table(header: list[str], body: Sequence[Sequence[Cell]]) -> str:
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    rows = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in body)
+    rows = "".join("<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in r) + "</tr>" for r in body)
     return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
+
+
+def result_tables(rows: list[dict[str, Any]]) -> list[tuple[str, tuple[list[str], list[list[Cell]]], str]]:
+    """The report's tables: (title, (header, cells), note below it) for cost, images, geometry."""
+    cost = (*NAME_COLUMNS, *COST_COLUMNS, ("map", map_link))
+    return [
+        ("Cost", cells_of(rows, cost), MEMORY_NOTE),
+        ("Held-out views", cells_of(rows, (NAME_COLUMNS[0], *IMAGE_COLUMNS)), PSNR_NOTE),
+        ("Geometry", cells_of(rows, (NAME_COLUMNS[0], *GEOMETRY_COLUMNS)), GEOMETRY_NOTE),
+    ]
+
+
+PSNR_NOTE = (
+    "PSNR is the mean of the per-view PSNR over the held-out views, ± their standard deviation "
+    "(as nerfstudio and NerfBaselines report); pooled is one PSNR of all views' pixels together. "
+    "obj: the object's pixels only."
+)
+# per-view columns up to this many test views; more get min, median and max only
+MAX_VIEW_COLUMNS = 16
+
+
+def per_view_psnr(rows: list[dict[str, Any]], views: list[int]) -> tuple[list[str], list[list[Cell]]] | None:
+    """Each plugin's PSNR on each held-out view (`psnr_views`), with min and max; None when no row has them.
+
+    Args:
+        rows: result rows; `psnr_views` is a list in the order of the capture's test views.
+        views: the capture's test view indices (column labels), [] when unknown.
+    """
+    have = [r for r in rows if isinstance(r.get("psnr_views"), list) and r["psnr_views"]]
+    if not have:
+        return None
+    n = max(len(r["psnr_views"]) for r in have)
+    labels = [f"view {v}" for v in views] if len(views) == n else [f"#{i}" for i in range(n)]
+    show = n <= MAX_VIEW_COLUMNS
+    header = ["plugin", "min", "max", *(labels if show else [])]
+    body: list[list[Cell]] = []
+    for r in have:
+        vals = [float(v) if isinstance(v, int | float) else math.nan for v in r["psnr_views"]]
+        finite = [v for v in vals if not math.isnan(v)]
+        cells: list[Cell] = [str(r["name"])]
+        cells += [format_metric(min(finite), 2), format_metric(max(finite), 2)] if finite else ["-", "-"]
+        if show:
+            cells += [format_metric(v, 2) for v in vals] + ["-"] * (n - len(vals))
+        body.append(cells)
+    return header, body
 
 
 def _ok(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
     return {r["name"]: r for r in rows if r.get("status") == STATUS_OK}
 
 
-def paper_comparison(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
-    """The paper's sizes and times beside ours, one line per paper row."""
+NOT_SELECTED = "not selected"
+NOT_MEASURED = "not measured (a plugin is missing or failed)"
+# the paper's capture protocol (docs/paper.md): what a run must match to be set beside it
+PAPER_OBJECT = "r2d2.urdf"
+PAPER_VIEWS = 106
+PAPER_IMAGE = [100, 100]
+PAPER_CAMERA_PATH = "hemisphere"
+PAPER_FOV_DEG = 17.70
+PAPER_PROFILE = "paper"
+
+
+def selected_plugins(info: dict[str, Any], rows: list[dict[str, Any]]) -> set[str] | None:
+    """The plugins the run set out to build: run_info's `plugins` and every plugin with a row.
+
+    None when the run records no selection (an older run.json): then every plugin counts as selected.
+    """
+    listed = info.get("plugins")
+    if not isinstance(listed, list):
+        return None
+    names = {str(p.get("name")) for p in listed if isinstance(p, dict)}
+    return names | {str(r.get("name")) for r in rows}
+
+
+def _absent(plugin: str, selected: set[str] | None) -> str:
+    """Why a paper row has no number of ours: left out by the user, or missing/failed."""
+    return NOT_SELECTED if selected is not None and plugin not in selected else NOT_MEASURED
+
+
+def _mapping(value: Any) -> dict[str, Any]:
+    """`value` when it is a dict, else {} (run.json written by older or other tools)."""
+    return value if isinstance(value, dict) else {}
+
+
+def _camera_path(meta: dict[str, Any]) -> str | None:
+    """The capture's camera path name where its metadata records one."""
+    opts = _mapping(meta.get("options"))
+    for src in (meta, opts):
+        for key in ("camera_path", "path"):
+            if isinstance(src.get(key), str):
+                return str(src[key])
+    return None
+
+
+def paper_caveats(info: dict[str, Any]) -> list[str]:
+    """Why this run's numbers are not comparable with the paper's ([] when they are).
+
+    The paper used r2d2.urdf, 106 hemisphere views of 100x100 px at 17.70 degrees, and its own
+    settings (the `paper` profile: e.g. Tiny-NeRF's 5000 iterations). Read from run_info's
+    profile and the capture's metadata; a capture that records no generator options (a Blender
+    or npz set) is not known to follow the protocol.
+    """
+    caps = _mapping(info.get("captures"))
+    meta = _mapping(caps.get("metadata"))
+    opts = _mapping(meta.get("options"))
+    out = []
+    profile = info.get("profile")
+    if profile != PAPER_PROFILE:
+        out.append(f"the {profile or 'unknown'} profile, not the paper's settings (--profile paper)")
+    obj = meta.get("object")
+    if obj != PAPER_OBJECT:
+        out.append(f"object {obj or 'unknown'}, not {PAPER_OBJECT}")
+    if caps.get("views") != PAPER_VIEWS:
+        out.append(f"{caps.get('views', 'unknown')} views, not {PAPER_VIEWS}")
+    size = list(caps.get("image_size") or [])
+    if size != PAPER_IMAGE:
+        shown = "x".join(map(str, size)) or "unknown"
+        out.append(f"{shown} px images, not {'x'.join(map(str, PAPER_IMAGE))}")
+    path = _camera_path(meta)
+    if path is not None and path != PAPER_CAMERA_PATH:
+        out.append(f"camera path {path}, not the paper's {PAPER_CAMERA_PATH}")
+    elif path is None and not opts:
+        out.append("camera poses of unknown origin (the capture records no generator options)")
+    fov = opts.get("fov_deg")
+    if isinstance(fov, int | float) and not math.isclose(float(fov), PAPER_FOV_DEG, abs_tol=1e-6):
+        out.append(f"field of view {fov:g} degrees, not {PAPER_FOV_DEG:g}")
+    return out
+
+
+def paper_comparison(
+    rows: list[dict[str, Any]], selected: set[str] | None = None
+) -> tuple[list[str], list[list[str]]]:
+    """The paper's sizes and times beside ours, one line per paper row.
+
+    Args:
+        rows: result rows.
+        selected: the plugins the run selected (`selected_plugins`); None: all.
+    """
     ours = _ok(rows)
     header = [
         "paper row",
@@ -151,7 +385,11 @@ def paper_comparison(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[s
     ]
     body = []
     for p in PAPER_ROWS:
-        r = ours.get(p.plugin, {})
+        r = ours.get(p.plugin)
+        if r is None:
+            why = _absent(p.plugin, selected)
+            body.append([p.label, p.plugin, f"{p.size_mb:g}", why, "-", f"{p.time_s:g}", why, "-"])
+            continue
         size = r.get("size_bytes")
         t = r.get("build_s")
         size_mb = size / MB if isinstance(size, int | float) else None
@@ -170,8 +408,12 @@ def paper_comparison(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[s
     return header, body
 
 
-def paper_claims(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The paper's two ratios and ours: [{"claim", "paper", "paper_alt", "ours", "text"}]."""
+def paper_claims(rows: list[dict[str, Any]], selected: set[str] | None = None) -> list[dict[str, Any]]:
+    """The paper's two ratios and ours: [{"claim", "paper", "paper_alt", "ours", "missing", "text"}].
+
+    "missing" is None when ours is measured, else why not (`NOT_SELECTED` naming the plugins
+    left out with --plugin, or `NOT_MEASURED`).
+    """
     ours = _ok(rows)
     paper = {p.plugin: p for p in PAPER_ROWS}
     out = []
@@ -182,12 +424,17 @@ def paper_claims(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         alt = None if what == "size" else pn.time_s / pd.time_s
         a, b = ours.get(num, {}).get(field), ours.get(den, {}).get(field)
         o_val = a / b if isinstance(a, int | float) and isinstance(b, int | float) and b > 0 else None
+        left_out = [n for n in (num, den) if _absent(n, selected) == NOT_SELECTED]
+        missing = None
+        if o_val is None:
+            missing = f"{NOT_SELECTED} ({', '.join(left_out)})" if left_out else NOT_MEASURED
         out.append(
             {
                 "claim": key,
                 "paper": p_val,
                 "paper_alt": alt,
                 "ours": o_val,
+                "missing": missing,
                 "text": text.format(r=format_metric(o_val, 1) if o_val is not None else "?"),
             }
         )
@@ -205,13 +452,37 @@ def _claims_lines(claims: list[dict[str, Any]]) -> list[str]:
     for c in claims:
         alt = f" ({c['paper_alt']:.1f}x with the text's 1808.33 s)" if c["paper_alt"] else ""
         if c["ours"] is None:
-            ours = "not measured (a plugin is missing or failed)"
+            ours = c.get("missing") or NOT_MEASURED
         elif c["ours"] < 1:
             ours = f"{c['ours']:.2f}x, the opposite way round ({1 / c['ours']:.2f}x)"
         else:
             ours = f"{c['ours']:.2f}x"
         lines.append(f"{c['claim']}: paper {c['paper']:.2f}x{alt}; ours {ours}")
     return lines
+
+
+def caveat_text(caveats: list[str]) -> str:
+    """The label above the paper's table when the run is not the paper's protocol."""
+    return (
+        "Not comparable with the paper: this run differs from its protocol ("
+        + "; ".join(caveats)
+        + "). The paper's numbers are set beside ours for orientation only; the ratios below do "
+        "not test its conclusion."
+    )
+
+
+def incomplete_text(info: dict[str, Any], rows: list[dict[str, Any]]) -> str | None:
+    """The warning at the top of an interrupted run's report; None for a run that finished."""
+    if info.get("interrupted") is not True:
+        return None
+    selected = selected_plugins(info, rows) or set()
+    done = {str(r.get("name")) for r in rows}
+    missing = sorted(selected - done)
+    left = f"; no result for {', '.join(missing)}" if missing else ""
+    return (
+        f"Incomplete run: it was interrupted before it finished ({len(done)} of "
+        f"{len(selected | done)} selected plugins have a result{left}). Run it again for the whole table."
+    )
 
 
 # ----------------------------------------------------------------------------- figures
@@ -280,6 +551,25 @@ def pareto_front(points: list[tuple[float, float]], higher_better: bool = True) 
     return front
 
 
+def _label_offset(
+    x: float, y: float, xs: list[float], ys: list[float]
+) -> tuple[tuple[float, float], str, str]:
+    """Where a point's name goes so it stays inside its panel: (offset in points, ha, va).
+
+    Points in the right half (of the log size axis) get their label on the left, points in
+    the top half below them; so no label runs past the panel's right edge into the next panel
+    or off its top.
+    """
+    lx = [math.log10(v) for v in xs]
+    mid_x = (min(lx) + max(lx)) / 2
+    mid_y = (min(ys) + max(ys)) / 2
+    right = len(xs) > 1 and math.log10(x) > mid_x
+    top = len(ys) > 1 and y > mid_y
+    dx, ha = (-7.0, "right") if right else (7.0, "left")
+    dy, va = (-7.0, "top") if top else (7.0, "bottom")
+    return (dx, dy), ha, va
+
+
 def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
     """Size against quality: PSNR (renderers) and Chamfer-L1 (surfaces), Pareto front marked."""
     panels = [
@@ -293,6 +583,7 @@ def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
             for r in rows
             if r.get("status") == STATUS_OK
             and isinstance(r.get("size_bytes"), int | float)
+            and r["size_bytes"] > 0
             and isinstance(r.get(key), int | float)
             and math.isfinite(r[key])
         ]
@@ -301,18 +592,25 @@ def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
     if not used:
         return None
     plt = pyplot()
-    fig, axes = plt.subplots(1, len(used), figsize=(5.2 * len(used), 3.8), squeeze=False)
+    # constrained layout keeps titles, tick labels and legends inside the figure
+    fig, axes = plt.subplots(
+        1, len(used), figsize=(6.0 * len(used), 4.2), squeeze=False, layout="constrained"
+    )
     for ax, (_, label, hb, pts) in zip(axes[0], used, strict=True):
         front = pareto_front([(s, q) for _, s, q in pts], higher_better=hb)
+        xs, ys = [s for _, s, _ in pts], [q for _, _, q in pts]
         for i, (name, s, q) in enumerate(pts):
             on = i in front
             ax.scatter([s], [q], s=60, color="#dd8452" if on else "#4c72b0", zorder=3)
-            ax.annotate(name, (s, q), textcoords="offset points", xytext=(5, 5), fontsize=8)
+            offset, ha, va = _label_offset(s, q, xs, ys)
+            ax.annotate(name, (s, q), textcoords="offset points", xytext=offset, ha=ha, va=va, fontsize=8)
         fp = sorted((pts[i][1], pts[i][2]) for i in front)
         if len(fp) > 1:
             ax.plot([p[0] for p in fp], [p[1] for p in fp], "--", color="#dd8452", label="Pareto front")
-            ax.legend(fontsize=8)
+            ax.legend(fontsize=8, loc="lower right" if hb else "upper right")
         ax.set_xscale("log")
+        # room around the points for their labels (the log axis pads in decades)
+        ax.margins(x=0.2, y=0.18)
         ax.set_xlabel("size on disk, MB (log)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
@@ -390,6 +688,7 @@ def _context(folder: RunFolder) -> dict[str, Any]:
     meta = caps.get("metadata", {}) or {}
     baselines = info.get("baselines", {}) or {}
     notes = sorted({r["lpips_note"] for r in rows if r.get("lpips_note")})
+    rss = sorted({str(r["rss_method"]) for r in rows if r.get("rss_method")})
     git = env.get("git", {}) or {}
     facts = [
         (
@@ -409,27 +708,57 @@ def _context(folder: RunFolder) -> dict[str, Any]:
             ", ".join(f"{k} colour {format_metric(v, 2)} dB" for k, v in baselines.items()) or "-",
         ),
     ]
+    if rss:
+        facts.append(("memory", "; ".join(rss)))
     if notes:
         facts.append(("LPIPS", "; ".join(notes)))
-    return {"info": info, "env": env, "rows": rows, "facts": facts}
+    selected = selected_plugins(info, rows)
+    return {
+        "info": info,
+        "env": env,
+        "rows": rows,
+        "facts": facts,
+        "selected": selected,
+        "caveats": paper_caveats(info),
+        "incomplete": incomplete_text(info, rows),
+        "per_view": per_view_psnr(rows, [int(v) for v in caps.get("test", []) if isinstance(v, int)]),
+    }
+
+
+def _paper_heading(caveats: list[str]) -> str:
+    return "The paper's table beside ours" + (" (not comparable)" if caveats else "")
+
+
+def _claims_intro(caveats: list[str]) -> str:
+    tail = " (not comparable with the paper: see above)" if caveats else ""
+    return f"The paper's conclusion, recomputed from our numbers{tail}:"
 
 
 def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
-    """report.md text; figures are linked relative to the run folder."""
+    """report.md text; figures and saved maps are linked relative to the run folder."""
     ctx = _context(folder)
     rows = ctx["rows"]
     out = ["# repbench run report", ""]
+    if ctx["incomplete"]:
+        out += [f"> **{ctx['incomplete']}**", ""]
     out += [f"- **{k}**: {v}" for k, v in ctx["facts"]]
-    out += ["", "## Results", "", _markdown_table(*table_cells(rows)), ""]
+    out += ["", "## Results", ""]
+    for title, table, note in result_tables(rows):
+        out += [f"### {title}", "", _markdown_table(*table), "", note, ""]
+    if ctx["per_view"] is not None:
+        out += ["### PSNR per held-out view (dB)", "", _markdown_table(*ctx["per_view"]), ""]
     failed = [r for r in rows if r.get("status") != STATUS_OK]
     if failed:
         out += ["Failed:", ""] + [f"- `{r['name']}`: {r.get('error')}" for r in failed] + [""]
     collapsed = [r["name"] for r in rows if r.get("collapsed")]
     if collapsed:
         out += [f"Collapsed (PSNR within 0.05 dB of a constant prediction): {', '.join(collapsed)}", ""]
-    out += ["## The paper's table beside ours", "", _markdown_table(*paper_comparison(rows)), ""]
-    out += ["The paper's conclusion, recomputed from our numbers:", ""]
-    out += [f"- {line}" for line in _claims_lines(paper_claims(rows))] + [""]
+    out += [f"## {_paper_heading(ctx['caveats'])}", ""]
+    if ctx["caveats"]:
+        out += [f"**{caveat_text(ctx['caveats'])}**", ""]
+    out += [_markdown_table(*paper_comparison(rows, ctx["selected"])), ""]
+    out += [_claims_intro(ctx["caveats"]), ""]
+    out += [f"- {line}" for line in _claims_lines(paper_claims(rows, ctx["selected"]))] + [""]
     out += ["## Figures", ""]
     for key, p in figures.items():
         out += [f"### {FIGURE_TITLES[key]}", "", f"![{key}]({p.relative_to(folder.root).as_posix()})", ""]
@@ -442,12 +771,18 @@ table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:.9em}
 th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
 th{background:#f0f0f0} td{white-space:nowrap} td:first-child,th:first-child{text-align:left}
 img{max-width:100%;border:1px solid #eee} .failed{color:#b00}
+.warning{border:2px solid #b00;background:#fff3f3;padding:.6em 1em;font-weight:bold}
+.caveat{border-left:4px solid #c80;background:#fff8e8;padding:.4em 1em}
 dt{font-weight:bold;float:left;clear:left;width:11em} dd{margin-left:12em}
 """
 
 
 def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
-    """report.html text: one file, figures embedded as base64 PNG data URIs."""
+    """report.html text: one file, figures embedded as base64 PNG data URIs.
+
+    The only links are to the saved maps, relative to the run folder (the page still shows
+    everything on its own; the maps open where the folder is).
+    """
     ctx = _context(folder)
     rows = ctx["rows"]
     esc = html.escape
@@ -456,10 +791,17 @@ def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
         '<html lang="en"><head><meta charset="utf-8">',
         "<title>repbench run report</title>",
         f"<style>{_CSS}</style></head><body>",
-        "<h1>repbench run report</h1><dl>",
+        "<h1>repbench run report</h1>",
     ]
+    if ctx["incomplete"]:
+        parts.append(f'<p class="warning" id="incomplete">{esc(ctx["incomplete"])}</p>')
+    parts.append("<dl>")
     parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in ctx["facts"]]
-    parts += ["</dl>", "<h2>Results</h2>", _html_table(*table_cells(rows))]
+    parts += ["</dl>", "<h2>Results</h2>"]
+    for title, table, note in result_tables(rows):
+        parts += [f"<h3>{esc(title)}</h3>", _html_table(*table), f"<p>{esc(note)}</p>"]
+    if ctx["per_view"] is not None:
+        parts += ["<h3>PSNR per held-out view (dB)</h3>", _html_table(*ctx["per_view"])]
     failed = [r for r in rows if r.get("status") != STATUS_OK]
     if failed:
         parts.append(
@@ -470,12 +812,14 @@ def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
             )
             + "</ul>"
         )
+    parts.append(f"<h2>{esc(_paper_heading(ctx['caveats']))}</h2>")
+    if ctx["caveats"]:
+        parts.append(f'<p class="caveat" id="caveat">{esc(caveat_text(ctx["caveats"]))}</p>')
     parts += [
-        "<h2>The paper's table beside ours</h2>",
-        _html_table(*paper_comparison(rows)),
-        "<p>The paper's conclusion, recomputed from our numbers:</p><ul>",
+        _html_table(*paper_comparison(rows, ctx["selected"])),
+        f"<p>{esc(_claims_intro(ctx['caveats']))}</p><ul>",
     ]
-    parts += [f"<li>{esc(line)}</li>" for line in _claims_lines(paper_claims(rows))]
+    parts += [f"<li>{esc(line)}</li>" for line in _claims_lines(paper_claims(rows, ctx["selected"]))]
     parts += ["</ul>", "<h2>Figures</h2>"]
     for key, p in figures.items():
         data = base64.b64encode(p.read_bytes()).decode("ascii")
