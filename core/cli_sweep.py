@@ -1,13 +1,17 @@
 """`repbench sweep`: a parameter grid over one plugin, or the rate-distortion presets of all.
 
 Exit codes: 0 every run finished (collapsed and diverged runs are results), 1 a run failed
-(its row says why), 2 bad input, 130 interrupted (the finished runs are kept; the message lists
+(its row says why), 2 bad input (a non-finite or non-positive --timeout, an unreadable
+--memory-limit, an --out that is or lies under a file, another sweep running in the folder),
+130 interrupted (the finished runs are kept; the message lists
 the runs left, and the same command finishes them).
 """
 
 from __future__ import annotations
 
 import json
+import math
+import re
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,6 +29,55 @@ DEFAULT_TIMEOUT_S = {"smoke": 300.0, "quick": 900.0, "paper": 86400.0}
 # a sweep compares quality across settings; 100k points time the query well enough, and 1M
 # through a NeRF costs more than its training on a CPU
 SWEEP_QUERY_POINTS = 100_000
+
+
+_SIZE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([A-Za-z]*)\s*$")
+_UNITS = {
+    "": 1,
+    "b": 1,
+    "k": 10**3,
+    "kb": 10**3,
+    "m": 10**6,
+    "mb": 10**6,
+    "g": 10**9,
+    "gb": 10**9,
+    "t": 10**12,
+    "tb": 10**12,
+    "kib": 2**10,
+    "mib": 2**20,
+    "gib": 2**30,
+    "tib": 2**40,
+}
+
+
+def parse_memory_limit(text: str | None) -> int | None:
+    """`--memory-limit` text ("8G", "512MiB", "2e9", bytes) as bytes; None when not given.
+
+    Decimal units (k, M, G, T, with or without B) are powers of 1000, KiB/MiB/GiB/TiB of 1024.
+
+    Raises:
+        InputError: unreadable text, an unknown unit, or a limit below 1 MB.
+    """
+    if text is None:
+        return None
+    m = _SIZE.match(text)
+    unit = m.group(2).lower() if m else ""
+    if m is None or unit not in _UNITS:
+        raise InputError(f"--memory-limit {text!r}: expected a size such as 8G, 512MiB or 2000000000 (bytes)")
+    value = float(m.group(1)) * _UNITS[unit]
+    if not math.isfinite(value) or value < 1e6:
+        raise InputError(f"--memory-limit {text!r}: must be at least 1 MB")
+    return int(value)
+
+
+def check_timeout(timeout: float | None) -> None:
+    """`--timeout` must be a finite number of seconds > 0 (nan or inf would turn the limit off).
+
+    Raises:
+        InputError: naming the value.
+    """
+    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
+        raise InputError(f"--timeout must be a finite number of seconds > 0, got {timeout:g}")
 
 
 def split_sets(values: Sequence[str], plugins: Sequence[str]) -> dict[str, dict[str, str]]:
@@ -134,6 +187,13 @@ class _Progress:
 )
 @click.option("--timeout", type=float, default=None, help="Seconds each run may take (default by profile).")
 @click.option(
+    "--memory-limit",
+    "memory_limit",
+    default=None,
+    metavar="SIZE",
+    help="Memory each run may use, e.g. 8G or 512MiB; a run over it fails (default: the harness's).",
+)
+@click.option(
     "--out",
     type=click.Path(path_type=Path),
     default=None,
@@ -160,6 +220,7 @@ def sweep_cmd(
     profile: str | None,
     sets: tuple[str, ...],
     timeout: float | None,
+    memory_limit: str | None,
     out: Path | None,
     executor: str,
     workers: int | None,
@@ -181,8 +242,8 @@ def sweep_cmd(
 
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
-    if timeout is not None and timeout <= 0:
-        raise InputError(f"--timeout must be > 0, got {timeout:g}")
+    check_timeout(timeout)
+    memory_limit_bytes = parse_memory_limit(memory_limit)
     if address and executor != "ray":
         raise InputError("--address is for --executor ray")
     if rate_distortion and (grids or paper):
@@ -196,6 +257,7 @@ def sweep_cmd(
             captures,
             profile or "quick",
             timeout,
+            memory_limit_bytes,
             out,
             executor,
             workers,
@@ -223,7 +285,9 @@ def sweep_cmd(
         query_points=SWEEP_QUERY_POINTS,
     )
     captures_dir = _captures_dir(captures)
-    result = _run(spec, captures_dir, out, options, executor, workers, address, retry_failed, "")
+    result = _run(
+        spec, captures_dir, out, options, memory_limit_bytes, executor, workers, address, retry_failed, ""
+    )
     _finish([result.folder], as_json)
 
 
@@ -232,6 +296,7 @@ def _run(
     captures_dir: Path,
     out: Path | None,
     options: Any,
+    memory_limit_bytes: int | None,
     executor: str,
     workers: int | None,
     address: str | None,
@@ -252,6 +317,7 @@ def _run(
             address=address,
             retry_failed=retry_failed,
             on_event=_Progress(label),
+            memory_limit_bytes=memory_limit_bytes,
         )
     except SweepInterrupted as exc:
         write_sweep_report(exc.folder)
@@ -305,6 +371,7 @@ def _rate_distortion(
     captures: Path | None,
     profile: str,
     timeout: float | None,
+    memory_limit_bytes: int | None,
     out: Path | None,
     executor: str,
     workers: int | None,
@@ -314,7 +381,7 @@ def _rate_distortion(
 ) -> None:
     from repbench.core.errors import ParamError
     from repbench.core.harness import MeasureOptions
-    from repbench.core.sweep import format_value, make_spec, rate_distortion_grid
+    from repbench.core.sweep import check_out_path, format_value, make_spec, rate_distortion_grid
     from repbench.core.sweep_report import write_rate_distortion
 
     names = list(dict.fromkeys(plugins)) or [
@@ -343,8 +410,20 @@ def _rate_distortion(
     )
     captures_dir = _captures_dir(captures)
     root = out if out is not None else Path("sweeps") / f"rate-distortion-{profile}"
+    check_out_path(root)
     folders = {
-        n: _run(s, captures_dir, root / n, options, executor, workers, address, retry_failed, n).folder
+        n: _run(
+            s,
+            captures_dir,
+            root / n,
+            options,
+            memory_limit_bytes,
+            executor,
+            workers,
+            address,
+            retry_failed,
+            n,
+        ).folder
         for n, s in specs.items()
     }
     paths = write_rate_distortion(root, folders)

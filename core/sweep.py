@@ -4,12 +4,17 @@ A sweep expands `--grid name=v1,v2,...` factors into their product, runs every p
 `core.harness.run_plugin` (each in its own child process with a time limit) and writes each
 run's row as soon as it finishes. Running the same sweep again into the same folder skips the
 runs already there, so an interrupt (Ctrl-C, a killed worker, a lost machine) loses nothing
-that finished.
+that finished. One sweep runs in a folder at a time: it holds the folder's lock
+(`.sweep.lock`, filelock) from opening the folder to its last row, and a second sweep into the
+same folder stops at once with "another sweep is running in FOLDER" (exit 2) instead of
+building every run again.
 
 Folder layout (every file written atomically)::
 
     OUT/
-        sweep.json           plugin, config key, factors, fixed params, captures, baselines
+        sweep.json           plugin, config key, factors, fixed params, captures, baselines,
+                             memory_limit_bytes (the last sweep's; None: the harness default)
+        .sweep.lock          the lock file of the running sweep
         runs/<run_id>.json   one row per finished run (the harness row plus run_id, factors)
         runs/<run_id>/       that run's run folder: maps/, renders/
         table1.csv/.md       one row per run (core.sweep_report)
@@ -57,6 +62,7 @@ from repbench.core.representation import Representation
 SEED_FACTOR = "seed"
 STATUSES = ("ok", "collapsed", "diverged", "failed")
 SWEEP_FILE = "sweep.json"
+LOCK_FILE = ".sweep.lock"  # held by the one sweep that runs in a folder (filelock)
 FORMAT_VERSION = 1
 
 # The paper's Tiny-NeRF grid (Table 1), by the tiny_nerf plugin's Params names: L is num_freqs.
@@ -416,7 +422,7 @@ class SweepFolder:
         """
         old = self.read_info()
         if not old:
-            if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
+            if self.root.exists() and any(p.name != LOCK_FILE for p in self.root.iterdir()):
                 raise InputError(
                     f"{self.root} exists, is not empty and holds no {SWEEP_FILE}; choose another --out"
                 )
@@ -440,6 +446,34 @@ class SweepFolder:
         self.runs_dir.mkdir(parents=True, exist_ok=True)
         write_json(self.info_path, merged)
         return merged
+
+    @contextlib.contextmanager
+    def locked(self) -> Generator[None, None, None]:
+        """Hold the folder's lock for a whole sweep, so a second sweep into it stops at once.
+
+        The lock is `filelock`'s (an OS file lock, released when the holder dies, so a killed
+        sweep never leaves the folder locked). The folder is created first (it must be a folder).
+
+        Raises:
+            InputError: another sweep holds the lock ("another sweep is running in FOLDER"), or
+                the folder cannot be made (a file in the way).
+        """
+        from filelock import FileLock, Timeout
+
+        check_out_path(self.root)
+        self.root.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(self.root / LOCK_FILE, timeout=0)
+        try:
+            lock.acquire()
+        except Timeout:
+            raise InputError(
+                f"another sweep is running in {self.root}; wait for it to finish (then run this "
+                "command again to resume), or choose another --out"
+            ) from None
+        try:
+            yield
+        finally:
+            lock.release()
 
     def write_row(self, row: dict[str, Any]) -> None:
         from repbench.core.results import encode_row
@@ -469,6 +503,21 @@ class SweepFolder:
         return {str(r.get("run_id")) for r in self.read_rows() if include_failed or r.get("status") == "ok"}
 
 
+def check_out_path(root: Path) -> None:
+    """Refuse a sweep folder that is a file or lies under one (mkdir would raise a raw OSError).
+
+    Raises:
+        InputError: naming the file in the way.
+    """
+    root = Path(root)
+    for p in (root, *root.parents):
+        if p.exists() or p.is_symlink():
+            if not p.is_dir():
+                what = "is a file" if p == root else f"lies under {p}, which is a file"
+                raise InputError(f"--out {root}: {what}, not a folder; choose another --out")
+            return
+
+
 def _diff(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> str:
     """The keys whose values differ, as "a.b: old -> new" text."""
     parts = []
@@ -494,13 +543,36 @@ class Task:
     run_dir: Path
 
 
-Executor = Callable[[list[Task], Path, Any, int], Generator[tuple[Task, dict[str, Any]], None, None]]
+# called as run(tasks, captures_dir, options, workers, **run_kwargs); run_kwargs only when a
+# memory limit is set, so a plain four-argument executor still works without one
+Executor = Callable[..., Generator[tuple[Task, dict[str, Any]], None, None]]
+
+
+def plugin_kwargs(memory_limit_bytes: int | None) -> dict[str, Any]:
+    """Extra keyword arguments of `run_plugin` for each run: the memory limit when one is set.
+
+    None passes nothing, so the harness's own default limit applies.
+
+    Raises:
+        InputError: a limit is set but this harness's `run_plugin` takes no `memory_limit_bytes`.
+    """
+    if memory_limit_bytes is None:
+        return {}
+    import inspect
+
+    from repbench.core.harness import run_plugin
+
+    if "memory_limit_bytes" not in inspect.signature(run_plugin).parameters:
+        raise InputError("--memory-limit: this version of the harness cannot limit a run's memory")
+    return {"memory_limit_bytes": int(memory_limit_bytes)}
 
 
 def local_executor(
-    tasks: list[Task], captures_dir: Path, options: Any, workers: int
+    tasks: list[Task], captures_dir: Path, options: Any, workers: int, **run_kwargs: Any
 ) -> Generator[tuple[Task, dict[str, Any]], None, None]:
     """Run tasks on `workers` threads, each calling `run_plugin` (which spawns the real child).
+
+    `run_kwargs` go to every `run_plugin` call (`plugin_kwargs`: the memory limit).
 
     Yields (task, row) as runs finish. Closing the generator early (an interrupt) cancels the
     queued runs and kills the children this process spawned, so no build outlives the sweep.
@@ -511,7 +583,9 @@ def local_executor(
 
     started = time.time()
     pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="repbench-sweep")
-    futures = {pool.submit(run_plugin, t.job, captures_dir, t.run_dir, options): t for t in tasks}
+    futures = {
+        pool.submit(run_plugin, t.job, captures_dir, t.run_dir, options, **run_kwargs): t for t in tasks
+    }
     clean = False
     try:
         pending = set(futures)
@@ -558,11 +632,13 @@ def kill_spawned_children(since: float) -> list[int]:
     return killed
 
 
-def _ray_task(job: Any, captures_dir: str, run_dir: str, options: Any) -> dict[str, Any]:
+def _ray_task(
+    job: Any, captures_dir: str, run_dir: str, options: Any, run_kwargs: dict[str, Any]
+) -> dict[str, Any]:
     """The body of one Ray task: the same `run_plugin` child as the local executor."""
     from repbench.core.harness import run_plugin
 
-    return run_plugin(job, Path(captures_dir), Path(run_dir), options)
+    return run_plugin(job, Path(captures_dir), Path(run_dir), options, **run_kwargs)
 
 
 RAY_MISSING = "--executor ray needs Ray, an optional extra: pip install 'repbench[ray]'"
@@ -586,7 +662,7 @@ def make_ray_executor(address: str | None = None) -> Executor:
     """
 
     def ray_executor(
-        tasks: list[Task], captures_dir: Path, options: Any, workers: int
+        tasks: list[Task], captures_dir: Path, options: Any, workers: int, **run_kwargs: Any
     ) -> Generator[tuple[Task, dict[str, Any]], None, None]:
         ray = import_ray()
         started = False
@@ -599,7 +675,11 @@ def make_ray_executor(address: str | None = None) -> Executor:
         remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
         refs = {
             remote.remote(
-                t.job, str(Path(captures_dir).resolve()), str(Path(t.run_dir).resolve()), options
+                t.job,
+                str(Path(captures_dir).resolve()),
+                str(Path(t.run_dir).resolve()),
+                options,
+                run_kwargs,
             ): t
             for t in tasks
         }
@@ -680,6 +760,7 @@ def run_sweep(
     address: str | None = None,
     retry_failed: bool = False,
     on_event: Event | None = None,
+    memory_limit_bytes: int | None = None,
 ) -> SweepResult:
     """Run every grid point not yet in the folder; write each row and the tables as runs finish.
 
@@ -694,12 +775,15 @@ def run_sweep(
         retry_failed: run again the runs whose row says failed.
         on_event: called as `on_event(kind, data)` with kind "start" ({"folder", "todo",
             "skipped"}) and "row" ({"row", "done", "total"}), for progress output.
+        memory_limit_bytes: each run's memory limit, passed to `run_plugin`; None: the
+            harness's default. Like the time limit it is not part of the config key.
 
     Returns:
         The rows and what ran.
 
     Raises:
-        InputError: bad captures, a folder of another sweep, Ray missing.
+        InputError: bad captures, a folder of another sweep, `out` a file or under one,
+            another sweep running in the folder, Ray missing.
         SweepInterrupted: on KeyboardInterrupt, after saving what finished.
     """
     from repbench.core.harness import PluginJob
@@ -712,6 +796,8 @@ def run_sweep(
     config = config_of(spec, captures_dir, options)
     key = config_key(config)
     folder = SweepFolder(out if out is not None else default_out(spec, key))
+    check_out_path(folder.root)
+    run_kwargs = plugin_kwargs(memory_limit_bytes)
     if isinstance(executor, str):
         if executor == "ray":
             import_ray()  # fail before touching the folder
@@ -722,50 +808,55 @@ def run_sweep(
             raise InputError(f"unknown executor {executor!r}; choose local or ray")
     else:
         run = executor
-    info = folder.open(
-        {
-            "format": FORMAT_VERSION,
-            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            "plugin": spec.plugin,
-            "key": key,
-            "config": config,
-            "profile": spec.profile,
-            "factors": {k: list(v) for k, v in spec.factors.items()},
-            "fixed": spec.fixed(),
-            "baselines": baselines,
-            "options": dataclasses.asdict(options),
-        }
-    )
-    done_ids = folder.finished_ids(include_failed=not retry_failed)
-    tasks, skipped = [], []
-    for point in spec.points():
-        rid = run_id(point)
-        if rid in done_ids:
-            skipped.append(rid)
-            continue
-        job = PluginJob.from_class(spec.rep_cls, spec.params_for(point))
-        tasks.append(Task(rid, point, job, folder.run_dir(rid)))
-    if on_event:
-        on_event("start", {"folder": folder.root, "todo": [t.run_id for t in tasks], "skipped": skipped})
-    ran: list[str] = []
-    n_workers = workers if workers else (os.cpu_count() or 1)
-    try:
-        if tasks:
-            with contextlib.closing(run(tasks, captures_dir, options, n_workers)) as results:
-                for task, row in results:
-                    row = {**row, "run_id": task.run_id, "factors": task.factors}
-                    row["sweep_status"] = run_status(row, baselines)
-                    folder.write_row(row)
-                    ran.append(task.run_id)
-                    write_tables(folder.root, info)
-                    if on_event:
-                        on_event("row", {"row": row, "done": len(ran), "total": len(tasks)})
-    except KeyboardInterrupt:
-        left = [t.run_id for t in tasks if t.run_id not in set(ran)]
+    # one sweep at a time per folder: a second identical sweep would redo every run
+    with folder.locked():
+        info = folder.open(
+            {
+                "format": FORMAT_VERSION,
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                "plugin": spec.plugin,
+                "key": key,
+                "config": config,
+                "profile": spec.profile,
+                "factors": {k: list(v) for k, v in spec.factors.items()},
+                "fixed": spec.fixed(),
+                "baselines": baselines,
+                "options": dataclasses.asdict(options),
+                "memory_limit_bytes": memory_limit_bytes,
+            }
+        )
+        done_ids = folder.finished_ids(include_failed=not retry_failed)
+        tasks, skipped = [], []
+        for point in spec.points():
+            rid = run_id(point)
+            if rid in done_ids:
+                skipped.append(rid)
+                continue
+            job = PluginJob.from_class(spec.rep_cls, spec.params_for(point))
+            tasks.append(Task(rid, point, job, folder.run_dir(rid)))
+        if on_event:
+            on_event("start", {"folder": folder.root, "todo": [t.run_id for t in tasks], "skipped": skipped})
+        ran: list[str] = []
+        n_workers = workers if workers else (os.cpu_count() or 1)
+        try:
+            if tasks:
+                with contextlib.closing(
+                    run(tasks, captures_dir, options, n_workers, **run_kwargs)
+                ) as results:
+                    for task, row in results:
+                        row = {**row, "run_id": task.run_id, "factors": task.factors}
+                        row["sweep_status"] = run_status(row, baselines)
+                        folder.write_row(row)
+                        ran.append(task.run_id)
+                        write_tables(folder.root, info)
+                        if on_event:
+                            on_event("row", {"row": row, "done": len(ran), "total": len(tasks)})
+        except KeyboardInterrupt:
+            left = [t.run_id for t in tasks if t.run_id not in set(ran)]
+            write_tables(folder.root, info)
+            raise SweepInterrupted(left, folder.root) from None
         write_tables(folder.root, info)
-        raise SweepInterrupted(left, folder.root) from None
-    write_tables(folder.root, info)
-    return SweepResult(folder.root, folder.read_rows(), ran, skipped)
+        return SweepResult(folder.root, folder.read_rows(), ran, skipped)
 
 
 def _baselines(captures: Any) -> dict[str, float]:

@@ -394,3 +394,163 @@ def test_cli_rate_distortion_uses_the_class_preset(
     assert (out / "rate_distortion.png").stat().st_size > 0
     assert "| grid_toy | b | 3 |" in (out / "rate_distortion.md").read_text()
     assert (out / "grid_toy" / "table1.csv").is_file()
+
+
+# ----------------------------------------------------------------------------- issue 10: locks, --out, limits
+def test_a_second_sweep_into_a_running_folder_is_refused(
+    capture_dir: Path, tmp_path: Path, log: Path
+) -> None:
+    """Two identical sweeps at once: the second stops with a message, each run is built once."""
+    import threading
+
+    out = tmp_path / "sweep"
+    s = spec({"b": ["1", "2"]})
+    inside, release = threading.Event(), threading.Event()
+    errors: list[BaseException] = []
+
+    def hold(kind: str, data: dict[str, Any]) -> None:
+        if kind == "start":  # the first sweep holds the folder's lock here
+            inside.set()
+            release.wait(30)
+
+    def first() -> None:
+        try:
+            S.run_sweep(s, capture_dir, out, OPTIONS, workers=1, on_event=hold)
+        except BaseException as exc:  # reported by the assertion below
+            errors.append(exc)
+
+    t = threading.Thread(target=first)
+    t.start()
+    try:
+        assert inside.wait(30)
+        with pytest.raises(InputError, match=f"another sweep is running in {out}"):
+            S.run_sweep(s, capture_dir, out, OPTIONS, workers=1)
+    finally:
+        release.set()
+        t.join(60)
+    assert not errors and builds(log) == ["0:1", "0:2"]
+    # once the first has finished the folder is free: the same sweep resumes (nothing to do)
+    assert S.run_sweep(s, capture_dir, out, OPTIONS, workers=1).skipped == ["b=1", "b=2"]
+
+
+def test_the_lock_holds_across_processes(capture_dir: Path, tmp_path: Path, log: Path) -> None:
+    import subprocess
+    import sys
+
+    out = tmp_path / "sweep"
+    out.mkdir()
+    code = (
+        "import sys; from filelock import FileLock; "
+        f"lock = FileLock({str(out / S.LOCK_FILE)!r}); lock.acquire(); print('held', flush=True); sys.stdin.read()"
+    )
+    holder = subprocess.Popen(
+        [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        with pytest.raises(InputError, match="another sweep is running in"):
+            S.run_sweep(spec({"b": ["1"]}), capture_dir, out, OPTIONS, workers=1)
+        assert builds(log) == []
+    finally:
+        holder.communicate("", timeout=30)
+    S.run_sweep(spec({"b": ["1"]}), capture_dir, out, OPTIONS, workers=1)  # its holder is gone
+    assert builds(log) == ["0:1"]
+
+
+def test_cli_out_under_a_file_exits_2_naming_it(cli: Any, capture_dir: Path, tmp_path: Path) -> None:
+    blocker = tmp_path / "a_file"
+    blocker.write_text("x")
+    for out, what in ((blocker / "sub", f"lies under {blocker}, which is a file"), (blocker, "is a file")):
+        res = cli("grid_toy", "--grid", "b=1", "--captures", str(capture_dir), "--out", str(out))
+        assert res.exit_code == 2, res.output
+        assert what in res.output and "Traceback" not in res.output
+        res = cli("--rate-distortion", "--captures", str(capture_dir), "--out", str(out))
+        assert res.exit_code == 2 and what in res.output, res.output
+    assert blocker.read_text() == "x"
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "0", "-5"])
+def test_cli_timeout_must_be_finite_and_positive(cli: Any, capture_dir: Path, value: str) -> None:
+    res = cli("grid_toy", "--grid", "b=1", "--captures", str(capture_dir), "--timeout", value)
+    assert res.exit_code == 2, res.output
+    assert "--timeout must be a finite number of seconds > 0" in res.output
+
+
+def test_parse_memory_limit() -> None:
+    import repbench.core.cli  # noqa: F401  (cli_sweep is loaded through the CLI it plugs into)
+    from repbench.core.cli_sweep import parse_memory_limit
+
+    assert parse_memory_limit(None) is None
+    assert parse_memory_limit("8G") == 8 * 10**9 and parse_memory_limit("512MiB") == 512 * 2**20
+    assert parse_memory_limit("2e9") == 2 * 10**9 and parse_memory_limit("1.5 GB") == 1_500_000_000
+    for bad in ("lots", "8 parsecs", "10", "nan", ""):
+        with pytest.raises(InputError, match="--memory-limit"):
+            parse_memory_limit(bad)
+
+
+@pytest.fixture
+def limit_aware_harness(monkeypatch: pytest.MonkeyPatch) -> list[int | None]:
+    """A run_plugin that takes memory_limit_bytes (as the harness's will) and records it."""
+    from repbench.core import harness
+
+    real = harness.run_plugin
+    seen: list[int | None] = []
+
+    def run_plugin(
+        job: Any,
+        captures_dir: Path,
+        run_dir: Path,
+        options: Any,
+        progress: Any = None,
+        memory_limit_bytes: int | None = None,
+    ) -> dict[str, Any]:
+        seen.append(memory_limit_bytes)
+        return real(job, captures_dir, run_dir, options, progress)
+
+    monkeypatch.setattr(harness, "run_plugin", run_plugin)
+    return seen
+
+
+def test_cli_memory_limit_reaches_every_run(
+    cli: Any, capture_dir: Path, tmp_path: Path, log: Path, limit_aware_harness: list[int | None]
+) -> None:
+    out = tmp_path / "sweep"
+    args = [
+        "grid_toy",
+        "--grid",
+        "b=1,2",
+        "--captures",
+        str(capture_dir),
+        "--out",
+        str(out),
+        "--workers",
+        "1",
+    ]
+    res = cli(*args, "--memory-limit", "512MiB")
+    assert res.exit_code == 0, res.output
+    assert limit_aware_harness == [512 * 2**20] * 2
+    assert S.SweepFolder(out).read_info()["memory_limit_bytes"] == 512 * 2**20
+    # not part of the config key (like the time limit): another limit resumes the same folder
+    res = cli(*args, "--memory-limit", "1G")
+    assert res.exit_code == 0 and "2 already finished (skipped)" in res.output, res.output
+    assert builds(log) == ["0:1", "0:2"] and len(limit_aware_harness) == 2
+
+
+def test_without_memory_limit_the_harness_default_applies(
+    cli: Any, capture_dir: Path, tmp_path: Path, log: Path, limit_aware_harness: list[int | None]
+) -> None:
+    res = cli("grid_toy", "--grid", "b=1", "--captures", str(capture_dir), "--out", str(tmp_path / "s"))
+    assert res.exit_code == 0, res.output
+    assert limit_aware_harness == [None]  # nothing passed: run_plugin's own default
+
+
+def test_memory_limit_needs_a_harness_that_takes_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    from repbench.core import harness
+
+    def old_run_plugin(job: Any, captures_dir: Path, run_dir: Path, options: Any) -> dict[str, Any]:
+        raise AssertionError("not called")
+
+    monkeypatch.setattr(harness, "run_plugin", old_run_plugin)
+    assert S.plugin_kwargs(None) == {}
+    with pytest.raises(InputError, match="--memory-limit"):
+        S.plugin_kwargs(10**9)
