@@ -1,13 +1,16 @@
 """Tables and figures of a sweep folder (see `core.sweep` for the layout).
 
 Table 1 has one row per run: its factors, final loss, PSNR, SSIM, LPIPS, build time, size,
-Chamfer-L1 and status (ok, collapsed, diverged or failed), with the paper's PSNR beside ours
-where the paper ran the same seed, lr and L. Table 2 has one row per combination of the
-non-seed factors: counts of each status and the mean, sample standard deviation and n of each
-metric over the ok runs only (a collapsed run's PSNR says nothing about the setting's quality,
-so it is counted, not averaged). Both are written as CSV and Markdown and rewritten after every
-run. Figures use matplotlib's Agg backend: a heatmap of mean PSNR over two factors (the paper's
-beside ours for its grid) and the rate-distortion figure of several plugins' sweeps.
+Chamfer-L1, F-score, IoU, query rate and status (ok, collapsed, diverged or failed), with the
+paper's PSNR beside ours where the paper ran the same seed, lr and L. Table 2 has one row per
+combination of the non-seed factors: counts of each status and the mean, sample standard
+deviation and n of each metric over the ok runs only (a collapsed run's PSNR says nothing about
+the setting's quality, so it is counted, not averaged). The training-health columns (final
+loss, collapsed and diverged counts, the heatmap's "k/n coll.") appear only for a plugin that
+reports a training health in its build_info (`has_health`), or when a run collapsed anyway.
+Both are written as CSV and Markdown and rewritten after every run. Figures use matplotlib's
+Agg backend: a heatmap of mean PSNR (F-score for a map that renders nothing) over two factors
+(the paper's beside ours for its grid) and the rate-distortion figure of several plugins' sweeps.
 """
 
 from __future__ import annotations
@@ -44,9 +47,43 @@ METRICS = (
     ("build_s", 2),
     ("size_bytes", 0),
     ("chamfer_l1", 5),
+    ("fscore", 4),
+    ("iou", 4),
+    ("query_rate", 0),
 )
 # the metrics Table 2 averages
-MEAN_METRICS = ("psnr", "ssim", "lpips", "final_loss", "build_s", "size_bytes", "chamfer_l1")
+MEAN_METRICS = (
+    "psnr",
+    "ssim",
+    "lpips",
+    "final_loss",
+    "build_s",
+    "size_bytes",
+    "chamfer_l1",
+    "fscore",
+    "iou",
+    "query_rate",
+)
+# training-health columns: only for plugins that report a training health (see `has_health`)
+HEALTH_METRICS = ("final_loss",)
+HEALTH_STATUSES = ("collapsed", "diverged")
+
+
+def has_health(rows: Sequence[Mapping[str, Any]]) -> bool:
+    """Whether the sweep's plugin reports a training health: a `build_info` with a final loss or
+    its own status verdict (tiny_nerf does; a classical map has nothing to converge), or a run
+    judged collapsed or diverged all the same (then the columns say so rather than hide it).
+
+    Args:
+        rows: harness rows of the sweep (with `build_info` where the plugin gives one).
+    """
+    for row in rows:
+        info = row.get("build_info")
+        if isinstance(info, Mapping) and ("final_loss" in info or "status" in info):
+            return True
+        if row.get("sweep_status") in HEALTH_STATUSES or row.get("status") in HEALTH_STATUSES:
+            return True
+    return False
 
 
 def _num(value: Any) -> float | None:
@@ -87,16 +124,20 @@ def _sort_key(info: Mapping[str, Any], factors: Mapping[str, Any], names: Sequen
 
 # ----------------------------------------------------------------------------- tables
 def table1(rows: Sequence[Mapping[str, Any]], info: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """One record per run: run_id, factors, metrics, status, paper columns, error."""
+    """One record per run: run_id, factors, metrics, status, paper columns, error.
+
+    `final_loss` is a column only when the plugin reports a training health (`has_health`).
+    """
     names = factor_names(info)
     baselines = info.get("baselines") or {}
     paper = uses_paper(info)
+    health = has_health(rows) or any(run_status(r, baselines) in HEALTH_STATUSES for r in rows)
     out = []
     for row in sorted(rows, key=lambda r: _sort_key(info, r.get("factors") or {}, names)):
         factors = row.get("factors") or {}
         rec: dict[str, Any] = {"run_id": row.get("run_id")}
         rec.update({n: factors.get(n) for n in names})
-        rec.update({k: metric_value(row, k) for k, _ in METRICS})
+        rec.update({k: metric_value(row, k) for k, _ in METRICS if health or k not in HEALTH_METRICS})
         if rec["size_bytes"] is not None:
             rec["size_bytes"] = int(rec["size_bytes"])
         rec["status"] = run_status(row, baselines)
@@ -121,15 +162,20 @@ def table2(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any]) -> lis
     for rec in records:
         groups.setdefault(tuple(format_value(rec.get(n)) for n in names), []).append(rec)
     paper = uses_paper(info)
+    # health columns only where table1 kept them (a plugin that reports a training health)
+    health = any("final_loss" in r for r in records)
+    statuses = ("ok", "collapsed", "diverged", "failed") if health else ("ok", "failed")
     out = []
     for recs in groups.values():
         first = recs[0]
         g: dict[str, Any] = {n: first.get(n) for n in names}
         g["runs"] = len(recs)
-        for status in ("ok", "collapsed", "diverged", "failed"):
+        for status in statuses:
             g[status] = sum(r["status"] == status for r in recs)
         ok = [r for r in recs if r["status"] == "ok"]
         for key in MEAN_METRICS:
+            if key in HEALTH_METRICS and not health:
+                continue
             vals = [v for v in (_num(r.get(key)) for r in ok) if v is not None and math.isfinite(v)]
             g[f"{key}_mean"] = statistics.fmean(vals) if vals else None
             g[f"{key}_std"] = statistics.stdev(vals) if len(vals) >= 2 else None
@@ -144,7 +190,7 @@ def table2(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any]) -> lis
     return out
 
 
-TABLE2_SHOWN = ("psnr", "ssim", "lpips", "final_loss", "build_s")
+TABLE2_SHOWN = ("psnr", "ssim", "lpips", "final_loss", "build_s", "chamfer_l1", "fscore", "iou", "query_rate")
 
 
 def _cell(key: str, value: Any) -> str:
@@ -205,15 +251,17 @@ def table2_markdown(groups: Sequence[Mapping[str, Any]], names: Sequence[str]) -
     """Table 2 with "mean ± std (n)" cells."""
     if not groups:
         return "(no finished runs)\n"
-    header = [*names, "runs", "ok", "collapsed", "diverged", "failed", *TABLE2_SHOWN]
+    counts = [k for k in ("runs", "ok", "collapsed", "diverged", "failed") if k in groups[0]]
+    shown = [k for k in TABLE2_SHOWN if f"{k}_mean" in groups[0]]
+    header = [*names, *counts, *shown]
     paper = "paper_psnr_mean" in groups[0]
     if paper:
         header += ["paper psnr", "paper failed"]
     body = []
     for g in groups:
         cells = [_factor_cell(g.get(n)) for n in names]
-        cells += [str(g[k]) for k in ("runs", "ok", "collapsed", "diverged", "failed")]
-        for key in TABLE2_SHOWN:
+        cells += [str(g[k]) for k in counts]
+        for key in shown:
             mean, std, n = g.get(f"{key}_mean"), g.get(f"{key}_std"), g.get(f"{key}_n", 0)
             text = _cell(key, mean)
             if mean is not None:
@@ -256,9 +304,12 @@ def heatmap_grid(
     """Mean of `value_key` over ok runs per (first, second) non-seed factor value.
 
     Returns:
-        (row labels, column labels, means (None where no ok run), cell notes "k/n collapsed"),
-        or None when the sweep has no non-seed factor. With one factor the grid has one row.
+        (row labels, column labels, means (None where no ok run), cell notes), or None when
+        the sweep has no non-seed factor. With one factor the grid has one row. A note is
+        "k/n coll." (collapsed or diverged) for a plugin that reports a training health, else
+        "k/n ok" (a classical map cannot collapse).
     """
+    health = any("final_loss" in x for x in records)
     names = [n for n in factor_names(info) if n != SEED_FACTOR]
     if not names:
         return None
@@ -282,8 +333,13 @@ def heatmap_grid(
                 if v is not None and math.isfinite(v)
             ]
             mrow.append(statistics.fmean(vals) if vals else None)
-            bad = sum(x["status"] in ("collapsed", "diverged") for x in cell)
-            nrow.append(f"{bad}/{len(cell)} coll." if cell else "not run")
+            if not cell:
+                nrow.append("not run")
+            elif health:
+                bad = sum(x["status"] in HEALTH_STATUSES for x in cell)
+                nrow.append(f"{bad}/{len(cell)} coll.")
+            else:
+                nrow.append(f"{sum(x['status'] == 'ok' for x in cell)}/{len(cell)} ok")
         means.append(mrow)
         notes.append(nrow)
     return [f"{rname}={r}" if rname else "" for r in rows], [f"{cname}={c}" for c in cols], means, notes
@@ -308,16 +364,28 @@ def _paper_grid(info: Mapping[str, Any]) -> tuple[list[list[float | None]], list
     return means, notes
 
 
+# what the heatmap shows, the first that any run measured: (record key, label)
+HEATMAP_VALUES = (("psnr", "PSNR dB"), ("fscore", "F-score"))
+
+
 def figure_heatmap(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any], path: Path) -> Path | None:
-    """Heatmap of mean PSNR (ok runs) over the first two non-seed factors; the paper's beside it."""
-    grid = heatmap_grid(records, info)
+    """Heatmap of mean PSNR (ok runs) over the first two non-seed factors; the paper's beside it.
+
+    A plugin that renders no views (no PSNR) is drawn by its F-score instead.
+    """
+    key, unit = HEATMAP_VALUES[0]
+    for k, u in HEATMAP_VALUES:
+        if any(_num(r.get(k)) is not None for r in records):
+            key, unit = k, u
+            break
+    grid = heatmap_grid(records, info, key)
     if grid is None or not records:
         return None
     rlabels, clabels, means, notes = grid
     panels = [("ours", rlabels, clabels, means, notes)]
     names = [n for n in factor_names(info) if n != SEED_FACTOR]
     paper = _paper_grid(info)
-    if paper is not None and names[:2] == ["lr", "num_freqs"]:
+    if paper is not None and key == "psnr" and names[:2] == ["lr", "num_freqs"]:
         plabels = [f"lr={format_value(v)}" for v in PAPER_GRID["lr"]]
         pcols = [f"num_freqs={v}" for v in PAPER_GRID["num_freqs"]]
         panels.append(("paper (Table 1)", plabels, pcols, paper[0], paper[1]))
@@ -353,9 +421,9 @@ def figure_heatmap(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any]
                     fontsize=7,
                     color="white" if v is not None and v < (vmin + vmax) / 2 else "black",
                 )
-        ax.set_title(f"PSNR dB, mean of ok runs: {title}", fontsize=9)
+        ax.set_title(f"{unit}, mean of ok runs: {title}", fontsize=9)
     if image is not None:
-        fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label="PSNR (dB)")
+        fig.colorbar(image, ax=axes[0].tolist(), shrink=0.8, label=unit)
     return save_figure(fig, path)
 
 
@@ -431,7 +499,9 @@ def write_sweep_report(root: str | Path) -> dict[str, Path]:
 def _report_md(
     folder: SweepFolder, info: Mapping[str, Any], records: Sequence[Mapping[str, Any]], heat: Path | None
 ) -> str:
-    counts = {s: sum(r["status"] == s for r in records) for s in ("ok", "collapsed", "diverged", "failed")}
+    health = any("final_loss" in r for r in records)
+    statuses = ("ok", "collapsed", "diverged", "failed") if health else ("ok", "failed")
+    counts = {s: sum(r["status"] == s for r in records) for s in statuses}
     grid = ", ".join(
         f"{k} ∈ {{{', '.join(format_value(v) for v in vs)}}}" for k, vs in (info.get("factors") or {}).items()
     )
@@ -440,8 +510,13 @@ def _report_md(
         "",
         f"Grid: {grid}; profile {info.get('profile')}; key {info.get('key')}.",
         f"Finished runs: {len(records)} ({', '.join(f'{v} {k}' for k, v in counts.items())}).",
-        f"Constant-prediction baselines (PSNR dB): {_baseline_text(info.get('baselines') or {})}; "
-        "a run within 0.05 dB of one is collapsed.",
+    ]
+    if health:
+        lines.append(
+            f"Constant-prediction baselines (PSNR dB): {_baseline_text(info.get('baselines') or {})}; "
+            "a run within 0.05 dB of one is collapsed."
+        )
+    lines += [
         "",
         "## Table 1: every run",
         "",
@@ -457,7 +532,7 @@ def _report_md(
             "",
         ]
     if heat is not None:
-        lines += ["## Heatmap", "", f"![PSNR heatmap]({heat.name})", ""]
+        lines += ["## Heatmap", "", f"![heatmap]({heat.name})", ""]
     return "\n".join(lines)
 
 

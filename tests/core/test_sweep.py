@@ -554,3 +554,85 @@ def test_memory_limit_needs_a_harness_that_takes_it(monkeypatch: pytest.MonkeyPa
     assert S.plugin_kwargs(None) == {}
     with pytest.raises(InputError, match="--memory-limit"):
         S.plugin_kwargs(10**9)
+
+
+# ----------------------------------------------------------------------------- issue 12: columns fit the map
+def _classical_rows(psnr: float = 20.0) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+    info = {"plugin": "voxel_carving", "factors": {"resolution": [32, 64]}, "baselines": {"background": 3.0}}
+    rows = [
+        {
+            "run_id": f"resolution={r}",
+            "status": "ok",
+            "factors": {"resolution": r},
+            "psnr": psnr,
+            "chamfer_l1": 0.01,
+            "fscore": 0.75,
+            "iou": 0.5,
+            "query_rate": 2.0e6,
+            "size_bytes": 1000 * r,
+            "build_s": 1.0,
+        }
+        for r in (32, 64)
+    ]
+    return rows, info
+
+
+def test_a_map_without_training_health_gets_no_health_columns_and_every_metric() -> None:
+    rows, info = _classical_rows()
+    assert not R.has_health(rows)
+    t1 = R.table1(rows, info)
+    assert "final_loss" not in t1[0] and (t1[0]["fscore"], t1[0]["iou"], t1[0]["query_rate"]) == (
+        0.75,
+        0.5,
+        2.0e6,
+    )
+    t2 = R.table2(t1, info)
+    assert "collapsed" not in t2[0] and "diverged" not in t2[0] and "final_loss_mean" not in t2[0]
+    assert (t2[0]["fscore_mean"], t2[0]["iou_mean"], t2[0]["query_rate_mean"]) == (0.75, 0.5, 2.0e6)
+    header = R.table2_markdown(t2, ["resolution"]).splitlines()[0]
+    assert header == (
+        "| resolution | runs | ok | failed | psnr | ssim | lpips | build_s | chamfer_l1 | fscore | iou | query_rate |"
+    )
+    assert "final_loss" not in R.table1_markdown(t1).splitlines()[0]
+    assert "fscore | iou | query_rate" in R.table1_markdown(t1).splitlines()[0]
+    _, _, means, notes = R.heatmap_grid(t1, info) or ([], [], [], [])
+    assert notes == [["1/1 ok", "1/1 ok"]] and means == [[20.0, 20.0]]
+    _, _, means, _ = R.heatmap_grid(t1, info, "fscore") or ([], [], [], [])
+    assert means == [[0.75, 0.75]]
+
+
+def test_a_map_with_training_health_keeps_its_columns() -> None:
+    rows, info = _classical_rows()
+    for r in rows:
+        r["build_info"] = {"final_loss": 0.01}
+    assert R.has_health(rows)
+    t1 = R.table1(rows, info)
+    t2 = R.table2(t1, info)
+    assert t1[0]["final_loss"] == 0.01 and t2[0]["collapsed"] == 0 and t2[0]["final_loss_mean"] == 0.01
+    assert "| collapsed | diverged | failed |" in R.table2_markdown(t2, ["resolution"])
+    assert R.heatmap_grid(t1, info)[3] == [["0/1 coll.", "0/1 coll."]]  # type: ignore[index]
+
+
+def test_a_collapse_is_shown_even_without_reported_health() -> None:
+    rows, info = _classical_rows(psnr=3.01)  # within 0.05 dB of the background baseline
+    t1 = R.table1(rows, info)
+    assert [r["status"] for r in t1] == ["collapsed", "collapsed"] and "final_loss" in t1[0]
+    assert R.table2(t1, info)[0]["collapsed"] == 1
+
+
+def test_heatmap_of_a_map_that_renders_nothing_shows_its_fscore(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    rows, info = _classical_rows()
+    for r in rows:
+        del r["psnr"]
+    titles: list[str] = []
+    real = R.save_figure
+
+    def keep(fig: Any, path: Path) -> Path:
+        titles.extend(ax.get_title() for ax in fig.axes if ax.get_title())
+        return real(fig, path)
+
+    monkeypatch.setattr(R, "save_figure", keep)
+    assert R.figure_heatmap(R.table1(rows, info), info, tmp_path / "h.png") is not None
+    assert titles == ["F-score, mean of ok runs: ours"]
