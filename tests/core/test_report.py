@@ -322,7 +322,8 @@ def test_tables_show_mean_std_pooled_whole_geometry_memory_and_map_links() -> No
     assert cells["PSNR dB (mean ± std)"] == "24.50 ± 1.25" and cells["PSNR pooled dB"] == "23.75"
     assert cells["PSNR obj pooled dB"] == "18.00"
     old = dict(zip(header, body[1], strict=True))
-    assert old["PSNR dB (mean ± std)"] == "20.00" and old["PSNR pooled dB"] == "-"
+    # an older run's psnr was pooled: shown as pooled, not as a mean it never measured
+    assert old["PSNR dB (mean ± std)"] == "-" and old["PSNR pooled dB"] == "20.00"
     header, body = tables["Geometry"]
     cells = dict(zip(header, body[0], strict=True))
     assert (cells["surface"], cells["Chamfer mm"], cells["Chamfer whole mm"]) == ("visible", "4.00", "25.00")
@@ -335,6 +336,17 @@ def test_tables_show_mean_std_pooled_whole_geometry_memory_and_map_links() -> No
     assert dict(zip(header, body[1], strict=True))["over baseline MB"] == "-"
     assert report.map_link({"map_file": "/elsewhere/x.ply"}) == "/elsewhere/x.ply"
     assert report.map_link({"map_file": "../x.ply"}) == "../x.ply"
+
+
+def test_an_older_row_gets_its_mean_and_spread_from_psnr_views() -> None:
+    old = _row("old", 1.0, 1.0, psnr=21.0, psnr_views=[20.0, 22.0, 24.0])
+    assert report.psnr_summary(old) == (22.0, 2.0, 21.0)
+    assert report._psnr_headline(old) == "22.00 ± 2.00"
+    assert report.psnr_summary(_row("one", 1.0, 1.0, psnr=20.0, psnr_views=[20.0])) == (20.0, None, 20.0)
+    perfect = _row("perfect", 1.0, 1.0, psnr=math.inf, psnr_views=[math.inf, 30.0])
+    assert report.psnr_summary(perfect) == (None, None, math.inf)
+    new = _row("new", 1.0, 1.0, psnr=22.0, psnr_std=0.5, psnr_pooled=21.5, psnr_views=[1.0, 2.0])
+    assert report.psnr_summary(new) == (22.0, 0.5, 21.5)  # the harness's own fields win
 
 
 def test_per_view_psnr_table() -> None:
