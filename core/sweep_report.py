@@ -560,12 +560,27 @@ def write_rate_distortion(root: str | Path, folders: Mapping[str, Path]) -> dict
                     "size_bytes": r.get("size_bytes"),
                     "psnr": r.get("psnr"),
                     "chamfer_l1": r.get("chamfer_l1"),
+                    "fscore": r.get("fscore"),
+                    "iou": r.get("iou"),
+                    "query_rate": r.get("query_rate"),
                     "build_s": r.get("build_s"),
                     "status": r["status"],
                 }
             )
     paths = {"csv": write_text(root / "rate_distortion.csv", to_csv(flat))}
-    header = ["plugin", "param", "value", "size_bytes", "psnr", "chamfer_l1", "build_s", "status"]
+    header = [
+        "plugin",
+        "param",
+        "value",
+        "size_bytes",
+        "psnr",
+        "chamfer_l1",
+        "fscore",
+        "iou",
+        "query_rate",
+        "build_s",
+        "status",
+    ]
     body = [[_factor_cell(r.get(h)) if h == "value" else _cell(h, r.get(h)) for h in header] for r in flat]
     md = "# Rate-distortion\n\n" + (markdown_table(header, body) if flat else "(no finished runs)\n")
     fig = figure_rate_distortion(curves, root / "rate_distortion.png")

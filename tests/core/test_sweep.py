@@ -392,7 +392,9 @@ def test_cli_rate_distortion_uses_the_class_preset(
     assert res.exit_code == 0, res.output
     assert builds(log) == ["2:1", "2:3"]
     assert (out / "rate_distortion.png").stat().st_size > 0
-    assert "| grid_toy | b | 3 |" in (out / "rate_distortion.md").read_text()
+    md = (out / "rate_distortion.md").read_text()
+    assert "| grid_toy | b | 3 |" in md
+    assert "| chamfer_l1 | fscore | iou | query_rate | build_s | status |" in md  # every measured metric
     assert (out / "grid_toy" / "table1.csv").is_file()
 
 
