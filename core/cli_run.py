@@ -3,13 +3,17 @@
 `run` builds every selected plugin on one capture set, each in its own process
 (`core.harness`), writes each row to the run folder as it exists (`core.results`), prints a
 table and writes the report (`core.report`). Exit codes: 0 all plugins finished, 1 one or more
-failed (their rows say why), 2 bad input.
+failed (their rows say why) or the report could not be written (the rows are kept), 2 bad
+input (checked before any child starts: options, parameters, CUDA devices, the capture set),
+130 interrupted (run.json then says "interrupted": true).
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import math
+import re
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -19,9 +23,10 @@ from typing import Any
 
 import click
 
-from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
+from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError, ParamError
 from repbench.core.registry import Registry, load_registry
 from repbench.core.representation import PROFILES, Representation
+from repbench.core.results import check_can_create
 
 
 def input_errors_exit_2(func: Callable[..., Any]) -> Callable[..., Any]:
@@ -42,6 +47,89 @@ def input_errors_exit_2(func: Callable[..., Any]) -> Callable[..., Any]:
 
 # per-plugin time limits when --timeout is not given: generous, a hang still ends
 DEFAULT_TIMEOUT_S = {"smoke": 300.0, "quick": 900.0, "paper": 86400.0}
+# the exit code of a run stopped by Ctrl-C (128 + SIGINT, as shells and `repbench sweep` use)
+EXIT_INTERRUPTED = 130
+
+_SIZE_UNITS = {"": 1, "K": 1024, "M": 1024**2, "G": 1024**3, "T": 1024**4}
+
+
+def parse_memory_size(text: str) -> int:
+    """Bytes from "8589934592", "8G", "512M", "1.5GB", "64KiB" (binary units: G = 2**30).
+
+    Raises:
+        InputError: not a positive finite size.
+    """
+    m = re.fullmatch(r"\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([kKmMgGtT]?)(?:i?[bB])?\s*", text)
+    if m is None:
+        raise InputError(f"--memory-limit {text!r}: expected bytes or a size like 8G, 512M")
+    value = float(m.group(1)) * _SIZE_UNITS[m.group(2).upper()]
+    if not math.isfinite(value) or value < 1:
+        raise InputError(f"--memory-limit {text!r}: must be a positive size")
+    return int(value)
+
+
+def check_timeout(ctx: click.Context, param: click.Parameter, value: float | None) -> float | None:
+    """click callback of `--timeout`: a finite number of seconds > 0 (nan would disable it)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"must be a finite number of seconds > 0, got {value!r}")
+    return value
+
+
+def check_memory_limit(ctx: click.Context, param: click.Parameter, value: str | None) -> int | None:
+    """click callback of `--memory-limit`: bytes, or None for the default."""
+    if value is None:
+        return None
+    try:
+        return parse_memory_size(value)
+    except InputError as exc:
+        raise click.BadParameter(str(exc).split(": ", 1)[-1]) from None
+
+
+class _MemoryLimitOption(click.Option):
+    """`--memory-limit`, whose help shows this machine's default (computed only for --help)."""
+
+    def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
+        record = super().get_help_record(ctx)
+        if record is None:
+            return None
+        from repbench.core.harness import DEFAULT_MEMORY_FRACTION, default_memory_limit_bytes
+
+        limit = default_memory_limit_bytes()
+        here = f"{limit / 1024**3:.1f}G here" if limit else "no limit here: the total is unknown"
+        return record[0], f"{record[1]}  [default: {DEFAULT_MEMORY_FRACTION:.0%} of RAM, {here}]"
+
+
+def check_cuda_devices(params: dict[str, Any]) -> None:
+    """Refuse a CUDA device when torch sees none, before any child starts.
+
+    Args:
+        params: plugin name -> its `RepParams`; any field named `device` whose value starts
+            with "cuda" ("cuda", "cuda:1") needs `torch.cuda.is_available()`.
+
+    Raises:
+        ParamError: naming the plugin, the value and why.
+    """
+    wanted = [
+        (name, str(value))
+        for name, p in params.items()
+        if isinstance(value := getattr(p, "device", None), str) and value.strip().lower().startswith("cuda")
+    ]
+    if not wanted:
+        return
+    try:
+        import torch
+    except ImportError:
+        reason = "torch is not installed"
+    else:
+        if torch.cuda.is_available():
+            return
+        reason = (
+            "this torch has no CUDA support"
+            if torch.version.cuda is None
+            else "torch.cuda.is_available() is False (no CUDA device or driver)"
+        )
+    name, value = wanted[0]
+    raise ParamError(f"{name}.device={value}: CUDA is not available: {reason}; use device=cpu")
 
 
 def parse_sets(values: Sequence[str], registry: Registry, selected: list[str]) -> dict[str, dict[str, str]]:
@@ -152,7 +240,17 @@ class _Progress:
     "timeout",
     type=float,
     default=None,
-    help="Seconds each plugin may take (default: 900 quick, 86400 paper).",
+    callback=check_timeout,
+    help="Seconds each plugin may take (default: 300 smoke, 900 quick, 86400 paper).",
+)
+@click.option(
+    "--memory-limit",
+    "memory_limit",
+    cls=_MemoryLimitOption,
+    default=None,
+    metavar="SIZE",
+    callback=check_memory_limit,
+    help="Resident memory each plugin may use, bytes or e.g. 8G, 512M; over it the plugin fails.",
 )
 @click.option(
     "--out",
@@ -170,11 +268,12 @@ def run_cmd(
     sets: tuple[str, ...],
     profile: str,
     timeout: float | None,
+    memory_limit: int | None,
     out: Path | None,
     as_json: bool,
 ) -> None:
     """Build and measure every registered representation on one capture set."""
-    from repbench.core.harness import MeasureOptions
+    from repbench.core.harness import MeasureOptions, default_memory_limit_bytes
 
     registry = load_registry()
     names = list(dict.fromkeys(plugins)) if plugins else registry.names()
@@ -183,21 +282,33 @@ def run_cmd(
     classes = {n: registry.get(n) for n in names}
     overrides = parse_sets(sets, registry, names)
     params = {n: plugin_params(classes[n], profile, overrides.get(n, {})) for n in names}
-    if timeout is not None and timeout <= 0:
-        raise InputError(f"--timeout must be > 0, got {timeout:g}")
+    check_cuda_devices(params)
     options = MeasureOptions(timeout_s=timeout if timeout is not None else DEFAULT_TIMEOUT_S[profile])
+    limit = memory_limit if memory_limit is not None else default_memory_limit_bytes()
 
-    captures_dir = resolve_captures(captures, obj)
     run_dir = out if out is not None else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
-    rows = run_benchmark(classes, params, captures_dir, run_dir, options, profile=profile)
+    check_can_create(run_dir)
+    captures_dir = resolve_captures(captures, obj)
+    try:
+        rows = run_benchmark(
+            classes, params, captures_dir, run_dir, options, profile=profile, memory_limit_bytes=limit
+        )
+    except KeyboardInterrupt:
+        click.echo(f"\ninterrupted: the finished rows are in {run_dir}", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+    report_error = write_report_or_reason(run_dir)
     if as_json:
         click.echo(_results_json(run_dir, rows))
     else:
         from repbench.core.report import format_table
 
         click.echo(format_table(rows))
-        click.echo(f"\nrun folder: {run_dir}\nreport: {run_dir / 'report.html'}")
-    if any(r["status"] != "ok" for r in rows):
+        click.echo(f"\nrun folder: {run_dir}")
+        if report_error is None:
+            click.echo(f"report: {run_dir / 'report.html'}")
+    if report_error is not None:
+        click.echo(f"error: the report was not written ({report_error}); the rows are in {run_dir}", err=True)
+    if report_error is not None or any(r["status"] != "ok" for r in rows):
         sys.exit(EXIT_PLUGIN_FAILED)
 
 
@@ -209,15 +320,17 @@ def run_benchmark(
     options: Any,
     *,
     profile: str = "quick",
+    memory_limit_bytes: int | None = None,
 ) -> list[dict[str, Any]]:
-    """Run the plugins one after another into `run_dir`; returns their rows. Writes the report.
+    """Run the plugins one after another into `run_dir`; returns their rows.
 
     The capture set is read (and validated) before the run folder is made, so bad input
-    leaves nothing behind.
+    leaves nothing behind. The report is the caller's (`write_report_or_reason`). On Ctrl-C
+    the run folder is marked interrupted, the report of the finished rows written, and
+    `KeyboardInterrupt` raised again.
     """
     from repbench.core.environment import collect_environment
     from repbench.core.harness import PluginJob, run_plugin
-    from repbench.core.report import write_report
     from repbench.core.results import RunFolder
     from repbench.datasets.formats import load_captures
 
@@ -225,7 +338,8 @@ def run_benchmark(
     folder = RunFolder(run_dir)
     folder.create()
     jobs = [PluginJob.from_class(classes[n], params[n]) for n in classes]
-    folder.write_run_info(_run_info(captures, captures_dir, jobs, classes, options, profile))
+    info = _run_info(captures, captures_dir, jobs, classes, options, profile)
+    folder.write_run_info({**info, "memory_limit_bytes": memory_limit_bytes, "interrupted": False})
     folder.write_environment(
         collect_environment(
             seeds={"query_points": options.seed, "captures": captures.metadata.get("seed")},
@@ -240,17 +354,34 @@ def run_benchmark(
     try:
         for job in jobs:
             progress.start(job.name)
-            row = run_plugin(job, captures_dir, folder.root, options, progress)
+            row = run_plugin(
+                job, captures_dir, folder.root, options, progress, memory_limit_bytes=memory_limit_bytes
+            )
             folder.write_result(row, order)
             rows.append(row)
             progress.done(row)
     except KeyboardInterrupt:
-        # what finished is on disk already; report it before giving up
+        # what finished is on disk already; say the run is incomplete, report it, give up
+        folder.mark_interrupted()
         if rows:
-            write_report(folder.root)
+            write_report_or_reason(folder.root)
         raise
-    write_report(folder.root)
     return rows
+
+
+def write_report_or_reason(run_dir: Path) -> str | None:
+    """Write the run's report; None on success, else why not (a full disk, a read-only folder).
+
+    The rows are on disk before the report is written, so a failure here loses nothing else.
+    """
+    from repbench.core.report import write_report
+
+    try:
+        write_report(run_dir)
+    except OSError as exc:
+        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+        return f"{exc.strerror or exc}{where}"
+    return None
 
 
 def _run_info(

@@ -3,11 +3,14 @@
 The parent hands a child process (multiprocessing "spawn": no forked torch/Open3D threads)
 the plugin as (module, qualname, params), the capture folder and the run folder. The child
 imports the class, builds it from the train views, saves it, and measures it: bytes on disk,
-build wall/CPU time and peak RSS (its own `getrusage(RUSAGE_SELF)`, so no other plugin's
-memory counts), query rate, held-out view quality and geometry against the ground truth. It
-sends the row back through a pipe and exits. The parent stays light: it polls the child's
-memory and CPU time with psutil, kills it at the time limit, and turns a crash (non-zero exit,
-a signal), a hang (timeout) or an exception (traceback) into a failed row with the reason.
+build wall/CPU time and the build's own peak RSS (`measure_build_memory`), query rate,
+held-out view quality and geometry against the ground truth. It sends the row back through a
+pipe and exits; while it builds, `repbench.core.progress.report` calls reach the parent's
+progress line through the same pipe. The parent stays light: it polls the child's memory and
+CPU time with psutil, kills it at the time limit or the memory limit, and turns a crash
+(non-zero exit, a signal), a hang (timeout), a runaway allocation (memory limit) or an
+exception (traceback) into a failed row with the reason. On Linux the child dies with its
+parent (`PR_SET_PDEATHSIG`), so a killed `repbench run` leaves no orphan behind.
 """
 
 from __future__ import annotations
@@ -35,8 +38,15 @@ from repbench.core import metrics
 from repbench.core.representation import Representation
 
 # how often the parent looks at the child: memory peaks shorter than this can be missed by the
-# parent's poll, but the child's own ru_maxrss catches them
+# parent's poll (and so overshoot the memory limit briefly), but the child's own VmHWM
+# catches them for the reported peak
 POLL_S = 0.1
+# at most this many progress reports per second cross the pipe (a training loop may call
+# `progress.report` on every step)
+PROGRESS_MAX_PER_S = 4.0
+# the fraction of physical memory a plugin child may use when no limit is given
+DEFAULT_MEMORY_FRACTION = 0.75
+GB = 1e9
 # seconds a child may take to start Python and import the harness before its clock starts
 STARTUP_GRACE_S = 60.0
 
@@ -103,11 +113,24 @@ class _ChildWatch:
     stage: str = "starting"
     started: float | None = None  # perf_counter of the child's first message
     peak_rss: int = 0
+    rss: int = 0  # the latest sample
     cpu_s: float = 0.0
     messages: list[tuple[str, Any]] = field(default_factory=list)
 
 
 Progress = Callable[[str, str, float], None]
+
+
+def default_memory_limit_bytes(fraction: float = DEFAULT_MEMORY_FRACTION) -> int | None:
+    """The memory a plugin child may use by default: `fraction` of the machine's physical RAM.
+
+    `repbench run` and `repbench sweep` pass this to `run_plugin(memory_limit_bytes=...)` when
+    no `--memory-limit` is given. None when the total is unknown (then there is no limit).
+    """
+    from repbench.core.environment import total_memory_bytes
+
+    total = total_memory_bytes()
+    return int(total * fraction) if total else None
 
 
 # ----------------------------------------------------------------------------- parent
@@ -117,6 +140,8 @@ def run_plugin(
     run_dir: Path,
     options: MeasureOptions,
     progress: Progress | None = None,
+    *,
+    memory_limit_bytes: int | None = None,
 ) -> dict[str, Any]:
     """Run one plugin in a fresh child process and return its row (never raises for plugin faults).
 
@@ -125,10 +150,17 @@ def run_plugin(
         captures_dir: a capture folder `load_captures` reads.
         run_dir: the run folder (the child writes maps/ and renders/ there).
         options: measurement settings and the time limit.
-        progress: called as `progress(name, stage, elapsed_s)` when the stage changes.
+        progress: called as `progress(name, text, elapsed_s)` when the stage changes and when
+            the plugin reports its own progress; `text` is the stage ("build") or the stage
+            with the plugin's report ("build 1200/3000 loss 0.004 psnr 24.1").
+        memory_limit_bytes: the most resident memory (bytes, the child and its own children
+            together, as the parent samples it every `POLL_S`) the plugin may use; over it the
+            child is killed and the row fails with "memory limit of N GB exceeded". None: no
+            limit (`default_memory_limit_bytes()` is what the CLI uses).
 
     Returns:
-        The row: status "ok" or "failed" with "error" (the reason) and "stage" (where it failed).
+        The row: status "ok" or "failed" with "error" (the reason) and "stage" (where it
+        failed), and "child_pid" (the child's process id, gone when this returns).
     """
     import multiprocessing as mp
 
@@ -137,6 +169,7 @@ def run_plugin(
     proc = ctx.Process(
         target=child_main,
         args=(send, job, str(Path(captures_dir).resolve()), str(Path(run_dir).resolve()), options),
+        kwargs={"parent_pid": os.getpid()},
         name=f"repbench-{job.name}",
     )
     t0 = time.perf_counter()
@@ -144,61 +177,83 @@ def run_plugin(
     send.close()  # the parent only reads; EOF then means the child is gone
     watch = _ChildWatch()
     ps = _ps_process(proc.pid)
-    result: dict[str, Any] | None = None
-    failure: dict[str, Any] | None = None
-    timed_out = False
+    outcome: tuple[str, Any] | None = None
     try:
-        while True:
-            _sample(ps, watch)
-            got = _drain(recv, watch, job.name, t0, progress)
-            if got is not None:
-                kind, payload = got
-                if kind == "result":
-                    result = payload
-                else:
-                    failure = payload
-                break
-            if not proc.is_alive():
-                got = _drain(recv, watch, job.name, t0, progress)
-                if got is not None:
-                    result, failure = (got[1], None) if got[0] == "result" else (None, got[1])
-                break
-            if _over_time(watch, t0, options.timeout_s):
-                timed_out = True
-                break
+        outcome = _watch_child(proc, ps, recv, watch, job.name, t0, options, progress, memory_limit_bytes)
     finally:
-        if timed_out or failure is not None or result is not None:
-            proc.join(timeout=5.0 if not timed_out else 0.0)
+        if outcome is not None and outcome[0] in ("result", "failure"):
+            proc.join(timeout=5.0)
         _kill_tree(ps, proc)
         recv.close()
-    wall = time.perf_counter() - t0
     row: dict[str, Any] = {"name": job.name, "params": job.params}
-    if result is not None:
-        row.update(result)
-        row.update(status="ok", error=None, stage=None)
-    elif failure is not None:
-        row.update(failure.get("partial", {}))
-        row.update(
-            status="failed",
-            stage=failure["stage"],
-            error=failure["error"],
-            traceback=failure.get("traceback"),
-        )
-    elif timed_out:
-        row.update(
-            status="failed",
-            stage=watch.stage,
-            error=f"timeout: killed after {options.timeout_s:g} s (during {watch.stage})",
-        )
-    else:
-        row.update(status="failed", stage=watch.stage, error=_exit_reason(proc.exitcode, watch.stage))
+    row.update(_outcome_row(outcome, watch, proc.exitcode, options, memory_limit_bytes))
     row.update(
-        child_wall_s=wall,
+        child_wall_s=time.perf_counter() - t0,
         child_peak_rss_bytes=watch.peak_rss or None,
         child_cpu_s=watch.cpu_s or None,
         exitcode=proc.exitcode,
+        child_pid=proc.pid,
+        memory_limit_bytes=memory_limit_bytes,
     )
     return row
+
+
+def _watch_child(
+    proc: Any,
+    ps: Any,
+    recv: Any,
+    watch: _ChildWatch,
+    name: str,
+    t0: float,
+    options: MeasureOptions,
+    progress: Progress | None,
+    memory_limit: int | None,
+) -> tuple[str, Any] | None:
+    """Wait for the child's end; returns ("result" | "failure", payload), ("timeout", None),
+    ("memory", None) or None (the child died without a word)."""
+    while True:
+        _sample(ps, watch)
+        if memory_limit is not None and watch.rss > memory_limit:
+            return ("memory", None)
+        got = _drain(recv, watch, name, t0, progress)
+        if got is not None:
+            return got
+        if not proc.is_alive():
+            return _drain(recv, watch, name, t0, progress)
+        if _over_time(watch, t0, options.timeout_s):
+            return ("timeout", None)
+
+
+def _outcome_row(
+    outcome: tuple[str, Any] | None,
+    watch: _ChildWatch,
+    exitcode: int | None,
+    options: MeasureOptions,
+    memory_limit: int | None,
+) -> dict[str, Any]:
+    """The status, stage and error of a row (and the measurements the child sent)."""
+    kind, payload = outcome if outcome is not None else ("died", {})
+    payload = payload if isinstance(payload, dict) else {}
+    if kind == "result":
+        return {**payload, "status": "ok", "error": None, "stage": None}
+    if kind == "failure":
+        return {
+            **payload.get("partial", {}),
+            "status": "failed",
+            "stage": payload["stage"],
+            "error": payload["error"],
+            "traceback": payload.get("traceback"),
+        }
+    if kind == "timeout":
+        error = f"timeout: killed after {options.timeout_s:g} s (during {watch.stage})"
+    elif kind == "memory":
+        error = (
+            f"memory limit of {(memory_limit or 0) / GB:.3g} GB exceeded: killed at "
+            f"{watch.rss / GB:.3g} GB resident (during {watch.stage})"
+        )
+    else:
+        error = _exit_reason(exitcode, watch.stage)
+    return {"status": "failed", "stage": watch.stage, "error": error}
 
 
 def _ps_process(pid: int | None) -> Any:
@@ -226,6 +281,7 @@ def _sample(ps: Any, watch: _ChildWatch) -> None:
                 rss += sub.memory_info().rss
     except psutil.Error:
         return
+    watch.rss = rss
     watch.peak_rss = max(watch.peak_rss, rss)
     watch.cpu_s = max(watch.cpu_s, cpu)
 
@@ -233,11 +289,18 @@ def _sample(ps: Any, watch: _ChildWatch) -> None:
 def _drain(
     recv: Any, watch: _ChildWatch, name: str, t0: float, progress: Progress | None
 ) -> tuple[str, Any] | None:
-    """Read pending messages; return the final ("result" | "failure", payload) if one came."""
-    while True:
+    """Read what the child sent within `POLL_S`; return the final ("result" | "failure",
+    payload) if it came.
+
+    Stage changes and progress reports go to `progress`. It returns after at most one batch
+    of messages, so a chatty child cannot keep the parent from sampling its memory and clock.
+    """
+    try:
+        ready = recv.poll(POLL_S)
+    except (EOFError, OSError):
+        return None
+    while ready:
         try:
-            if not recv.poll(POLL_S):
-                return None
             kind, payload = recv.recv()
         except (EOFError, OSError):
             return None
@@ -247,8 +310,27 @@ def _drain(
             watch.stage = payload
             if progress is not None:
                 progress(name, payload, time.perf_counter() - t0)
+        elif kind == "progress":
+            if progress is not None:
+                progress(name, f"{watch.stage} {format_report(*payload)}", time.perf_counter() - t0)
         else:
             return kind, payload
+        try:
+            ready = recv.poll(0)
+        except (EOFError, OSError):
+            return None
+    return None
+
+
+def format_report(done: int, total: int, info: dict[str, Any]) -> str:
+    """A progress report as the line shows it: "1200/3000 loss 0.004 psnr 24.1"."""
+    parts = [f"{done}/{total}" if total > 0 else str(done)]
+    for key, value in info.items():
+        if isinstance(value, float):
+            parts.append(f"{key} {value:.4g}")
+        else:
+            parts.append(f"{key} {value}")
+    return " ".join(parts)
 
 
 def _over_time(watch: _ChildWatch, t0: float, timeout_s: float | None) -> bool:
@@ -288,15 +370,26 @@ def _exit_reason(code: int | None, stage: str) -> str:
 
 
 # ----------------------------------------------------------------------------- child
-def child_main(conn: Any, job: PluginJob, captures_dir: str, run_dir: str, options: MeasureOptions) -> None:
+def child_main(
+    conn: Any,
+    job: PluginJob,
+    captures_dir: str,
+    run_dir: str,
+    options: MeasureOptions,
+    parent_pid: int | None = None,
+) -> None:
     """Entry point of the child process: build, save, measure, send the row, exit.
 
-    Plugins' prints go to stderr, so `repbench run --json` keeps stdout clean.
+    Plugins' prints go to stderr, so `repbench run --json` keeps stdout clean. With
+    `parent_pid` (the parent's `os.getpid()`), the child dies when that parent does.
     """
+    if parent_pid is not None:
+        die_with_parent(parent_pid)
     with contextlib.suppress(OSError, ValueError):
         sys.stdout.flush()
         os.dup2(2, 1)
     _thread_lock_for_tqdm()
+    _forward_progress(conn)
     stage = "import"
     partial: dict[str, Any] = {}
 
@@ -330,6 +423,47 @@ def child_main(conn: Any, job: PluginJob, captures_dir: str, run_dir: str, optio
     # skip interpreter teardown: a plugin's native library crashing at exit must not turn a
     # finished measurement into a failure
     os._exit(0)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Have the kernel SIGKILL this process when its parent dies (Linux; elsewhere a no-op).
+
+    `prctl(PR_SET_PDEATHSIG)` fires when the parent goes; a parent that died before the call
+    is caught by `getppid()` no longer being `parent_pid` (the child was re-parented).
+    """
+    if not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    pr_set_pdeathsig = 1
+    with contextlib.suppress(OSError, AttributeError):
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def _forward_progress(conn: Any, max_per_s: float = PROGRESS_MAX_PER_S) -> None:
+    """Send the plugin's `progress.report` calls to the parent, at most `max_per_s` a second.
+
+    Reports in between are dropped, except the last one of a loop (done == total), so the
+    line ends on the final step.
+    """
+    from repbench.core import progress
+
+    last = -math.inf
+
+    def sink(done: int, total: int, info: dict[str, Any]) -> None:
+        nonlocal last
+        now = time.monotonic()
+        if now - last < 1.0 / max_per_s and done != total:
+            return
+        last = now
+        scalars = {k: v for k, v in info.items() if isinstance(v, int | float | str | bool)}
+        with contextlib.suppress(Exception):  # a report must never break the build
+            conn.send(("progress", (done, total, scalars)))
+
+    progress.set_sink(sink)
 
 
 def _thread_lock_for_tqdm() -> None:
@@ -377,6 +511,63 @@ def _maxrss_bytes() -> int:
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * scale
 
 
+RSS_METHOD_HWM = "linux VmHWM after build, reset through /proc/self/clear_refs just before it"
+RSS_METHOD_MAXRSS = (
+    "ru_maxrss of the child process: its whole life's peak, which includes the parent's size at spawn"
+)
+
+
+def _proc_status_bytes(field_name: str) -> int | None:
+    """A "kB" field of /proc/self/status (VmRSS, VmHWM) in bytes; None where there is none."""
+    try:
+        text = Path("/proc/self/status").read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith(field_name + ":"):
+            return int(line.split()[1]) * 1024
+    return None
+
+
+class BuildMemory:
+    """The build's own memory high-water mark, not the process's life so far.
+
+    On Linux, `start()` writes "5" to /proc/self/clear_refs, which resets the kernel's peak
+    RSS (VmHWM) to the current RSS, and reads VmRSS as the baseline; `peak()` reads VmHWM.
+    Elsewhere (or where clear_refs cannot be written) it falls back to `ru_maxrss`, which
+    includes whatever the process held before, and says so in `method`.
+    """
+
+    def __init__(self) -> None:
+        self.method = RSS_METHOD_MAXRSS
+        self.baseline = 0
+
+    def start(self) -> int:
+        """Reset the high-water mark; returns the baseline RSS in bytes."""
+        rss = _proc_status_bytes("VmRSS")
+        try:
+            Path("/proc/self/clear_refs").write_text("5")
+            reset = rss is not None
+        except OSError:
+            reset = False
+        if reset and rss is not None:
+            self.method = RSS_METHOD_HWM
+            self.baseline = _proc_status_bytes("VmRSS") or rss
+        else:
+            import psutil
+
+            self.baseline = int(psutil.Process().memory_info().rss)
+        return self.baseline
+
+    def peak(self) -> int:
+        """The peak RSS in bytes since `start()` (see `method` for what exactly)."""
+        if self.method == RSS_METHOD_HWM:
+            hwm = _proc_status_bytes("VmHWM")
+            if hwm is not None:
+                return hwm
+        return _maxrss_bytes()
+
+
 def measure(
     rep_cls: type[Representation],
     params: Any,
@@ -390,8 +581,6 @@ def measure(
 
     `out` is filled in place so that a failure late on keeps what was measured before it.
     """
-    import psutil
-
     from repbench.core.representation import HasSurface, Renderable
     from repbench.datasets.formats import load_captures
 
@@ -401,13 +590,15 @@ def measure(
 
     enter("build")
     rep = rep_cls(params)
-    out["baseline_rss_bytes"] = int(psutil.Process().memory_info().rss)
+    memory = BuildMemory()
+    out["baseline_rss_bytes"] = memory.start()
     wall0, cpu0 = time.perf_counter(), _rusage_cpu()
     rep.build(train)
     out["build_s"] = time.perf_counter() - wall0
     out["cpu_s"] = _rusage_cpu() - cpu0
-    # the high-water mark of this process: the loaded captures plus everything build needed
-    out["peak_rss_bytes"] = _maxrss_bytes()
+    # the build's high-water mark: the loaded captures (the baseline) plus what build needed
+    out["peak_rss_bytes"] = memory.peak()
+    out["rss_method"] = memory.method
     out["build_info"] = rep.build_info()
 
     enter("save")
@@ -457,9 +648,14 @@ def image_metrics(
 ) -> dict[str, Any]:
     """PSNR (whole and object pixels), SSIM and LPIPS on the held-out views of a `Renderable`.
 
-    PSNR is of the MSE pooled over all test views (as the constant baselines it is compared
-    with); SSIM and LPIPS are means over views. The first `options.saved_renders` renders are
-    saved as `run_dir/renders/<name>/view_<index>.png`.
+    Keys (dB for PSNR): "psnr" is the mean over test views of each view's PSNR (the headline,
+    as nerfstudio and NerfBaselines report it), "psnr_std" its spread over views (population
+    standard deviation; None when a view is perfect, inf), "psnr_views" the per-view values,
+    "psnr_pooled" the PSNR of the MSE pooled over all views. "psnr_object" and
+    "psnr_object_pooled" are the same on object pixels only (views without object pixels left
+    out of the mean). "collapsed" compares the pooled PSNR with the pooled constant baselines
+    (like with like). SSIM and LPIPS are means over views. The first `options.saved_renders`
+    renders are saved as `run_dir/renders/<name>/view_<index>.png`.
     """
     from PIL import Image
 
@@ -486,10 +682,7 @@ def image_metrics(
     out: dict[str, Any] = {
         "test_views": len(preds),
         "render_s": float(np.mean(seconds)),
-        # pooled over all test views, like the constant baselines it is compared with
-        "psnr": metrics.psnr(p, g),
-        "psnr_object": metrics.psnr(p, g, m),
-        "psnr_views": [metrics.psnr(a, b) for a, b in zip(p, g, strict=True)],
+        **psnr_summary(p, g, m),
         "ssim": metrics.ssim(p, g) if min(p.shape[1:3]) >= metrics.SSIM_WINDOW else None,
     }
     status = metrics.lpips_status()
@@ -501,25 +694,86 @@ def image_metrics(
         out["lpips"] = None
         out["lpips_note"] = f"unavailable: {status.reason}"
     baselines = metrics.constant_baselines(g, captures.background)
-    out["collapsed"] = metrics.is_collapsed(out["psnr"], baselines)
+    # the baselines are pooled PSNRs of constant images, so the pooled PSNR is what compares
+    out["collapsed"] = metrics.is_collapsed(out["psnr_pooled"], baselines)
     return out
 
 
+def psnr_summary(
+    pred: NDArray[np.floating], target: NDArray[np.floating], mask: NDArray[np.bool_]
+) -> dict[str, Any]:
+    """Per-view and pooled PSNR of N views, whole image and object pixels.
+
+    Args:
+        pred, target: (N, H, W, 3) float images in [0, 1].
+        mask: (N, H, W) bool object pixels.
+
+    Returns:
+        "psnr" (mean of per-view PSNR, dB), "psnr_std", "psnr_views" (N values),
+        "psnr_pooled", "psnr_object" (mean over views with object pixels), "psnr_object_pooled".
+    """
+    views = [metrics.psnr(a, b) for a, b in zip(pred, target, strict=True)]
+    objects = [metrics.psnr(a, b, c) for a, b, c in zip(pred, target, mask, strict=True)]
+    objects = [v for v in objects if not math.isnan(v)]  # a view without the object says nothing
+    return {
+        "psnr": _mean(views),
+        "psnr_std": float(np.std(views)) if views and all(math.isfinite(v) for v in views) else None,
+        "psnr_views": views,
+        "psnr_pooled": metrics.psnr(pred, target),
+        "psnr_object": _mean(objects),
+        "psnr_object_pooled": metrics.psnr(pred, target, mask),
+    }
+
+
+def _mean(values: list[float]) -> float:
+    # one perfect view (inf) makes the mean inf, as it does in nerfstudio's average
+    return float(np.mean(values)) if values else math.nan
+
+
 def geometry_metrics(rep: Any, gt: Any, options: MeasureOptions) -> dict[str, Any]:
-    """Chamfer-L1 (metres) and F-score of a `HasSurface`'s points against the ground-truth surface."""
+    """Chamfer-L1 (metres), F-score, precision and recall of a `HasSurface`'s points.
+
+    The headline keys ("chamfer_l1", "fscore", "precision", "recall") compare with the
+    ground-truth surface seen by at least one camera (`gt.visible_points`) when the capture
+    carries it, else with the whole surface; "geometry_reference" says which ("visible" or
+    "whole"). The "*_whole" keys always compare with the whole surface (`gt.surface_points`).
+    The F-score threshold ("fscore_threshold", metres) is `options.fscore_fraction` of the
+    whole ground truth's bounding-box diagonal in both.
+    """
     pred = np.asarray(rep.surface_points(options.surface_points), np.float64)
     if pred.ndim != 2 or pred.shape[1] != 3:
         raise ValueError(f"surface_points returned shape {pred.shape}, expected (n, 3)")
-    ref = np.asarray(gt.surface_points, np.float64)
+    threshold = options.fscore_fraction * gt.diagonal
+    whole = _surface_scores(pred, _subset(gt.surface_points, options), threshold)
+    visible = getattr(gt, "visible_points", None)
+    if visible is not None and len(visible):
+        headline, reference = _surface_scores(pred, _subset(visible, options), threshold), "visible"
+    else:
+        headline, reference = whole, "whole"
+    return {
+        **headline,
+        **{f"{k}_whole": v for k, v in whole.items()},
+        "geometry_reference": reference,
+        "fscore_threshold": threshold,
+    }
+
+
+def _subset(points: Any, options: MeasureOptions) -> NDArray[np.float64]:
+    """At most `options.gt_points` of `points` (a fixed random subset), float64 (K, 3)."""
+    ref = np.asarray(points, np.float64)
     if len(ref) > options.gt_points:
         rng = np.random.default_rng(options.seed + 1)
         ref = ref[rng.choice(len(ref), options.gt_points, replace=False)]
-    threshold = options.fscore_fraction * gt.diagonal
+    return ref
+
+
+def _surface_scores(
+    pred: NDArray[np.float64], ref: NDArray[np.float64], threshold: float
+) -> dict[str, float]:
     f = metrics.fscore(pred, ref, threshold)
     return {
         "chamfer_l1": metrics.chamfer_l1(pred, ref),
         "fscore": f["fscore"],
         "precision": f["precision"],
         "recall": f["recall"],
-        "fscore_threshold": threshold,
     }

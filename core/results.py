@@ -13,7 +13,15 @@ Layout (every file written atomically, so an interrupted run keeps what finished
         renders/ground_truth/view_<k>.png the same views' targets
         figures/*.png, report.md, report.html   written by core.report
 
-Rows are flat dicts (see `COLUMNS`). JSON has no infinity: an infinite value (the PSNR of a
+run.json holds "interrupted": False from the start; an interrupted run (Ctrl-C) rewrites it
+with True (`RunFolder.mark_interrupted`), so the report can say the run is incomplete.
+
+Rows are flat dicts (see `COLUMNS`). Image metrics: "psnr" is the mean of per-view PSNR
+(spread "psnr_std"), "psnr_pooled" the PSNR of the pooled MSE. Geometry: the headline keys
+compare with the surface the cameras saw ("geometry_reference": "visible") or the whole
+surface ("whole") when the capture does not say what was seen; the "*_whole" keys always
+compare with the whole surface. "peak_rss_bytes" is the build's own high-water mark, measured
+as "rss_method" says, beside "baseline_rss_bytes" (RSS just before the build). JSON has no infinity: an infinite value (the PSNR of a
 perfect image) is written as null and its key listed in the row's "infinite" list, from which
 `read_rows` restores `math.inf`.
 """
@@ -44,12 +52,17 @@ COLUMNS = (
     "cpu_s",
     "peak_rss_bytes",
     "baseline_rss_bytes",
+    "rss_method",
     "child_peak_rss_bytes",
+    "memory_limit_bytes",
     "child_wall_s",
     "query_rate",
     "query_points",
     "psnr",
+    "psnr_std",
+    "psnr_pooled",
     "psnr_object",
+    "psnr_object_pooled",
     "ssim",
     "lpips",
     "lpips_note",
@@ -60,6 +73,11 @@ COLUMNS = (
     "fscore",
     "precision",
     "recall",
+    "geometry_reference",
+    "chamfer_l1_whole",
+    "fscore_whole",
+    "precision_whole",
+    "recall_whole",
     "fscore_threshold",
     "iou",
     "map_file",
@@ -106,15 +124,26 @@ class RunFolder:
         """Make the folder; refuse one that already holds a run (never mix two runs' rows).
 
         Raises:
-            InputError: the folder exists and is not empty.
+            InputError: the folder exists and is not empty, it or a folder above it is a
+                file, or it cannot be made (the OS's reason).
         """
-        if self.root.exists() and (not self.root.is_dir() or any(self.root.iterdir())):
+        check_can_create(self.root)
+        if self.root.exists() and any(self.root.iterdir()):
             raise InputError(f"{self.root} exists and is not empty; choose another --out")
-        for d in (self.root, self.results_dir, self.maps_dir, self.renders_dir):
-            d.mkdir(parents=True, exist_ok=True)
+        try:
+            for d in (self.root, self.results_dir, self.maps_dir, self.renders_dir):
+                d.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"{self.root}: cannot make the run folder ({exc.strerror or exc})") from None
 
     def write_run_info(self, info: dict[str, Any]) -> None:
         write_json(self.root / "run.json", info)
+
+    def mark_interrupted(self) -> None:
+        """Rewrite run.json (atomically) with "interrupted": True: the run did not finish."""
+        info = self.read_run_info()
+        info["interrupted"] = True
+        self.write_run_info(info)
 
     def write_environment(self, env: dict[str, Any]) -> None:
         write_json(self.root / "environment.json", env)
@@ -143,13 +172,33 @@ class RunFolder:
         rows = {}
         for path in sorted(self.results_dir.glob("*.json")):
             try:
-                rows[path.stem] = decode_row(json.loads(path.read_text()))
+                doc = json.loads(path.read_text())
             except (OSError, ValueError) as exc:
                 raise InputError(f"{path}: not a result file ({exc})") from None
+            if not isinstance(doc, dict):
+                raise InputError(
+                    f"{path}: not a result file (expected a JSON object, got {type(doc).__name__})"
+                )
+            rows[path.stem] = decode_row(doc)
         if order is None:
             order = [p["name"] for p in self.read_run_info().get("plugins", [])]
         ranked = [n for n in order if n in rows] + sorted(n for n in rows if n not in order)
         return [rows[n] for n in ranked]
+
+
+def check_can_create(folder: Path) -> None:
+    """Refuse a folder path that is a file or lies under one (mkdir would fail half-way).
+
+    Raises:
+        InputError: naming the file in the way.
+    """
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"{folder} exists and is a file, not a folder; choose another --out")
+    for parent in folder.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"{folder}: {parent} is a file, not a folder; choose another --out")
+            return
 
 
 def encode_row(row: dict[str, Any]) -> dict[str, Any]:

@@ -2,7 +2,9 @@
 
 `BallMap` is a minimal but honest representation (a sphere fitted to the depth points), so the
 harness and report tests do not depend on the real plugins. The others fail on purpose in
-`build`, each in a different way the harness must survive.
+`build`, each in a different way the harness must survive. The module's hook registers those
+four; `EXTRA` registers the ones that probe memory, progress and devices (`MemoryMap`,
+`RunawayMap`, `ProgressMap`, `DeviceMap`), for the tests that need them.
 """
 
 from __future__ import annotations
@@ -131,7 +133,85 @@ class RaiseMap(_Failing):
         raise RuntimeError("deliberate failure in build")
 
 
+MB = 1_000_000
+
+
+class MemoryMap(BallMap):
+    """A ball map whose build also allocates and touches `megabytes` MB, then frees them."""
+
+    name = "memory_map"
+    description = "Test plugin: allocates a given amount in build."
+
+    @dataclass(frozen=True)
+    class Params(BallMap.Params):
+        megabytes: int = param(0, "MB to allocate and touch in build.", ge=0)
+
+    def build(self, captures: CaptureSet) -> None:
+        # np.ones writes every page, so all of it is resident at once
+        block = np.ones(self.params.megabytes * MB, np.uint8)
+        assert int(block[::4096].sum()) == len(block[::4096])
+        del block
+        super().build(captures)
+
+
+class RunawayMap(_Failing):
+    """Allocates 50 MB more every 20 ms, touching it, until something stops it (or 2 GB)."""
+
+    name = "runaway_map"
+    description = "Test plugin: allocates without bound in build."
+
+    def build(self, captures: CaptureSet) -> None:
+        hoard = []
+        while len(hoard) < 40:  # 2 GB: a safety stop should the limit not hold
+            hoard.append(np.ones(50 * MB, np.uint8))
+            time.sleep(0.02)
+
+
+class ProgressMap(BallMap):
+    """A ball map that reports `steps` steps of progress (with a loss) during build."""
+
+    name = "progress_map"
+    description = "Test plugin: reports its build's progress."
+
+    @dataclass(frozen=True)
+    class Params(BallMap.Params):
+        steps: int = param(5, "Steps to report.", ge=1)
+        step_s: float = param(0.3, "Seconds per step.", ge=0)
+
+    def build(self, captures: CaptureSet) -> None:
+        from repbench.core.progress import report
+
+        for step in range(1, self.params.steps + 1):
+            time.sleep(self.params.step_s)
+            report(step, self.params.steps, loss=1.0 / step)
+        super().build(captures)
+
+
+class DeviceMap(BallMap):
+    """A ball map with a torch-style `device` parameter (never used: CUDA is checked up front)."""
+
+    name = "device_map"
+    description = "Test plugin: has a device parameter."
+
+    @dataclass(frozen=True)
+    class Params(BallMap.Params):
+        device: str = param("cpu", "Torch device.")
+
+
 @hookimpl
 def repbench_register_representations(registry: object) -> None:
     for cls in (BallMap, CrashMap, HangMap, RaiseMap):
         registry.add(cls)  # type: ignore[attr-defined]
+
+
+class _Extra:
+    """A second plugin object: the probes of memory, progress and devices."""
+
+    @staticmethod
+    @hookimpl
+    def repbench_register_representations(registry: object) -> None:
+        for cls in (MemoryMap, RunawayMap, ProgressMap, DeviceMap):
+            registry.add(cls)  # type: ignore[attr-defined]
+
+
+EXTRA = _Extra()
