@@ -2,20 +2,32 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import _harness_plugins
 import numpy as np
+import psutil
 import pytest
 from click.testing import CliRunner
 
-from repbench.core import cli_run
+from repbench.core import cli_run, progress
 from repbench.core.cli import main
 from repbench.core.errors import EXIT_BAD_INPUT, EXIT_PLUGIN_FAILED
-from repbench.core.harness import PluginJob, resolve_class
+from repbench.core.harness import (
+    MeasureOptions,
+    PluginJob,
+    _forward_progress,
+    format_report,
+    resolve_class,
+    run_plugin,
+)
 from repbench.core.registry import Registry, load_registry
 from repbench.datasets.analytic import analytic_captures
 from repbench.datasets.formats import save_captures
@@ -75,6 +87,7 @@ def test_run_keeps_good_rows_and_says_why_bad_ones_failed(
     assert rows["crash_map"]["status"] == "failed"
     assert rows["crash_map"]["error"] == "crashed: killed by SIGSEGV during build"
     assert rows["hang_map"]["error"] == "timeout: killed after 5 s (during build)"
+    assert not psutil.pid_exists(rows["hang_map"]["child_pid"])
     assert rows["raise_map"]["error"] == "build: RuntimeError: deliberate failure in build"
     assert "Traceback" in rows["raise_map"]["traceback"]
     assert "hang_map: FAILED: timeout" in stderr
@@ -170,3 +183,97 @@ def test_child_loads_a_class_from_its_file_when_the_module_is_not_importable() -
     job = PluginJob("ball_map", "no_such_module_here", "BallMap", {}, _harness_plugins.__file__)
     cls = resolve_class(job)
     assert cls.__name__ == "BallMap" and cls.name == "ball_map"
+
+
+def _gone(pid: int) -> bool:
+    """Whether a process is dead (a zombie awaiting its reaper counts as dead)."""
+    try:
+        return psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
+def test_timed_out_child_is_dead(captures_dir: Path, tmp_path: Path) -> None:
+    job = PluginJob.from_class(_harness_plugins.HangMap, _harness_plugins.HangMap.Params())
+    row = run_plugin(job, captures_dir, tmp_path, MeasureOptions(timeout_s=2))
+    assert row["error"] == "timeout: killed after 2 s (during build)"
+    assert isinstance(row["child_pid"], int) and _gone(row["child_pid"])
+
+
+def test_child_progress_reaches_the_parent_line(captures_dir: Path, tmp_path: Path) -> None:
+    seen: list[tuple[str, str]] = []
+    job = PluginJob.from_class(_harness_plugins.ProgressMap, _harness_plugins.ProgressMap.Params(steps=3))
+    options = MeasureOptions(timeout_s=60, query_points=1000, saved_renders=0)
+    row = run_plugin(job, captures_dir, tmp_path, options, lambda n, text, _t: seen.append((n, text)))
+    assert row["status"] == "ok", row["error"]
+    texts = [t for n, t in seen if n == "progress_map"]
+    # 0.3 s a step is slower than the rate limit: every step arrives, in order, during build
+    assert [t for t in texts if t.startswith("build ")] == [
+        "build 1/3 loss 1",
+        "build 2/3 loss 0.5",
+        "build 3/3 loss 0.3333",
+    ]
+    assert texts[0] == "import" and "save" in texts
+
+
+def test_progress_sink_is_rate_limited_but_keeps_the_last_step() -> None:
+    class Conn:
+        def __init__(self) -> None:
+            self.sent: list[tuple[str, object]] = []
+
+        def send(self, msg: tuple[str, object]) -> None:
+            self.sent.append(msg)
+
+    conn = Conn()
+    previous = progress.set_sink(None)
+    try:
+        _forward_progress(conn, max_per_s=1e-6)  # one report per ~11 days
+        for step in range(1, 101):
+            progress.report(step, 100, loss=0.5, note="x", bad=object())
+    finally:
+        progress.set_sink(previous)
+    assert conn.sent == [
+        ("progress", (1, 100, {"loss": 0.5, "note": "x"})),
+        ("progress", (100, 100, {"loss": 0.5, "note": "x"})),
+    ]
+    assert format_report(1200, 3000, {"loss": 0.0041234, "psnr": 24.1}) == "1200/3000 loss 0.004123 psnr 24.1"
+
+
+DRIVER = """
+import sys
+sys.path.insert(0, sys.argv[3])
+import _harness_plugins as hp
+from repbench.core.harness import MeasureOptions, PluginJob, run_plugin
+job = PluginJob.from_class(hp.HangMap, hp.HangMap.Params())
+run_plugin(job, sys.argv[1], sys.argv[2], MeasureOptions(timeout_s=120),
+           lambda name, stage, t: print(stage, flush=True))
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_child_dies_with_its_parent(captures_dir: Path, tmp_path: Path) -> None:
+    here = str(Path(__file__).parent)
+    driver = subprocess.Popen(
+        [sys.executable, "-c", DRIVER, str(captures_dir), str(tmp_path), here],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    children: list[psutil.Process] = []
+    try:
+        assert driver.stdout is not None
+        for line in driver.stdout:  # wait until the child hangs in build
+            if line.strip() == "build":
+                break
+        children = psutil.Process(driver.pid).children(recursive=True)
+        assert children, "the driver has no child process"
+        driver.kill()  # SIGKILL: the parent gets no chance to clean up
+        driver.wait(10)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not all(_gone(c.pid) for c in children):
+            time.sleep(0.1)
+        assert [c.pid for c in children if not _gone(c.pid)] == []
+    finally:
+        driver.kill()
+        for c in children:  # never leave an orphan behind, whatever the outcome
+            with contextlib.suppress(psutil.Error):
+                c.kill()
