@@ -156,7 +156,12 @@ def run_plugin(
         memory_limit_bytes: the most resident memory (bytes, the child and its own children
             together, as the parent samples it every `POLL_S`) the plugin may use; over it the
             child is killed and the row fails with "memory limit of N GB exceeded". None: no
-            limit (`default_memory_limit_bytes()` is what the CLI uses).
+            limit (`default_memory_limit_bytes()` is what the CLI uses). Resident memory, not
+            an rlimit: RLIMIT_AS fails torch and OpenMP (huge virtual reservations), and
+            RLIMIT_DATA counts private memory reserved but never touched (allocator arenas,
+            thread stacks, CUDA's host mappings), so it would fail honest plugins at a limit
+            their RSS never reaches; the limit is then the same quantity as the peak RSS the
+            row reports. A plugin can overshoot it by what it allocates in one `POLL_S`.
 
     Returns:
         The row: status "ok" or "failed" with "error" (the reason) and "stage" (where it

@@ -14,7 +14,7 @@ else
   WORK="$(mktemp -d)"; trap 'rm -rf "$WORK"' EXIT
 fi
 WORK="$(cd "$WORK" && pwd)"
-step() { echo "wheel_smoke: $*" >&2; }
+step() { echo "wheel_smoke: [${SECONDS}s] $*" >&2; }
 
 step "building the wheel"
 rm -rf "$WORK/dist" "$WORK/venv"
