@@ -288,13 +288,14 @@ def run_cmd(
 
     run_dir = out if out is not None else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
     check_can_create(run_dir)
-    captures_dir = resolve_captures(captures, obj)
     try:
+        captures_dir = resolve_captures(captures, obj)  # may render the default capture first
         rows = run_benchmark(
             classes, params, captures_dir, run_dir, options, profile=profile, memory_limit_bytes=limit
         )
     except KeyboardInterrupt:
-        click.echo(f"\ninterrupted: the finished rows are in {run_dir}", err=True)
+        where = f": the finished rows are in {run_dir}" if (run_dir / "run.json").is_file() else ""
+        click.echo(f"\ninterrupted{where}", err=True)
         sys.exit(EXIT_INTERRUPTED)
     report_error = write_report_or_reason(run_dir)
     if as_json:

@@ -40,7 +40,7 @@ step "repbench list"
 for name in point_cloud voxel_carving poisson_mesh octree tiny_nerf; do
   grep -q "^$name " list.txt || { cat list.txt >&2; step "FAILED: $name is not listed"; exit 1; }
 done
-if grep -qi "error" list.txt; then
+if grep -q "^plugins that failed to load:" list.txt; then
   cat list.txt >&2; step "FAILED: a plugin did not load"; exit 1
 fi
 

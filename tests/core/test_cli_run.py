@@ -221,3 +221,16 @@ def test_a_finished_run_is_not_marked_interrupted(
     res = _run("--captures", str(captures_dir), *FAST, "--out", str(tmp_path / "r"))
     assert res.exit_code == 0, res.stderr
     assert json.loads((tmp_path / "r" / "run.json").read_text())["interrupted"] is False
+
+
+def test_interrupted_before_the_run_folder_exits_130_and_leaves_nothing(
+    registry: Registry, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, no_children: None
+) -> None:
+    def ctrl_c(captures: Any, obj: Any) -> Path:
+        raise KeyboardInterrupt  # while the default capture is being rendered
+
+    monkeypatch.setattr(cli_run, "resolve_captures", ctrl_c)
+    res = _run(*FAST, "--out", str(tmp_path / "r"))
+    assert res.exit_code == 130
+    assert res.stderr.strip() == "interrupted"
+    assert not (tmp_path / "r").exists()

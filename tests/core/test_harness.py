@@ -196,7 +196,8 @@ def _gone(pid: int) -> bool:
 def test_timed_out_child_is_dead(captures_dir: Path, tmp_path: Path) -> None:
     job = PluginJob.from_class(_harness_plugins.HangMap, _harness_plugins.HangMap.Params())
     row = run_plugin(job, captures_dir, tmp_path, MeasureOptions(timeout_s=2))
-    assert row["error"] == "timeout: killed after 2 s (during build)"
+    # the stage it was in depends on the machine's load; that it is dead does not
+    assert row["error"].startswith("timeout: killed after 2 s (during ")
     assert isinstance(row["child_pid"], int) and _gone(row["child_pid"])
 
 
