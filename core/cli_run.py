@@ -380,9 +380,14 @@ def write_report_or_reason(run_dir: Path) -> str | None:
     try:
         write_report(run_dir)
     except OSError as exc:
-        where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
-        return f"{exc.strerror or exc}{where}"
+        return _os_reason(exc)
     return None
+
+
+def _os_reason(exc: OSError) -> str:
+    """The OS's words and the file, e.g. "No space left on device (RUN/report.html)"."""
+    where = f" ({exc.filename})" if getattr(exc, "filename", None) else ""
+    return f"{exc.strerror or exc}{where}"
 
 
 def _run_info(
@@ -455,7 +460,11 @@ def report_cmd(run_dir: Path, as_json: bool) -> None:
 
     if not (run_dir / "run.json").is_file():
         raise InputError(f"{run_dir}: not a run folder (no run.json)")
-    paths = write_report(run_dir)
+    try:
+        paths = write_report(run_dir)
+    except OSError as exc:
+        click.echo(f"error: the report was not written ({_os_reason(exc)})", err=True)
+        sys.exit(EXIT_PLUGIN_FAILED)
     if as_json:
         click.echo(json.dumps({k: str(v) for k, v in paths.items()}, indent=2))
     else:

@@ -234,3 +234,19 @@ def test_interrupted_before_the_run_folder_exits_130_and_leaves_nothing(
     assert res.exit_code == 130
     assert res.stderr.strip() == "interrupted"
     assert not (tmp_path / "r").exists()
+
+
+def test_report_command_on_a_full_disk_says_so(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "run.json").write_text("{}")
+
+    def full_disk(root: Path) -> None:
+        raise OSError(28, "No space left on device", str(root / "report.md"))
+
+    monkeypatch.setattr("repbench.core.report.write_report", full_disk)
+    res = CliRunner().invoke(main, ["report", str(tmp_path / "run")], catch_exceptions=False)
+    assert res.exit_code == EXIT_PLUGIN_FAILED
+    assert (
+        res.stderr
+        == f"error: the report was not written (No space left on device ({tmp_path / 'run' / 'report.md'}))\n"
+    )
