@@ -3,7 +3,7 @@
 The parent hands a child process (multiprocessing "spawn": no forked torch/Open3D threads)
 the plugin as (module, qualname, params), the capture folder and the run folder. The child
 imports the class, builds it from the train views, saves it, and measures it: bytes on disk,
-build wall/CPU time and the build's own peak RSS (`measure_build_memory`), query rate,
+build wall/CPU time and the build's own peak RSS (`BuildMemory`), query rate,
 held-out view quality and geometry against the ground truth. It sends the row back through a
 pipe and exits; while it builds, `repbench.core.progress.report` calls reach the parent's
 progress line through the same pipe. The parent stays light: it polls the child's memory and
@@ -46,7 +46,7 @@ POLL_S = 0.1
 PROGRESS_MAX_PER_S = 4.0
 # the fraction of physical memory a plugin child may use when no limit is given
 DEFAULT_MEMORY_FRACTION = 0.75
-GB = 1e9
+GIB = 2**30  # memory limits are in binary units, as `--memory-limit 8G` means 8 GiB
 # seconds a child may take to start Python and import the harness before its clock starts
 STARTUP_GRACE_S = 60.0
 
@@ -155,7 +155,7 @@ def run_plugin(
             with the plugin's report ("build 1200/3000 loss 0.004 psnr 24.1").
         memory_limit_bytes: the most resident memory (bytes, the child and its own children
             together, as the parent samples it every `POLL_S`) the plugin may use; over it the
-            child is killed and the row fails with "memory limit of N GB exceeded". None: no
+            child is killed and the row fails with "memory limit of N GiB exceeded". None: no
             limit (`default_memory_limit_bytes()` is what the CLI uses). Resident memory, not
             an rlimit: RLIMIT_AS fails torch and OpenMP (huge virtual reservations), and
             RLIMIT_DATA counts private memory reserved but never touched (allocator arenas,
@@ -253,8 +253,8 @@ def _outcome_row(
         error = f"timeout: killed after {options.timeout_s:g} s (during {watch.stage})"
     elif kind == "memory":
         error = (
-            f"memory limit of {(memory_limit or 0) / GB:.3g} GB exceeded: killed at "
-            f"{watch.rss / GB:.3g} GB resident (during {watch.stage})"
+            f"memory limit of {(memory_limit or 0) / GIB:.3g} GiB exceeded: killed at "
+            f"{watch.rss / GIB:.3g} GiB resident (during {watch.stage})"
         )
     else:
         error = _exit_reason(exitcode, watch.stage)

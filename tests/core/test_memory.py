@@ -83,10 +83,10 @@ def test_a_small_build_reports_its_own_peak_not_the_parents(captures_dir: Path, 
 
 
 def test_a_runaway_build_fails_at_the_memory_limit_and_dies(captures_dir: Path, tmp_path: Path) -> None:
-    row = _run(hp.RunawayMap, tmp_path, captures_dir, limit=700 * MB)
+    row = _run(hp.RunawayMap, tmp_path, captures_dir, limit=768 * 2**20)
     assert row["status"] == "failed" and row["stage"] == "build"
-    assert row["error"].startswith("memory limit of 0.7 GB exceeded: killed at "), row["error"]
-    assert row["memory_limit_bytes"] == 700 * MB
+    assert row["error"].startswith("memory limit of 0.75 GiB exceeded: killed at "), row["error"]
+    assert row["memory_limit_bytes"] == 768 * 2**20
     assert _gone(row["child_pid"])
 
 
