@@ -51,10 +51,10 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins._bt import validate_bt
 from repbench.plugins._grid import grid_raycast, surface_mask
 
 UNKNOWN = 0.5
-_BT_MAGIC = b"# Octomap OcTree binary file"
 _GROUP = 16  # views traversed together
 _MAX_GRID_CELLS = 1 << 27  # dense lookup grids above this many cells fall back to getLabels
 _FACE_SHADE = np.array([0.75, 0.6, 0.45, 0.6], np.float32)  # x, y, z faces; last: started inside
@@ -321,6 +321,13 @@ class Octree(Representation):
             lo, n, state_v = occ_lo, occ_n, state_v[state_v == 1]
             k0 = lo.min(0)
             dims = (lo + n[:, None]).max(0) - k0
+            if int(np.prod(dims)) > _MAX_GRID_CELLS:
+                # render and surface_points need the occupied cells as a dense grid: refuse a
+                # map (e.g. a crafted file with two occupied leaves far apart) that needs more
+                raise InputError(
+                    f"octree: the occupied leaves span {dims.tolist()} cells, more than the "
+                    f"{_MAX_GRID_CELLS} cells (int8) this plugin indexes"
+                )
         else:
             self._dense = True
         grid = np.full(tuple(dims), -1, np.int8)
@@ -353,9 +360,8 @@ class Octree(Representation):
 
         path = Path(path)
         data = path.read_bytes()
-        if not data.startswith(_BT_MAGIC) or b"\ndata\n" not in data:
-            raise InputError(f"{path.name}: not an OctoMap binary (.bt) file")
-        res = _bt_resolution(data, path.name)
+        # OctoMap's reader recurses on untrusted flags and can crash the process: check first
+        res = validate_bt(data, path.name).resolution
         rep = cls(cls.Params(resolution=res))
         tree = octomap.OcTree(res)
         # readBinary reads a file by name; use a private copy so the path can have any characters
@@ -427,20 +433,6 @@ class Octree(Representation):
             "free_cells": int((self._state == 0).sum()),
             "resolution_m": self.tree.getResolution(),
         }
-
-
-def _bt_resolution(data: bytes, name: str) -> float:
-    head = data[: data.find(b"\ndata\n")].decode("ascii", "replace").splitlines()
-    for line in head:
-        parts = line.split()
-        if len(parts) == 2 and parts[0] == "res":
-            try:
-                res = float(parts[1])
-            except ValueError:
-                break
-            if res > 0 and np.isfinite(res):
-                return res
-    raise InputError(f"{name}: .bt header has no valid 'res' line")
 
 
 @hookimpl

@@ -37,6 +37,10 @@ from repbench.plugins.tiny_nerf import train as T
 from repbench.plugins.tiny_nerf.model import TinyNeRF
 
 FORMAT = "repbench.tiny_nerf/1"
+#: the largest image side of a stored camera (surface_points renders full train images)
+MAX_IMAGE_SIDE = 4096
+#: samples (rays x samples per ray) rendered per chunk
+RENDER_CHUNK_SAMPLES = 4096 * 32
 
 
 class TinyNeRFMap(Representation):
@@ -61,13 +65,15 @@ class TinyNeRFMap(Representation):
             "Trainer: fast (hull sampling, bf16, small batches) or reference (paper).",
             choices=("fast", "reference"),
         )
-        num_freqs: int = param(9, "L, positional-encoding frequencies (input 3 + 6 L).", ge=1)
+        num_freqs: int = param(9, "L, positional-encoding frequencies (input 3 + 6 L).", ge=1, le=32)
         lr: float = param(5e-4, "Adam learning rate (peak, after warm-up).", gt=0)
         seed: int = param(0, "Seed of the init, ray batches and sample jitter.", ge=0)
         iterations: int = param(5000, "Training steps.", ge=1)
-        rays_per_batch: int = param(512, "Rays per step (fast mode; reference uses one whole image).", ge=1)
+        rays_per_batch: int = param(
+            512, "Rays per step (fast mode; reference uses one whole image).", ge=1, le=1 << 20
+        )
         samples_per_ray: int = param(
-            32, "Samples per ray (reference: near..far; fast: inside the hull).", ge=1
+            32, "Samples per ray (reference: near..far; fast: inside the hull).", ge=1, le=1024
         )
         near: float = param(0.0, "Near distance in metres; 0 takes the capture set's.", ge=0)
         far: float = param(0.0, "Far distance in metres; 0 takes the capture set's.", ge=0)
@@ -83,12 +89,12 @@ class TinyNeRFMap(Representation):
             1, "torch CPU threads during build; 0 keeps torch's setting (1 measured fastest).", ge=0
         )
         chunk_points: int = param(
-            4096, "Samples per forward/backward chunk (fast mode; gradients accumulate).", ge=1
+            4096, "Samples per forward/backward chunk (fast mode; gradients accumulate).", ge=1, le=1 << 22
         )
         hull: bool = param(
             True, "Fast mode: sample only inside the masks' visual hull, skip rays that miss it."
         )
-        hull_resolution: int = param(64, "Visual-hull grid cells per axis (fast mode).", ge=4)
+        hull_resolution: int = param(64, "Visual-hull grid cells per axis (fast mode).", ge=4, le=512)
         warmup_steps: int = param(100, "Learning-rate warm-up steps (fast mode).", ge=0)
         lr_final: float = param(0.1, "Learning-rate factor reached at the last step (fast mode).", gt=0, le=1)
         grad_clip: float = param(1.0, "Gradient-norm clip, 0 = off (fast mode).", ge=0)
@@ -247,14 +253,17 @@ class TinyNeRFMap(Representation):
         return out
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """Full image, rendered in chunks of 4096 rays (bin-midpoint samples, deterministic).
+        """Full image, rendered in chunks of RENDER_CHUNK_SAMPLES samples (bin midpoints, deterministic).
 
         Returns:
             rgb (H, W, 3) float32 in [0, 1]; depth (H, W) float32 metres, NaN where the
             opacity is below 0.5.
         """
         model, scene = self._ready()
-        return T.render_camera(model, scene, camera, self.p.samples_per_ray, self.bf16)
+        # a fixed sample budget per chunk (4096 rays at 32 samples): memory does not grow
+        # with samples_per_ray
+        chunk = max(1, RENDER_CHUNK_SAMPLES // self.p.samples_per_ray)
+        return T.render_camera(model, scene, camera, self.p.samples_per_ray, self.bf16, chunk)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """(n, 3) points unprojected from the rendered depth of the train cameras.
@@ -312,46 +321,88 @@ class TinyNeRFMap(Representation):
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Self:
-        from safetensors import safe_open
+        """Read a file written by `save`, checking every size it declares before allocating.
 
+        The metadata's params must pass `Params`' bounds (so `num_freqs`, `samples_per_ray`
+        and `hull_resolution` are capped), the tensors must have exactly the shapes the
+        config's network has (checked from the header, before any tensor is read), the hull
+        grid must fit `hull_resolution` and its bit tensor, and the cameras' images at most
+        MAX_IMAGE_SIDE pixels a side.
+
+        Raises:
+            FileNotFoundError: no such file. InputError: anything malformed (names the file).
+        """
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"tiny_nerf: no such file {path}")
         try:
-            with safe_open(str(path), framework="pt") as f:
-                meta = f.metadata() or {}
-                tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+            return cls._read(path)
+        except InputError as exc:
+            msg = str(exc)
+            raise InputError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
+        except Exception as exc:  # safetensors, json and torch raise their own error types
+            raise InputError(f"{path.name}: cannot read tiny_nerf file: {exc}") from None
+
+    @classmethod
+    def _read(cls, path: Path) -> Self:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
             if meta.get("format") != FORMAT:
-                raise InputError(f"{path.name}: not a tiny_nerf file (format {meta.get('format')!r})")
-            params = cls.Params(**json.loads(meta["params"]))
+                raise InputError(f"not a tiny_nerf file (format {meta.get('format')!r})")
+            params = cls.Params(**json.loads(meta["params"]))  # bounds checked here (ParamError)
+            if int(meta["num_freqs"]) != params.num_freqs:
+                raise InputError(f"metadata num_freqs {meta['num_freqs']} != params {params.num_freqs}")
+            density_scale = float(meta["density_scale"])
+            if not (math.isfinite(density_scale) and density_scale > 0):
+                raise InputError(f"density_scale {meta['density_scale']!r} must be finite and > 0")
+            model = TinyNeRF(params.num_freqs, density_scale)  # small: num_freqs <= 32
             sc = json.loads(meta["scene"])
-            rep = cls(params)
-            dev = T.resolve_device(params.device)
-            grid = None
-            if sc["grid_shape"] is not None:
-                shape = tuple(sc["grid_shape"])
-                bits = np.unpackbits(tensors.pop("hull_grid_bits").numpy())[: int(np.prod(shape))]
-                grid = torch.from_numpy(bits.astype(bool).reshape(shape)).to(dev)
-            rep.scene = _scene(
-                np.array(sc["lo"]),
-                np.array(sc["hi"]),
-                sc["near"],
-                sc["far"],
-                np.array(sc["background"]),
-                grid,
-                dev,
-            )
-            model = TinyNeRF(int(meta["num_freqs"]), float(meta["density_scale"]))
-            model.load_state_dict(tensors, strict=True)
-            rep.model = model.to(dev)
-            rep.bf16 = meta.get("bf16") == "True"
-            rep.cameras = [_camera(c) for c in json.loads(meta["cameras"])]
-            rep.history = T.History.from_dict(json.loads(meta["history"]))
-        except InputError:
-            raise
-        except Exception as exc:  # safetensors raises its own error types on a bad header
-            raise InputError(f"{path.name}: cannot read tiny_nerf file: {exc}") from exc
+            shape = _grid_shape(sc["grid_shape"], params.hull_resolution)
+            want = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+            if shape is not None:
+                want["hull_grid_bits"] = ((int(np.prod(shape)) + 7) // 8,)
+            got = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}  # noqa: SIM118
+            if got != want:
+                bad = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
+                raise InputError(f"tensors {bad} do not match the config (shapes {got} vs {want})")
+            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+        rep = cls(params)
+        dev = T.resolve_device(params.device)
+        grid = None
+        if shape is not None:
+            bits = np.unpackbits(tensors.pop("hull_grid_bits").numpy().astype(np.uint8))[: int(np.prod(shape))]
+            grid = torch.from_numpy(bits.astype(bool).reshape(shape)).to(dev)
+        lo, hi = _vec3(sc["lo"], "scene.lo"), _vec3(sc["hi"], "scene.hi")
+        near, far = float(sc["near"]), float(sc["far"])
+        if not ((lo < hi).all() and math.isfinite(near) and math.isfinite(far) and 0 <= near < far):
+            raise InputError(f"scene bounds {sc['lo']}..{sc['hi']} or near/far {near}, {far} are invalid")
+        rep.scene = _scene(lo, hi, near, far, np.array(sc["background"], np.float32), grid, dev)
+        model.load_state_dict(tensors, strict=True)
+        rep.model = model.to(dev)
+        rep.bf16 = meta.get("bf16") == "True"
+        rep.cameras = [_camera(c) for c in json.loads(meta["cameras"])]
+        rep.history = T.History.from_dict(json.loads(meta["history"]))
         return rep
+
+
+def _grid_shape(value: Any, cap: int) -> tuple[int, int, int] | None:
+    """The hull grid's shape from the metadata: None, or 3 ints in [1, cap] (hull_resolution)."""
+    if value is None:
+        return None
+    if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, int) for v in value)):
+        raise InputError(f"scene.grid_shape {value!r} must be a list of 3 integers")
+    if not all(1 <= v <= cap for v in value):
+        raise InputError(f"scene.grid_shape {value} must lie in [1, hull_resolution={cap}] per axis")
+    return (value[0], value[1], value[2])
+
+
+def _vec3(value: Any, field: str) -> NDArray[np.float64]:
+    arr = np.asarray(value, np.float64)
+    if arr.shape != (3,) or not np.isfinite(arr).all():
+        raise InputError(f"{field} {value!r} must be 3 finite numbers")
+    return arr
 
 
 def _scene(
@@ -366,6 +417,13 @@ def _scene(
 
 
 def _camera(d: dict[str, Any]) -> Camera:
+    """A train camera from the metadata; image sides are capped (surface_points renders them)."""
+    w, h = int(d["width"]), int(d["height"])
+    if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE):
+        raise InputError(f"camera image {w}x{h} must be 1..{MAX_IMAGE_SIDE} pixels a side")
+    c2w = np.asarray(d["c2w"], np.float64)
+    if c2w.shape != (4, 4) or not np.isfinite(c2w).all():
+        raise InputError("camera c2w must be a finite 4x4 matrix")
     return Camera(
         float(d["fx"]),
         float(d["fy"]),

@@ -28,10 +28,14 @@ import numpy as np
 import torch
 
 from repbench.core.camera import Camera
+from repbench.core import progress
 from repbench.core.captures import CaptureSet
 from repbench.plugins.tiny_nerf import rays as R
 from repbench.plugins.tiny_nerf.model import TinyNeRF
 from repbench.plugins.tiny_nerf.volrend import composite
+
+#: seconds of training between progress reports (see `repbench.core.progress`)
+PROGRESS_SECONDS = 1.0
 
 
 def bf16_supported(device: torch.device) -> bool:
@@ -300,6 +304,7 @@ def train(
         disable=not (cfg.progress and sys.stderr.isatty()),
     )
     train_s = 0.0
+    last_report = -math.inf  # train_s of the last progress report
     model.train()
     try:
         for step in range(1, cfg.iterations + 1):
@@ -333,6 +338,10 @@ def train(
                 hist.status = "diverged"
                 break
             bar.update(1)
+            if train_s - last_report >= PROGRESS_SECONDS or step == cfg.iterations:
+                # the harness forwards this to the parent's progress line (a no-op otherwise)
+                progress.report(step, cfg.iterations, loss=lv, psnr=-10 * math.log10(max(lv, 1e-12)))
+                last_report = train_s
             if step % cfg.log_every == 0 or step == cfg.iterations:
                 p = -10 * math.log10(max(lv, 1e-12))
                 hist.step.append(step)
