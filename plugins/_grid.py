@@ -89,3 +89,20 @@ def grid_raycast(
         tnext[rows, ax] += tdelta[rows, ax]
         last_axis = ax
     return hit, t_hit, cell_hit, axis_hit
+
+
+def scene_length(absolute: float, fraction: float, bounds: NDArray[np.float64]) -> float:
+    """A length parameter that fits any object: `absolute` metres when > 0, else `fraction`
+    of the longest side of the scene bounds.
+
+    Args:
+        absolute: metres; 0 means "relative". fraction: of the longest side, >= 0.
+        bounds: (2, 3) AABB lower and upper corners, metres.
+
+    Returns:
+        The length in metres (0 only when both are 0).
+    """
+    if absolute > 0:
+        return float(absolute)
+    lo, hi = np.asarray(bounds, np.float64)
+    return float(fraction * (hi - lo).max())

@@ -3,8 +3,10 @@
 This is the paper's "point cloud" representation. Each train view's finite depth pixels are
 lifted to world points through their camera (`Camera.unproject`) with the pixel colours; the
 union is voxel down-sampled (Open3D, centroid and mean colour per voxel) and cleaned with
-Open3D's statistical outlier removal. The file is a plain binary little-endian PLY with one
-`vertex` element of float32 `x y z` and uchar `red green blue`: any PLY reader opens it.
+Open3D's statistical outlier removal. The voxel is `voxel_size` metres, or by default
+`voxel_fraction` (1 %) of the scene bounds' longest side, so the map fits any object size.
+The file is a plain binary little-endian PLY with one `vertex` element of float32 `x y z` and
+uchar `red green blue`: any PLY reader opens it, and any PLY with x, y, z loads (`_ply`).
 
 Queries ask how far the nearest point is (a SciPy KD-tree, built lazily); renders are
 z-buffered round splats whose world radius is tied to the point spacing.
@@ -21,13 +23,22 @@ from typing import Any, ClassVar, Self
 import numpy as np
 from numpy.typing import NDArray
 
-from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins._grid import scene_length
+from repbench.plugins._ply import (
+    background_comment,
+    parse_background,
+    ply_size,
+    points_and_colors,
+    read_ply,
+    vertex_array,
+    write_ply,
+)
 
 #: the query radius is this many median nearest-neighbour spacings
 RADIUS_FACTOR = 1.5
@@ -40,10 +51,9 @@ MAX_GRID_CELLS = 256
 #: the seed of every deterministic sample this module draws
 SEED = 0
 
-VERTEX_DTYPE = np.dtype(
-    [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
-)
-FACE_DTYPE = np.dtype([("n", "u1"), ("v", "<i4", (3,))])
+#: the default down-sampling voxel as a fraction of the scene bounds' longest side: R2D2's
+#: bounds are 1.02 m along z, so this is its former fixed 1 cm voxel (1.02 cm)
+VOXEL_FRACTION = 0.01
 
 
 # ---------------------------------------------------------------------------------- building
@@ -145,165 +155,6 @@ def median_spacing(points: NDArray[np.float32]) -> float:
     return float(np.median(d[:, 1]))
 
 
-# ---------------------------------------------------------------------------------- PLY files
-def write_ply(
-    path: str | os.PathLike[str],
-    points: NDArray[np.float32],
-    colors: NDArray[np.uint8],
-    faces: NDArray[np.int32] | None = None,
-    comments: tuple[str, ...] = (),
-) -> Path:
-    """Write a binary little-endian PLY atomically: float32 xyz + uchar rgb (+ int32 faces).
-
-    Args:
-        path: the file to write.
-        points: (N, 3) float32 vertex positions, metres.
-        colors: (N, 3) uint8 vertex colours.
-        faces: optional (F, 3) int32 triangle vertex indices (a `face` element with a uchar
-            count and int `vertex_indices`, as Open3D, MeshLab and trimesh write).
-        comments: extra ASCII `comment` header lines (no newlines).
-    """
-    vert = np.empty(len(points), VERTEX_DTYPE)
-    for k, name in enumerate("xyz"):
-        vert[name] = points[:, k]
-    for k, name in enumerate(("red", "green", "blue")):
-        vert[name] = colors[:, k]
-    header = _header(len(vert), None if faces is None else len(faces), comments)
-    body = [vert.tobytes()]
-    if faces is not None:
-        face = np.empty(len(faces), FACE_DTYPE)
-        face["n"] = 3
-        face["v"] = faces
-        body.append(face.tobytes())
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(header + b"".join(body))
-    return Path(path)
-
-
-def _header(n_vertices: int, n_faces: int | None, comments: tuple[str, ...]) -> bytes:
-    lines = ["ply", "format binary_little_endian 1.0", "comment repbench"]
-    for c in comments:
-        if "\n" in c or "\r" in c:
-            raise ValueError(f"a PLY comment cannot hold a newline: {c!r}")
-        lines.append(f"comment {c}")
-    lines.append(f"element vertex {n_vertices}")
-    lines += [f"property float {c}" for c in "xyz"] + [
-        f"property uchar {c}" for c in ("red", "green", "blue")
-    ]
-    if n_faces is not None:
-        lines += [f"element face {n_faces}", "property list uchar int vertex_indices"]
-    lines.append("end_header")
-    return ("\n".join(lines) + "\n").encode("ascii")
-
-
-def ply_size(n_vertices: int, n_faces: int | None = None, comments: tuple[str, ...] = ()) -> int:
-    """The bytes `write_ply` writes for these counts and comments, without writing."""
-    body = n_vertices * VERTEX_DTYPE.itemsize + (0 if n_faces is None else n_faces * FACE_DTYPE.itemsize)
-    return len(_header(n_vertices, n_faces, comments)) + body
-
-
-@dataclass(frozen=True)
-class PlyData:
-    """What `read_ply` returns.
-
-    Attributes:
-        points: (N, 3) float32. colors: (N, 3) uint8. faces: (F, 3) int32 or None.
-        comments: the header's `comment` lines, without the word `comment`.
-    """
-
-    points: NDArray[np.float32]
-    colors: NDArray[np.uint8]
-    faces: NDArray[np.int32] | None
-    comments: tuple[str, ...]
-
-
-def read_ply(path: str | os.PathLike[str], *, faces: bool) -> PlyData:
-    """Read a PLY written by `write_ply`, strictly.
-
-    Only binary little-endian files with exactly a `vertex` element of float x, y, z and
-    uchar red, green, blue, and (when `faces`) a `face` element of triangles as a uchar-count
-    int list, are accepted; the body must be exactly as long as the header says.
-
-    Raises:
-        FileNotFoundError: no such file.
-        InputError: anything else wrong; the message names the file and the problem.
-    """
-    path = Path(path)
-    data = path.read_bytes()
-
-    def bad(why: str) -> InputError:
-        return InputError(f"{path.name}: not a repbench PLY file: {why}")
-
-    end = data.find(b"end_header\n")
-    if not data.startswith(b"ply\n") or end < 0:
-        raise bad("missing 'ply' magic or 'end_header'")
-    try:
-        lines = data[:end].decode("ascii").split("\n")
-    except UnicodeDecodeError:
-        raise bad("header is not ASCII") from None
-    comments = tuple(ln[len("comment ") :].strip() for ln in lines if ln.startswith("comment "))
-    lines = [ln.strip() for ln in lines[1:] if ln.strip() and not ln.startswith(("comment", "obj_info"))]
-    if not lines or lines[0] != "format binary_little_endian 1.0":
-        raise bad(f"format must be 'binary_little_endian 1.0', got {lines[0] if lines else 'nothing'!r}")
-    elements: list[tuple[str, int, list[str]]] = []
-    for ln in lines[1:]:
-        words = ln.split()
-        if words[0] == "element" and len(words) == 3 and words[2].isdigit():
-            elements.append((words[1], int(words[2]), []))
-        elif words[0] == "property" and elements:
-            elements[-1][2].append(" ".join(words[1:]))
-        else:
-            raise bad(f"unexpected header line {ln!r}")
-    want_vertex = [f"float {c}" for c in "xyz"] + [f"uchar {c}" for c in ("red", "green", "blue")]
-    want = [("vertex", want_vertex)] + ([("face", ["list uchar int vertex_indices"])] if faces else [])
-    got = [(name, props) for name, _, props in elements]
-    if got != want:
-        raise bad(f"elements must be {want}, got {got}")
-    n_vert = elements[0][1]
-    n_face = elements[1][1] if faces else 0
-    body = memoryview(data)[end + len(b"end_header\n") :]
-    expected = n_vert * VERTEX_DTYPE.itemsize + n_face * FACE_DTYPE.itemsize
-    if len(body) != expected:
-        raise bad(f"body has {len(body)} bytes, the header says {expected}")
-    vert = np.frombuffer(body, VERTEX_DTYPE, count=n_vert)
-    points = np.stack([vert[c] for c in "xyz"], axis=1).astype(np.float32)
-    colors = np.stack([vert[c] for c in ("red", "green", "blue")], axis=1).astype(np.uint8)
-    if not np.isfinite(points).all():
-        raise bad("vertex positions contain NaN or infinity")
-    tri: NDArray[np.int32] | None = None
-    if faces:
-        face = np.frombuffer(body, FACE_DTYPE, count=n_face, offset=n_vert * VERTEX_DTYPE.itemsize)
-        if (face["n"] != 3).any():
-            raise bad("faces must all be triangles")
-        tri = np.ascontiguousarray(face["v"], dtype=np.int32)
-        if len(tri) and (tri.min() < 0 or tri.max() >= n_vert):
-            raise bad(f"face indices must lie in [0, {n_vert})")
-    return PlyData(points, colors, tri, comments)
-
-
-def background_comment(background: NDArray[np.float32]) -> str:
-    """The header comment that records the render background (exact float32 reprs)."""
-    return "background " + " ".join(repr(float(c)) for c in np.asarray(background, np.float32))
-
-
-def parse_background(path: str | os.PathLike[str], comments: tuple[str, ...]) -> NDArray[np.float32]:
-    """The background from `background_comment`'s line, white when there is none.
-
-    Raises:
-        InputError: the line is there but malformed.
-    """
-    for c in comments:
-        if c.startswith("background"):
-            try:
-                bg = np.array([float(x) for x in c.split()[1:]], np.float32)
-            except ValueError:
-                bg = np.zeros(0, np.float32)
-            if bg.shape != (3,) or not np.isfinite(bg).all() or (bg < 0).any() or (bg > 1).any():
-                raise InputError(f"{Path(path).name}: malformed background comment {c!r}")
-            return bg
-    return np.ones(3, np.float32)
-
-
 # ---------------------------------------------------------------------------------- splatting
 def splat_render(
     camera: Camera,
@@ -380,7 +231,16 @@ class PointCloud(Representation):
 
     @dataclass(frozen=True)
     class Params(RepParams):
-        voxel_size: float = param(0.01, "Down-sampling voxel edge in metres; 0 keeps every point.", ge=0.0)
+        voxel_size: float = param(
+            0.0, "Down-sampling voxel edge in metres; 0: voxel_fraction of the bounds' longest side.", ge=0.0
+        )
+        voxel_fraction: float = param(
+            VOXEL_FRACTION,
+            "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
+            "0 keeps every point.",
+            ge=0.0,
+            le=1.0,
+        )
         nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
         std_ratio: float = param(
             2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0
@@ -406,7 +266,8 @@ class PointCloud(Representation):
         """Unproject every train view, down-sample, remove outliers (see module docstring)."""
         p = self.params
         assert isinstance(p, PointCloud.Params)
-        cloud = build_cloud(captures, p.voxel_size, p.nb_neighbors, p.std_ratio)
+        voxel = scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
+        cloud = build_cloud(captures, voxel, p.nb_neighbors, p.std_ratio)
         self._set(cloud.points.astype(np.float32), np.round(cloud.colors * 255).astype(np.uint8))
         self.background = captures.background.astype(np.float32)
 
@@ -415,22 +276,28 @@ class PointCloud(Representation):
         self._spacing, self._tree, self._near = None, None, None
 
     # --------------------------------------------------------------------- files
+    def _elements(self) -> list[tuple[str, NDArray[Any]]]:
+        return [("vertex", vertex_array(self.points, self.colors))]
+
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Binary PLY: float32 x, y, z and uchar red, green, blue per point; background in a comment."""
-        return write_ply(path, self.points, self.colors, comments=(background_comment(self.background),))
+        return write_ply(path, self._elements(), comments=(background_comment(self.background),))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Self:
-        """Read a PLY written by `save` (strict; see `read_ply`); white background if unrecorded."""
-        ply = read_ply(path, faces=False)
+        """Read any PLY whose `vertex` element has x, y, z (colours optional; see `_ply.read_ply`).
+
+        A file Open3D, trimesh or MeshLab re-saved loads; white background if unrecorded.
+        """
+        ply = read_ply(path)
         rep = cls()
-        rep._set(ply.points, ply.colors)
-        rep.background = parse_background(path, ply.comments)
+        rep._set(*points_and_colors(ply))
+        rep.background = parse_background(ply.name, ply.comments)
         return rep
 
     def size(self) -> int:
         """The saved file's bytes, computed from the point count."""
-        return ply_size(len(self.points), None, (background_comment(self.background),))
+        return ply_size(self._elements(), None, (background_comment(self.background),))
 
     # --------------------------------------------------------------------- queries
     @property

@@ -9,8 +9,12 @@ Open3D's `create_from_point_cloud_poisson` then meshes the oriented cloud (one t
 `poisson`), and the vertices whose Poisson density is below the `trim_quantile` quantile are
 removed, which cuts away the surface Poisson invents where no camera looked.
 
+The cloud's down-sampling voxel is `voxel_size` metres or, by default, `voxel_fraction` (1 %)
+of the scene bounds' longest side, and Poisson's depth is relative to the cloud's extent, so
+the defaults fit any object size.
+
 The file is a binary little-endian PLY: float32 vertex positions, uchar vertex colours and
-int32 triangles, readable by Open3D, MeshLab and trimesh.
+int32 triangles, readable by Open3D, MeshLab and trimesh; any PLY mesh of triangles loads.
 """
 
 from __future__ import annotations
@@ -29,17 +33,18 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
-from repbench.plugins.point_cloud import (
-    SEED,
-    CloudData,
+from repbench.plugins._grid import scene_length
+from repbench.plugins._ply import (
     background_comment,
-    build_cloud,
-    median_spacing,
     parse_background,
     ply_size,
+    points_and_colors,
     read_ply,
+    triangles,
+    vertex_array,
     write_ply,
 )
+from repbench.plugins.point_cloud import SEED, VOXEL_FRACTION, CloudData, build_cloud, median_spacing
 
 #: normals are fitted to the neighbours within this many point spacings (at most NORMAL_MAX_NN)
 NORMAL_RADIUS_FACTOR = 3.0
@@ -184,7 +189,16 @@ class PoissonMesh(Representation):
             0.02, "Drop vertices below this quantile of the Poisson density.", ge=0.0, lt=1.0
         )
         voxel_size: float = param(
-            0.01, "Down-sampling voxel edge in metres before meshing; 0 keeps all.", ge=0.0
+            0.0,
+            "Down-sampling voxel edge in metres before meshing; 0: voxel_fraction of the bounds' longest side.",
+            ge=0.0,
+        )
+        voxel_fraction: float = param(
+            VOXEL_FRACTION,
+            "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
+            "0 keeps every point.",
+            ge=0.0,
+            le=1.0,
         )
         nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
         std_ratio: float = param(
@@ -214,10 +228,11 @@ class PoissonMesh(Representation):
         """
         p = self.params
         assert isinstance(p, PoissonMesh.Params)
-        cloud = build_cloud(captures, p.voxel_size, p.nb_neighbors, p.std_ratio)
+        voxel = scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
+        cloud = build_cloud(captures, voxel, p.nb_neighbors, p.std_ratio)
         if len(cloud.points) < 4:
             raise InputError(f"only {len(cloud.points)} points survive filtering: too few to mesh")
-        spacing = max(p.voxel_size, median_spacing(cloud.points.astype(np.float32)))
+        spacing = max(voxel, median_spacing(cloud.points.astype(np.float32)))
         normals = oriented_normals(cloud, NORMAL_RADIUS_FACTOR * spacing)
         verts, faces, cols, dens = poisson(cloud.points, normals, cloud.colors, p.depth)
         keep, faces = trim(verts, faces, dens, p.trim_quantile)
@@ -235,25 +250,29 @@ class PoissonMesh(Representation):
         self._scene = None
 
     # --------------------------------------------------------------------- files
+    def _elements(self) -> list[tuple[str, NDArray[Any]]]:
+        return [("vertex", vertex_array(self.vertices, self.colors))]
+
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Binary PLY: float32 xyz + uchar rgb vertices, int32 triangles; background in a comment."""
-        return write_ply(
-            path, self.vertices, self.colors, self.faces, comments=(background_comment(self.background),)
-        )
+        return write_ply(path, self._elements(), self.faces, comments=(background_comment(self.background),))
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Self:
-        """Read a PLY written by `save` (strict; see `point_cloud.read_ply`)."""
-        ply = read_ply(path, faces=True)
-        assert ply.faces is not None
+        """Read any PLY with a `vertex` element (x, y, z; colours optional) and triangle faces.
+
+        A mesh Open3D, trimesh or MeshLab re-saved loads (see `_ply.read_ply`).
+        """
+        ply = read_ply(path, {"face": {"vertex_indices": 3, "vertex_index": 3}})
+        points, colors = points_and_colors(ply)
         rep = cls()
-        rep._set(ply.points, ply.colors, ply.faces)
-        rep.background = parse_background(path, ply.comments)
+        rep._set(points, colors, triangles(ply, len(points)))
+        rep.background = parse_background(ply.name, ply.comments)
         return rep
 
     def size(self) -> int:
         """The saved file's bytes, computed from the vertex and face counts."""
-        return ply_size(len(self.vertices), len(self.faces), (background_comment(self.background),))
+        return ply_size(self._elements(), len(self.faces), (background_comment(self.background),))
 
     # --------------------------------------------------------------------- queries
     def _raycasting_scene(self) -> Any:

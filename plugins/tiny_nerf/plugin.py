@@ -372,7 +372,9 @@ class TinyNeRFMap(Representation):
         dev = T.resolve_device(params.device)
         grid = None
         if shape is not None:
-            bits = np.unpackbits(tensors.pop("hull_grid_bits").numpy().astype(np.uint8))[: int(np.prod(shape))]
+            bits = np.unpackbits(tensors.pop("hull_grid_bits").numpy().astype(np.uint8))[
+                : int(np.prod(shape))
+            ]
             grid = torch.from_numpy(bits.astype(bool).reshape(shape)).to(dev)
         lo, hi = _vec3(sc["lo"], "scene.lo"), _vec3(sc["hi"], "scene.hi")
         near, far = float(sc["near"]), float(sc["far"])

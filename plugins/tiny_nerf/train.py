@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from repbench.core.camera import Camera
 from repbench.core import progress
+from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.plugins.tiny_nerf import rays as R
 from repbench.plugins.tiny_nerf.model import TinyNeRF

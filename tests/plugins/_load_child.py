@@ -31,7 +31,7 @@ def main() -> None:
             _exercise(cls, path)
         except InputError as exc:
             line = f"input_error\t{exc}"
-        except BaseException as exc:  # noqa: BLE001 (the point is to report any other kind)
+        except BaseException as exc:
             line = f"other\t{type(exc).__name__}: {exc}"
         else:
             line = "ok"

@@ -21,7 +21,9 @@ class Outcome:
     message: str
 
 
-def load_in_child(plugin: str, paths: list[Path], limit: int = MEMORY_LIMIT, timeout: float = 120) -> list[Outcome]:
+def load_in_child(
+    plugin: str, paths: list[Path], limit: int = MEMORY_LIMIT, timeout: float = 120
+) -> list[Outcome]:
     """Load every file in one child process; a file after a crash gets status "no result".
 
     The returncode of a crashed child (e.g. -11 for SIGSEGV) is in that outcome's message.

@@ -106,5 +106,5 @@ def test_load_refuses_ff_in_process(bt_bytes: bytes, tmp_path: Path) -> None:
     # the validator runs before OctoMap: safe to call here (without it this test would crash)
     path = tmp_path / "ff.bt"
     path.write_bytes(_header_of(bt_bytes) + b"\xff" * 200_000)
-    with pytest.raises(InputError, match="ff.bt"):
+    with pytest.raises(InputError, match=r"ff\.bt"):
         Octree.load(path)

@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.datasets.analytic import analytic_captures, analytic_ground_truth
-from repbench.plugins.point_cloud import PointCloud, read_ply, unproject_views
+from repbench.plugins.point_cloud import PointCloud, unproject_views
 
 VOXEL = 0.05
 RADIUS = 0.5  # the sphere's radius in metres
@@ -62,7 +62,7 @@ def test_box_chamfer(tmp_path: Path) -> None:
 
 
 def test_voxel_size_zero_keeps_every_depth_pixel(sphere: CaptureSet) -> None:
-    rep = PointCloud(PointCloud.Params(voxel_size=0.0, nb_neighbors=0))
+    rep = PointCloud(PointCloud.Params(voxel_fraction=0.0, nb_neighbors=0))
     rep.build(sphere)
     train = sphere.train_set()
     assert len(rep.points) == int(np.isfinite(train.depth).sum())
@@ -122,25 +122,56 @@ def test_file_opens_in_open3d(cloud: PointCloud, tmp_path: Path) -> None:
     np.testing.assert_allclose(np.asarray(pcd.colors), cloud.colors / 255.0, atol=1e-6)
 
 
-def test_load_is_strict(cloud: PointCloud, tmp_path: Path) -> None:
+def test_load_reads_other_layouts_and_refuses_bad_ones(cloud: PointCloud, tmp_path: Path) -> None:
     path = cloud.save(tmp_path / "cloud.ply")
     data = path.read_bytes()
     truncated = tmp_path / "truncated.ply"
     truncated.write_bytes(data[:-5])
-    with pytest.raises(InputError, match=r"truncated\.ply.*bytes"):
+    with pytest.raises(InputError, match=r"truncated\.ply.*(cannot hold|early end)"):
         PointCloud.load(truncated)
+    doubles = tmp_path / "doubles.ply"  # x as double: a different body layout, written by plyfile
+    _resave_with_plyfile(path, doubles, x_dtype="f8", text=False)
+    np.testing.assert_array_equal(PointCloud.load(doubles).points, cloud.points)
     ascii_ply = tmp_path / "ascii.ply"
-    ascii_ply.write_bytes(data.replace(b"binary_little_endian", b"ascii", 1))
-    with pytest.raises(InputError, match=r"ascii\.ply.*format"):
-        PointCloud.load(ascii_ply)
-    doubles = tmp_path / "doubles.ply"
-    doubles.write_bytes(data.replace(b"property float x", b"property double x", 1))
-    with pytest.raises(InputError, match="elements must be"):
-        PointCloud.load(doubles)
+    _resave_with_plyfile(path, ascii_ply, x_dtype="f4", text=True)
+    loaded = PointCloud.load(ascii_ply)
+    np.testing.assert_array_equal(loaded.points, cloud.points)
+    np.testing.assert_array_equal(loaded.colors, cloud.colors)
+    no_xyz = tmp_path / "no_xyz.ply"
+    no_xyz.write_bytes(data.replace(b"property float x", b"property float q", 1))
+    with pytest.raises(InputError, match=r"no_xyz\.ply.*lacks.*x"):
+        PointCloud.load(no_xyz)
     with pytest.raises(FileNotFoundError):
         PointCloud.load(tmp_path / "missing.ply")
-    ply = read_ply(path, faces=False)
-    assert ply.faces is None and ply.points.dtype == np.float32
+
+
+def _resave_with_plyfile(src: Path, dst: Path, *, x_dtype: str, text: bool) -> None:
+    import plyfile
+
+    vert = plyfile.PlyData.read(str(src))["vertex"].data
+    names = list(vert.dtype.names or ())
+    out = np.empty(len(vert), [(n, x_dtype if n == "x" else vert.dtype[n].str) for n in names])
+    for n in names:
+        out[n] = vert[n]
+    plyfile.PlyData([plyfile.PlyElement.describe(out, "vertex")], text=text).write(str(dst))
+
+
+def test_resaved_by_open3d_and_trimesh_loads(cloud: PointCloud, tmp_path: Path) -> None:
+    import open3d as o3d
+    import trimesh
+
+    path = cloud.save(tmp_path / "cloud.ply")
+    o3d_path = tmp_path / "o3d.ply"
+    assert o3d.io.write_point_cloud(str(o3d_path), o3d.io.read_point_cloud(str(path)), write_ascii=True)
+    loaded = PointCloud.load(o3d_path)
+    np.testing.assert_allclose(loaded.points, cloud.points, atol=1e-6)
+    np.testing.assert_array_equal(loaded.colors, cloud.colors)
+    tm_path = tmp_path / "trimesh.ply"
+    tm = trimesh.PointCloud(cloud.points, colors=np.c_[cloud.colors, np.full(len(cloud.colors), 255)])
+    tm_path.write_bytes(trimesh.exchange.ply.export_ply(tm))
+    loaded = PointCloud.load(tm_path)
+    np.testing.assert_array_equal(loaded.points, cloud.points)
+    np.testing.assert_array_equal(loaded.colors, cloud.colors)
 
 
 def test_no_valid_depth_is_input_error(sphere: CaptureSet) -> None:

@@ -124,8 +124,36 @@ def test_file_opens_in_open3d(mesh: PoissonMesh, tmp_path: Path) -> None:
     np.testing.assert_array_equal(np.asarray(m.triangles), mesh.faces)
     cut = tmp_path / "cut.ply"
     cut.write_bytes(path.read_bytes()[:-3])
-    with pytest.raises(InputError, match=r"cut\.ply.*bytes"):
+    with pytest.raises(InputError, match=r"cut\.ply.*(cannot hold|early end)"):
         PoissonMesh.load(cut)
+
+
+def test_resaved_by_open3d_and_trimesh_loads(mesh: PoissonMesh, tmp_path: Path) -> None:
+    import open3d as o3d
+    import trimesh
+
+    path = mesh.save(tmp_path / "mesh.ply")
+    o3d_path = tmp_path / "o3d.ply"
+    assert o3d.io.write_triangle_mesh(str(o3d_path), o3d.io.read_triangle_mesh(str(path)), write_ascii=True)
+    loaded = PoissonMesh.load(o3d_path)
+    np.testing.assert_allclose(loaded.vertices, mesh.vertices, atol=1e-6)
+    np.testing.assert_array_equal(loaded.faces, mesh.faces)
+    np.testing.assert_array_equal(loaded.colors, mesh.colors)
+    tm = trimesh.Trimesh(mesh.vertices, mesh.faces, vertex_colors=mesh.colors, process=False)
+    tm_path = tmp_path / "trimesh.ply"
+    tm_path.write_bytes(trimesh.exchange.ply.export_ply(tm))
+    loaded = PoissonMesh.load(tm_path)
+    np.testing.assert_array_equal(loaded.vertices, mesh.vertices)
+    np.testing.assert_array_equal(loaded.faces, mesh.faces)
+    np.testing.assert_array_equal(loaded.colors, mesh.colors)
+    quads = tmp_path / "quads.ply"
+    quads.write_bytes(
+        b"ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\n"
+        b"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n"
+        b"0 0 0\n1 0 0\n1 1 0\n0 1 0\n4 0 1 2 3\n"
+    )
+    with pytest.raises(InputError, match=r"quads\.ply"):
+        PoissonMesh.load(quads)
 
 
 def test_point_cloud_file_is_not_a_mesh(sphere: CaptureSet, tmp_path: Path) -> None:
@@ -133,7 +161,7 @@ def test_point_cloud_file_is_not_a_mesh(sphere: CaptureSet, tmp_path: Path) -> N
 
     pc = PointCloud()
     pc.build(sphere)
-    with pytest.raises(InputError, match="elements must be"):
+    with pytest.raises(InputError, match="no 'face' element"):
         PoissonMesh.load(pc.save(tmp_path / "cloud.ply"))
 
 
