@@ -32,16 +32,23 @@ there, and voxels on the far side are skipped). Surface voxels seen by no view f
 the average over views where the centre is in silhouette; interior voxels (never seen) take
 the mean surface colour.
 
-File format: binary little-endian PLY, one vertex per occupied voxel with `ushort x, y, z`
-(the voxel's integer index) and `uchar red, green, blue`, 9 bytes a voxel; the grid origin,
-voxel size and dims are `comment` lines (world centre = origin + (index + 0.5) * voxel_size).
-Any PLY reader (Open3D, MeshLab, CloudCompare) opens it as a coloured point cloud in grid
-units; it is 3-4x smaller than Open3D's float voxel PLY and needs no pickle.
+File format: binary little-endian PLY in Open3D's VoxelGrid layout (what
+`open3d.io.write_voxel_grid` writes and `read_voxel_grid` reads, at the right voxel size and
+origin): one-row elements `origin` (double x, y, z: the grid's lower corner, metres),
+`rotation` (identity) and `voxel_size` (double val, metres), then one `vertex` per occupied
+voxel with `ushort x, y, z` (its integer grid index) and `uchar red, green, blue`, 9 bytes a
+voxel; world centre = origin + (index + 0.5) * voxel_size. repbench's own fields (grid dims,
+render background) are `comment` lines. A plain point-cloud reader (trimesh, MeshLab) sees the
+vertices in grid units, not metres: open it as a voxel grid. Loading accepts the same layout
+as Open3D writes it (double indices, no comments); grids are capped at MAX_DIM per axis and
+MAX_CELLS voxels, checked before allocation.
 """
 
 from __future__ import annotations
 
+import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -49,7 +56,6 @@ from typing import Any, ClassVar, Self
 import numpy as np
 from numpy.typing import NDArray
 
-from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
@@ -57,9 +63,14 @@ from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
 from repbench.plugins._grid import grid_raycast, surface_mask
+from repbench.plugins._ply import PlyFile, background_comment, parse_background, ply_size, read_ply, write_ply
 
 _CORNERS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], np.int64)  # (8, 3) box corners
-_MAGIC = "comment repbench voxel_carving 1"
+_MAGIC = "repbench voxel_carving 2"
+#: a loaded grid has at most this many voxels per axis and in all (a dense bool grid of
+#: MAX_CELLS is 128 MiB): a small file cannot ask for a huge allocation
+MAX_DIM = 4096
+MAX_CELLS = 1 << 27
 _VERTEX = np.dtype([("x", "<u2"), ("y", "<u2"), ("z", "<u2"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
 
 
@@ -379,7 +390,7 @@ class VoxelCarving(Representation):
         self.occ = np.zeros((1, 1, 1), bool)
         self.colours = np.zeros((0, 3), np.uint8)
         self.background = np.ones(3, np.float32)
-        self._colour_grid: NDArray[np.int64] | None = None
+        self._flat: NDArray[np.int64] | None = None
 
     @classmethod
     def profile_params(cls, profile: str) -> RepParams:
@@ -405,107 +416,74 @@ class VoxelCarving(Representation):
         self.origin, self.voxel, self.occ = origin, voxel, occ
         self.colours = colour_voxels(occ, origin, voxel, train)
         self.background = train.background.copy()
-        self._colour_grid = None
+        self._flat = None
 
     # ------------------------------------------------------------------ files
-    def _header(self) -> bytes:
-        o = [float(x) for x in self.origin]  # repr of a Python float round-trips exactly
-        lines = [
-            "ply",
-            "format binary_little_endian 1.0",
+    def _comments(self) -> tuple[str, ...]:
+        return (
             _MAGIC,
-            f"comment origin {o[0]!r} {o[1]!r} {o[2]!r}",
-            f"comment voxel_size {float(self.voxel)!r}",
-            "comment dims {} {} {}".format(*self.occ.shape),
-            "comment background {!r} {!r} {!r}".format(*(float(b) for b in self.background)),
-            "comment x y z are voxel indices: world centre = origin + (index + 0.5) * voxel_size",
-            f"element vertex {int(self.occ.sum())}",
-            "property ushort x",
-            "property ushort y",
-            "property ushort z",
-            "property uchar red",
-            "property uchar green",
-            "property uchar blue",
-            "end_header",
-        ]
-        return ("\n".join(lines) + "\n").encode("ascii")
+            "dims {} {} {}".format(*self.occ.shape),
+            background_comment(self.background),
+            "vertex x y z are voxel indices: world centre = origin + (index + 0.5) * voxel_size",
+        )
 
-    def _bytes(self) -> bytes:
+    def _elements(self) -> list[tuple[str, NDArray[Any]]]:
+        """Open3D's VoxelGrid PLY layout: origin, rotation, voxel_size, then the voxels."""
+        origin = np.array([tuple(self.origin)], [(c, "<f8") for c in "xyz"])
+        rotation = np.array(
+            [tuple(np.eye(3).reshape(-1))], [(f"r{i}{j}", "<f8") for i in range(3) for j in range(3)]
+        )
+        voxel = np.array([(self.voxel,)], [("val", "<f8")])
         idx = np.argwhere(self.occ)
         rec = np.empty(len(idx), _VERTEX)
         for a, k in enumerate("xyz"):
             rec[k] = idx[:, a]
         for a, k in enumerate(("red", "green", "blue")):
             rec[k] = self.colours[:, a]
-        return self._header() + rec.tobytes()
+        return [("origin", origin), ("rotation", rotation), ("voxel_size", voxel), ("vertex", rec)]
 
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the binary PLY described in the module docstring, atomically."""
-        with atomic_path(path) as tmp:
-            tmp.write_bytes(self._bytes())
-        return Path(path)
+        return write_ply(path, self._elements(), comments=self._comments())
 
     def size(self) -> int:
-        """Bytes of the saved PLY: header plus 9 bytes per occupied voxel (no file written)."""
-        return len(self._header()) + _VERTEX.itemsize * int(self.occ.sum())
+        """Bytes of the saved PLY: header, 3 small elements, 9 bytes per occupied voxel."""
+        return ply_size(self._elements(), None, self._comments())
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Self:
-        """Read a PLY written by `save`.
+        """Read a voxel PLY in Open3D's VoxelGrid layout (ours, or one Open3D wrote).
+
+        Needs `origin` (x, y, z), `voxel_size` (val) and `vertex` (x, y, z integer indices,
+        colours optional) elements; a `rotation`, if present, must be the identity. The grid's
+        dims come from the `dims` comment, else from the largest index; either way at most
+        MAX_DIM per axis and MAX_CELLS in all, checked before the grid is allocated.
 
         Raises:
-            FileNotFoundError: no such file. InputError: not a repbench voxel PLY (names the file).
+            FileNotFoundError: no such file. InputError: anything else wrong (names the file).
         """
-        path = Path(path)
-        data = path.read_bytes()
-        try:
-            return cls._parse(data)
-        except (ValueError, IndexError, KeyError, UnicodeDecodeError) as exc:
-            raise InputError(f"{path.name}: not a repbench voxel_carving PLY ({exc})") from None
-
-    @classmethod
-    def _parse(cls, data: bytes) -> Self:
-        end = data.find(b"end_header\n")
-        if not data.startswith(b"ply\n") or end < 0:
-            raise ValueError("missing PLY header")
-        lines = data[:end].decode("ascii").splitlines()
-        if _MAGIC not in lines or "format binary_little_endian 1.0" not in lines:
-            raise ValueError("not written by repbench voxel_carving")
-        fields: dict[str, list[str]] = {}
-        for line in lines:
-            parts = line.split()
-            if parts[:1] == ["comment"] and len(parts) > 2:
-                fields.setdefault(parts[1], parts[2:])
-            elif parts[:2] == ["element", "vertex"]:
-                fields["vertex"] = parts[2:]
-        origin = np.array([float(x) for x in fields["origin"]], np.float64)
-        voxel = float(fields["voxel_size"][0])
-        dims = tuple(int(x) for x in fields["dims"])
-        background = np.array([float(x) for x in fields["background"]], np.float32)
-        n = int(fields["vertex"][0])
-        if (
-            origin.shape != (3,)
-            or len(dims) != 3
-            or min(dims) < 1
-            or not voxel > 0
-            or background.shape != (3,)
-        ):
-            raise ValueError("bad grid description")
-        body = data[end + len(b"end_header\n") :]
-        if len(body) != n * _VERTEX.itemsize:
-            raise ValueError(f"expected {n} voxels of {_VERTEX.itemsize} bytes, got {len(body)} bytes")
-        rec = np.frombuffer(body, _VERTEX)
-        idx = np.stack([rec["x"], rec["y"], rec["z"]], 1).astype(np.int64)
-        if n and (idx >= np.array(dims)).any():
-            raise ValueError("voxel index outside the grid")
+        ply = read_ply(path)
+        origin = _one_row(ply, "origin", ("x", "y", "z"))
+        voxel = float(_one_row(ply, "voxel_size", ("val",))[0])
+        if not (np.isfinite(origin).all() and np.isfinite(voxel) and voxel > 0):
+            raise InputError(
+                f"{ply.name}: origin {origin.tolist()} and voxel_size {voxel} must be finite, > 0"
+            )
+        if "rotation" in ply.elements:
+            names = [f"r{i}{j}" for i in range(3) for j in range(3)]
+            if not np.allclose(_one_row(ply, "rotation", names), np.eye(3).reshape(-1), atol=1e-9):
+                raise InputError(f"{ply.name}: only an identity voxel-grid rotation is supported")
+        idx, colours = _voxel_indices(ply)
+        dims = _dims(ply, idx)
         occ = np.zeros(dims, bool)
         occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-        if int(occ.sum()) != n:
-            raise ValueError("duplicate voxels")
+        if int(occ.sum()) != len(idx):
+            raise InputError(f"{ply.name}: the file lists a voxel more than once")
         order = np.lexsort((idx[:, 2], idx[:, 1], idx[:, 0]))  # argwhere order
         rep = cls()
-        rep.origin, rep.voxel, rep.occ, rep.background = origin, voxel, occ, background
-        rep.colours = np.stack([rec["red"], rec["green"], rec["blue"]], 1)[order].astype(np.uint8)
+        rep.origin, rep.voxel, rep.occ = origin.astype(np.float64), voxel, occ
+        rep.background = parse_background(ply.name, ply.comments)
+        rep.colours = colours[order]
         rep.params = rep.params.replace(resolution=max(dims))
         return rep
 
@@ -522,16 +500,18 @@ class VoxelCarving(Representation):
         return out
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """Ray-cast the voxels (3D-DDA): colour of the first occupied voxel, depth at its entry face."""
-        if self._colour_grid is None:
-            grid = np.full(self.occ.shape, -1, np.int64)
-            grid[self.occ] = np.arange(int(self.occ.sum()))
-            self._colour_grid = grid
+        """Ray-cast the voxels (3D-DDA): colour of the first occupied voxel, depth at its entry face.
+
+        A hit voxel's colour is found by binary search of its flat index among the occupied
+        ones (the colours' order), so no grid beyond `occ` itself is allocated.
+        """
+        if self._flat is None:
+            self._flat = np.flatnonzero(self.occ)
         o, d = camera.rays()
         hit, t, cell, _ = grid_raycast(self.occ, self.origin, self.voxel, o, d)
         rgb = np.broadcast_to(self.background, (len(o), 3)).astype(np.float32)
         if hit.any():
-            ci = self._colour_grid[cell[hit, 0], cell[hit, 1], cell[hit, 2]]
+            ci = np.searchsorted(self._flat, np.ravel_multi_index(cell[hit].T, self.occ.shape))
             rgb[hit] = self.colours[ci].astype(np.float32) / 255.0
         depth = np.where(hit, t, np.nan).astype(np.float32)
         h, w = camera.height, camera.width
@@ -549,6 +529,51 @@ class VoxelCarving(Representation):
     def stats(self) -> dict[str, Any]:
         """Counts for benchmark extra_info."""
         return {"dims": list(self.occ.shape), "occupied": int(self.occ.sum()), "voxel_m": self.voxel}
+
+
+def _one_row(ply: PlyFile, element: str, props: Sequence[str]) -> NDArray[np.float64]:
+    """The single row of a header-like element (origin, voxel_size, rotation) as floats."""
+    arr = ply.require(element, props)
+    if len(arr) != 1:
+        raise InputError(f"{ply.name}: PLY element '{element}' must have exactly 1 row, has {len(arr)}")
+    return np.array([float(arr[p][0]) for p in props], np.float64)
+
+
+def _voxel_indices(ply: PlyFile) -> tuple[NDArray[np.int64], NDArray[np.uint8]]:
+    """(K, 3) int64 voxel indices (integral, >= 0, < MAX_DIM) and (K, 3) uint8 colours."""
+    vert = ply.require("vertex", "xyz")
+    raw = np.stack([vert[c].astype(np.float64) for c in "xyz"], 1)
+    if not (np.isfinite(raw).all() and (raw == np.round(raw)).all()):
+        raise InputError(f"{ply.name}: voxel indices (vertex x, y, z) must be whole numbers")
+    if len(raw) and (raw.min() < 0 or raw.max() >= MAX_DIM):
+        raise InputError(f"{ply.name}: voxel indices must lie in [0, {MAX_DIM})")
+    names = vert.dtype.names or ()
+    if all(c in names for c in ("red", "green", "blue")):
+        cols = np.stack([vert[c] for c in ("red", "green", "blue")], 1)
+        if np.issubdtype(cols.dtype, np.floating) or (len(cols) and (cols.min() < 0 or cols.max() > 255)):
+            raise InputError(f"{ply.name}: voxel colours must be integers in [0, 255]")
+        colours = cols.astype(np.uint8)
+    else:
+        colours = np.full((len(raw), 3), 128, np.uint8)
+    return raw.astype(np.int64), colours
+
+
+def _dims(ply: PlyFile, idx: NDArray[np.int64]) -> tuple[int, int, int]:
+    """Grid dims from the `dims` comment (or the largest index + 1), bounded before allocation."""
+    dims = tuple(int(v) for v in (idx.max(0) + 1 if len(idx) else np.ones(3, np.int64)))
+    for c in ply.comments:
+        words = c.split()
+        if words[:1] == ["dims"]:
+            if len(words) != 4 or not all(w.isdigit() for w in words[1:]):
+                raise InputError(f"{ply.name}: malformed dims comment {c!r}")
+            dims = tuple(int(w) for w in words[1:])
+    if not all(1 <= d <= MAX_DIM for d in dims) or math.prod(dims) > MAX_CELLS:
+        raise InputError(
+            f"{ply.name}: grid dims {list(dims)} must be 1..{MAX_DIM} per axis and at most {MAX_CELLS} voxels"
+        )
+    if len(idx) and (idx >= np.array(dims)).any():
+        raise InputError(f"{ply.name}: a voxel index lies outside the grid dims {list(dims)}")
+    return (dims[0], dims[1], dims[2])
 
 
 @hookimpl

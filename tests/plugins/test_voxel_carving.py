@@ -71,7 +71,7 @@ def test_save_load_identical(built: VoxelCarving, sphere16: CaptureSet, tmp_path
     assert (
         built.size()
         == path.stat().st_size
-        == path.read_bytes().index(b"end_header\n") + 11 + 9 * built.occ.sum()
+        == path.read_bytes().index(b"end_header\n") + 11 + 8 * (3 + 9 + 1) + 9 * built.occ.sum()
     )
     loaded = VoxelCarving.load(path)
     pts = np.random.default_rng(1).uniform(-0.7, 0.7, (5000, 3))
@@ -83,13 +83,38 @@ def test_save_load_identical(built: VoxelCarving, sphere16: CaptureSet, tmp_path
     np.testing.assert_array_equal(np.nan_to_num(a[1], nan=-1), np.nan_to_num(b[1], nan=-1))
 
 
-def test_ply_is_readable_by_open3d(built: VoxelCarving, tmp_path: Path) -> None:
+def test_ply_is_an_open3d_voxel_grid(built: VoxelCarving, tmp_path: Path) -> None:
     import open3d as o3d
 
     path = built.save(tmp_path / "v.ply")
-    pcd = o3d.io.read_point_cloud(path)
-    assert len(pcd.points) == built.occ.sum() and pcd.has_colors()
-    np.testing.assert_array_equal(np.asarray(pcd.points), np.argwhere(built.occ).astype(float))
+    grid = o3d.io.read_voxel_grid(str(path))
+    assert grid.voxel_size == pytest.approx(built.voxel, rel=1e-12)
+    np.testing.assert_allclose(grid.origin, built.origin, rtol=0, atol=1e-12)
+    idx = np.array([v.grid_index for v in grid.get_voxels()], np.int64)
+    occ = np.zeros(built.occ.shape, bool)
+    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
+    np.testing.assert_array_equal(occ, built.occ)
+    # a voxel's world centre as Open3D computes it is ours
+    k = tuple(np.argwhere(built.occ)[0])
+    np.testing.assert_allclose(
+        grid.get_voxel_center_coordinate(np.array(k)), built.origin + (np.array(k) + 0.5) * built.voxel
+    )
+    # and a grid Open3D re-saves loads back as the same map
+    resaved = tmp_path / "o3d.ply"
+    assert o3d.io.write_voxel_grid(str(resaved), grid)
+    loaded = VoxelCarving.load(resaved)
+    pts = np.random.default_rng(1).uniform(-0.7, 0.7, (5000, 3))
+    np.testing.assert_array_equal(loaded.query(pts), built.query(pts))
+
+
+def test_load_bounds_declared_dims(built: VoxelCarving, tmp_path: Path) -> None:
+    data = built.save(tmp_path / "v.ply").read_bytes()
+    dims = "dims {} {} {}".format(*built.occ.shape).encode()
+    for bad in (b"dims 100000 100000 100000", b"dims 1500 1500 1500", b"dims 1 1 1", b"dims 2 x 2"):
+        path = tmp_path / "bad.ply"
+        path.write_bytes(data.replace(dims, bad, 1))
+        with pytest.raises(InputError, match=r"bad\.ply.*(dims|outside)"):
+            VoxelCarving.load(path)
 
 
 def test_render_matches_sphere_depth(built: VoxelCarving, sphere16: CaptureSet) -> None:
