@@ -52,9 +52,12 @@ from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
 from repbench.plugins._bt import validate_bt
-from repbench.plugins._grid import grid_raycast, surface_mask
+from repbench.plugins._grid import grid_raycast, scene_length, surface_mask
 
 UNKNOWN = 0.5
+#: the default leaf as a fraction of the scene bounds' longest side: 1.02 cm on R2D2 (1.02 m),
+#: its former fixed 1 cm, and the same cell count on any object size
+RESOLUTION_FRACTION = 0.01
 _GROUP = 16  # views traversed together
 _MAX_GRID_CELLS = 1 << 27  # dense lookup grids above this many cells fall back to getLabels
 _FACE_SHADE = np.array([0.75, 0.6, 0.45, 0.6], np.float32)  # x, y, z faces; last: started inside
@@ -214,7 +217,15 @@ class Octree(Representation):
 
     @dataclass(frozen=True)
     class Params(RepParams):
-        resolution: float = param(0.01, "Leaf edge length in metres.", gt=0.0)
+        resolution: float = param(
+            0.0, "Leaf edge length in metres; 0: resolution_fraction of the bounds' longest side.", ge=0.0
+        )
+        resolution_fraction: float = param(
+            RESOLUTION_FRACTION,
+            "Leaf edge as a fraction of the scene bounds' longest side (when resolution is 0).",
+            gt=0.0,
+            le=1.0,
+        )
         prob_hit: float = param(0.7, "Occupancy probability of a hit (endpoint) update.", gt=0.5, lt=1.0)
         prob_miss: float = param(0.4, "Occupancy probability of a miss (free-space) update.", gt=0.0, lt=0.5)
         clamping_min: float = param(
@@ -238,7 +249,8 @@ class Octree(Representation):
 
         p = self.params
         assert isinstance(p, Octree.Params)
-        self.tree = octomap.OcTree(p.resolution)
+        # a placeholder until build or load sets the real leaf size
+        self.tree = octomap.OcTree(p.resolution or 1.0)
         self._bt = b""
         self._k0 = np.zeros(3, np.int64)
         self._state = np.full((1, 1, 1), -1, np.int8)
@@ -247,10 +259,11 @@ class Octree(Representation):
 
     @classmethod
     def profile_params(cls, profile: str) -> RepParams:
-        """smoke: 5 cm leaves on the tiny fixtures; quick and paper: 1 cm (the issue's target)."""
+        """smoke: leaves of 4 % of the bounds (5 cm on the 1.25 m test fixtures); quick and
+        paper: the default 1 % (1.02 cm on R2D2, its former fixed 1 cm)."""
         if profile not in PROFILES:
             return super().profile_params(profile)
-        return cls.Params(resolution=0.05) if profile == "smoke" else cls.Params()
+        return cls.Params(resolution_fraction=0.04) if profile == "smoke" else cls.Params()
 
     def _configure(self, tree: Any) -> None:
         p = self.params
@@ -273,7 +286,8 @@ class Octree(Representation):
         train = captures.train_set()
         if not (np.isfinite(train.depth) & (train.depth > 0)).any():
             raise InputError("octree: no train view has a valid (finite, positive) depth pixel")
-        tree = octomap.OcTree(p.resolution)
+        res = scene_length(p.resolution, p.resolution_fraction, train.bounds)
+        tree = octomap.OcTree(res)
         self._configure(tree)
         if p.free_space == "full":
             for view, cam in enumerate(train.cameras):
@@ -284,12 +298,12 @@ class Octree(Representation):
                     )
         else:
             k0, state = clipped_fusion(
-                train, p.resolution, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
+                train, res, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
             )
             for value in (0, 1):
                 idx = np.argwhere(state == value)
                 if len(idx):
-                    tree.updateNodes((idx + k0 + 0.5) * p.resolution, bool(value), True)
+                    tree.updateNodes((idx + k0 + 0.5) * res, bool(value), True)
         tree.updateInnerOccupancy()
         self._bt = bytes(tree.writeBinary())  # max-likelihood + prune in place, as a loaded file is
         self.tree = tree

@@ -97,7 +97,9 @@ def test_surface_points_near_sphere(built: Octree) -> None:
 
 def test_bad_input(sphere16: CaptureSet, tmp_path: Path) -> None:
     with pytest.raises(ParamError, match="resolution"):
-        Octree.Params(resolution=0.0)
+        Octree.Params(resolution=-0.01)
+    with pytest.raises(ParamError, match="resolution_fraction"):
+        Octree.Params(resolution_fraction=0.0)
     empty = sphere16.subset(list(range(sphere16.num_views)))
     empty.depth[:] = np.nan
     with pytest.raises(InputError, match="depth"):
