@@ -1,4 +1,4 @@
-"""Validation of OctoMap binary (`.bt`) files before OctoMap's own reader sees them.
+"""Validation of OctoMap files (`.bt` binary, `.ot` ColorOcTree) before OctoMap's reader sees them.
 
 OctoMap's `OcTree::readBinary` trusts its input: its node reader recurses once per inner-node
 flag, so a valid header followed by 0xFF bytes (every child "has children") recurses until the
@@ -67,7 +67,7 @@ def _lut() -> tuple[np.ndarray, np.ndarray]:
 _PRESENT, _INNER = _lut()
 
 
-def parse_header(data: bytes, name: str) -> BtHeader:
+def parse_header(data: bytes, name: str, tree_id: str = "OcTree") -> BtHeader:
     """Read the header fields as OctoMap's `readHeader` does, with bounds.
 
     Args:
@@ -97,8 +97,8 @@ def parse_header(data: bytes, name: str) -> BtHeader:
     for key in ("id", "size", "res"):
         if key not in fields:
             raise InputError(f"{name}: .bt header has no '{key}' line")
-    if fields["id"] != "OcTree":
-        raise InputError(f"{name}: .bt header id is {fields['id']!r}; only 'OcTree' is read")
+    if fields["id"] != tree_id:
+        raise InputError(f"{name}: OctoMap header id is {fields['id']!r}; only {tree_id!r} is read here")
     size = _int_field(fields["size"], name)
     res = _res_field(fields["res"], name)
     return BtHeader(fields["id"], size, res, pos)
@@ -165,3 +165,55 @@ def validate_bt(data: bytes, name: str) -> BtHeader:
     header = parse_header(data, name)
     check_tree(data, header, name)
     return header
+
+
+# ---------------------------------------------------------------------------------- .ot files
+OT_MAGIC = b"# Octomap OcTree file"
+#: bytes per node of a ColorOcTree `.ot` stream: float log-odds, 3 colour bytes, child bits
+OT_NODE_BYTES = 8
+
+
+def validate_ot(data: bytes, name: str) -> BtHeader:
+    """Check a ColorOcTree `.ot` file before `octomap.ColorOcTree.read` sees it.
+
+    The full format (`AbstractOcTree::write`, `ColorOcTreeNode::writeData`) has the same
+    header lines as `.bt` under its own first line, id `ColorOcTree`, then every node depth
+    first, pre-order: float32 log-odds, uchar r, g, b, and one byte with bit i set when child
+    i follows. So the body is exactly OT_NODE_BYTES x size, and an iterative walk checks the
+    child bits against the size and OctoMap's depth (OctoMap's reader recurses on them).
+
+    Raises:
+        InputError: wrong magic or id, a body length other than 8 x size, a node deeper than
+            16 levels, or a node count other than the header's.
+    """
+    if not data.startswith(OT_MAGIC) or data.startswith(BT_MAGIC):
+        raise InputError(f"{name}: not an OctoMap .ot file (no '{OT_MAGIC.decode()}' line)")
+    header = parse_header(BT_MAGIC + data[len(OT_MAGIC) :], name, tree_id="ColorOcTree")
+    offset = header.data_offset - len(BT_MAGIC) + len(OT_MAGIC)
+    body = memoryview(data)[offset:]
+    if len(body) != OT_NODE_BYTES * header.size:
+        raise InputError(
+            f"{name}: .ot header says {header.size} nodes ({OT_NODE_BYTES * header.size} bytes), "
+            f"the file has {len(body)} tree bytes"
+        )
+    if header.size:
+        _walk_ot(body, header.size, name)
+    return BtHeader(header.tree_id, header.size, header.resolution, offset)
+
+
+def _walk_ot(body: memoryview, size: int, name: str) -> None:
+    children = np.frombuffer(body, np.uint8)[OT_NODE_BYTES - 1 :: OT_NODE_BYTES]
+    counts = np.unpackbits(children[:, None], axis=1).sum(1)
+    stack = [0]  # depths of the nodes still to read, in file order
+    node = 0
+    while stack:
+        depth = stack.pop()
+        if node >= size:
+            raise InputError(f"{name}: .ot tree has more nodes than its header's size {size}")
+        n = int(counts[node])
+        if n and depth >= TREE_DEPTH:
+            raise InputError(f"{name}: .ot tree has a node deeper than OctoMap's {TREE_DEPTH} levels")
+        node += 1
+        stack.extend([depth + 1] * n)
+    if node != size:
+        raise InputError(f"{name}: .ot tree has {node} nodes, its header says {size}")

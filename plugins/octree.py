@@ -51,7 +51,7 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
-from repbench.plugins._bt import validate_bt
+from repbench.plugins._bt import OT_MAGIC, validate_bt, validate_ot
 from repbench.plugins._grid import grid_raycast, scene_length, surface_mask
 
 UNKNOWN = 0.5
@@ -212,8 +212,10 @@ class Octree(Representation):
     """An OctoMap OcTree fused from the depth views (see the module docstring)."""
 
     name: ClassVar[str] = "octree"
-    description: ClassVar[str] = "OctoMap occupancy octree fused from the depth views (octomap-python, .bt)."
-    suffix: ClassVar[str] = ".bt"
+    description: ClassVar[str] = (
+        "OctoMap ColorOcTree fused from the depth views, coloured leaves (octomap-python, .ot)."
+    )
+    suffix: ClassVar[str] = ".ot"
 
     @dataclass(frozen=True)
     class Params(RepParams):
@@ -250,8 +252,9 @@ class Octree(Representation):
         p = self.params
         assert isinstance(p, Octree.Params)
         # a placeholder until build or load sets the real leaf size
-        self.tree = octomap.OcTree(p.resolution or 1.0)
-        self._bt = b""
+        self.tree: Any = octomap.ColorOcTree(p.resolution or 1.0)
+        self._file = b""
+        self._colour_cache: dict[tuple[int, int, int], NDArray[np.float32]] = {}
         self._k0 = np.zeros(3, np.int64)
         self._state = np.full((1, 1, 1), -1, np.int8)
         self._dense = True
@@ -287,7 +290,7 @@ class Octree(Representation):
         if not (np.isfinite(train.depth) & (train.depth > 0)).any():
             raise InputError("octree: no train view has a valid (finite, positive) depth pixel")
         res = scene_length(p.resolution, p.resolution_fraction, train.bounds)
-        tree = octomap.OcTree(res)
+        tree = octomap.ColorOcTree(res)
         self._configure(tree)
         if p.free_space == "full":
             for view, cam in enumerate(train.cameras):
@@ -304,8 +307,10 @@ class Octree(Representation):
                 idx = np.argwhere(state == value)
                 if len(idx):
                     tree.updateNodes((idx + k0 + 0.5) * res, bool(value), True)
-        tree.updateInnerOccupancy()
-        self._bt = bytes(tree.writeBinary())  # max-likelihood + prune in place, as a loaded file is
+        _colour_endpoints(tree, train, res)
+        tree.updateInnerOccupancy()  # also sets inner nodes' colours to their children's mean
+        tree.writeBinary()  # discarded: it converts to max likelihood and prunes in place
+        self._file = bytes(tree.write())  # the full .ot stream, colour included
         self.tree = tree
         self.background = train.background.copy()
         self._index_leaves()
@@ -356,35 +361,44 @@ class Octree(Representation):
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the OctoMap binary `.bt` file (maximum-likelihood occupancy), atomically."""
         with atomic_path(path) as tmp:
-            tmp.write_bytes(self._bt)
+            tmp.write_bytes(self._file)
         return Path(path)
 
     def size(self) -> int:
         """Bytes of the `.bt` file (kept in memory since the build)."""
-        return len(self._bt)
+        return len(self._file)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Self:
-        """Read a `.bt` file (`OcTree.readBinary`).
+        """Read a ColorOcTree `.ot` (what `save` writes) or a plain OcTree `.bt` (no colour).
+
+        The format is told by the first line, not the extension. Either stream is validated
+        first (`_bt.validate_ot`, `_bt.validate_bt`): OctoMap's readers recurse on untrusted
+        child flags and a crafted file would crash the process.
 
         Raises:
-            FileNotFoundError: no such file. InputError: not an OctoMap binary file (names it).
+            FileNotFoundError: no such file. InputError: not a valid OctoMap file (names it).
         """
         import octomap
 
         path = Path(path)
         data = path.read_bytes()
-        # OctoMap's reader recurses on untrusted flags and can crash the process: check first
-        res = validate_bt(data, path.name).resolution
+        colour = data.startswith(OT_MAGIC)
+        res = (validate_ot if colour else validate_bt)(data, path.name).resolution
         rep = cls(cls.Params(resolution=res))
-        tree = octomap.OcTree(res)
-        # readBinary reads a file by name; use a private copy so the path can have any characters
-        with tempfile.TemporaryDirectory(prefix="repbench-bt-") as tmp:
-            copy = Path(tmp) / "map.bt"
+        # OctoMap reads a file by name; use a private copy so the path can have any characters
+        with tempfile.TemporaryDirectory(prefix="repbench-octomap-") as tmp:
+            copy = Path(tmp) / ("map.ot" if colour else "map.bt")
             copy.write_bytes(data)
-            if not tree.readBinary(str(copy).encode()):
-                raise InputError(f"{path.name}: OctoMap could not read this .bt file")
-        rep.tree, rep._bt = tree, data
+            if colour:
+                tree = octomap.ColorOcTree.read(str(copy).encode())
+            else:
+                tree = octomap.OcTree(res)
+                if not tree.readBinary(str(copy).encode()):
+                    tree = None
+        if tree is None:
+            raise InputError(f"{path.name}: OctoMap could not read this file")
+        rep.tree, rep._file = tree, data
         rep._index_leaves()
         return rep
 
@@ -394,6 +408,8 @@ class Octree(Representation):
         pts = check_points(points)
         lut = np.array([0.0, 1.0, UNKNOWN], np.float32)  # state -1 indexes the last entry
         if not self._dense:
+            if not hasattr(self.tree, "getLabels"):  # the binding has it for OcTree only
+                return self.query_reference(pts)
             return lut[np.asarray(self.tree.getLabels(pts), np.int64)]
         res = self.tree.getResolution()
         k = np.floor(pts * (1.0 / res)) - self._k0
@@ -421,14 +437,36 @@ class Octree(Representation):
         return self._state == 1, self._k0 * res
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """Ray-cast the occupied cells: grey shaded by face axis, depth at the entry face."""
+        """Ray-cast the occupied cells; depth at the entry face.
+
+        Colour: the hit leaf's ColorOcTree colour; a leaf with none (a `.bt` file, or a leaf
+        no endpoint coloured) is grey, shaded by the axis of the face hit.
+        """
         occ, origin = self._occupied()
+        res = self.tree.getResolution()
         o, d = camera.rays()
-        hit, t, _, axis = grid_raycast(occ, origin, self.tree.getResolution(), o, d)
+        hit, t, cell, axis = grid_raycast(occ, origin, res, o, d)
         rgb = np.broadcast_to(self.background, (len(o), 3)).astype(np.float32)
         rgb[hit] = _FACE_SHADE[axis[hit]][:, None]
+        if isinstance(self.tree, _color_tree_type()):
+            for i in np.flatnonzero(hit):
+                colour = self._leaf_colour(tuple(int(c) for c in cell[i]), origin, res)
+                if colour is not None:
+                    rgb[i] = colour
         depth = np.where(hit, t, np.nan).astype(np.float32)
         return rgb.reshape(camera.height, camera.width, 3), depth.reshape(camera.height, camera.width)
+
+    def _leaf_colour(
+        self, cell: tuple[int, int, int], origin: NDArray[np.float64], res: float
+    ) -> NDArray[np.float32] | None:
+        """The colour (3,) in [0, 1] of the leaf holding a grid cell, None when it has none."""
+        if cell not in self._colour_cache:
+            node = self.tree.search(origin + (np.array(cell) + 0.5) * res)
+            value = None
+            if node is not None and node.isColorSet():
+                value = np.array(node.getColor(), np.float32) / 255.0
+            self._colour_cache[cell] = value  # type: ignore[assignment]
+        return self._colour_cache[cell]
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """`n` centres of occupied cells next to a non-occupied one, sampled with a fixed seed."""
@@ -447,6 +485,38 @@ class Octree(Representation):
             "free_cells": int((self._state == 0).sum()),
             "resolution_m": self.tree.getResolution(),
         }
+
+
+def _color_tree_type() -> type:
+    import octomap
+
+    return octomap.ColorOcTree  # type: ignore[no-any-return]
+
+
+def _colour_endpoints(tree: Any, captures: CaptureSet, res: float) -> None:
+    """Give every occupied leaf the mean colour of the depth endpoints that fell in it.
+
+    Args:
+        tree: an `octomap.ColorOcTree` after the occupancy updates, before pruning.
+        captures: the train views. res: leaf edge, metres.
+    """
+    keys, cols = [], []
+    for view, cam in enumerate(captures.cameras):
+        pts, valid = cam.unproject(captures.depth[view])
+        keys.append(np.floor(pts * (1.0 / res)).astype(np.int64))  # OctoMap's key arithmetic
+        cols.append(captures.rgb[view][valid].astype(np.float64))
+    k, c = np.concatenate(keys), np.concatenate(cols)
+    if len(k) == 0:
+        return
+    uniq, inv = np.unique(k, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    count = np.bincount(inv, minlength=len(uniq))
+    mean = np.stack([np.bincount(inv, c[:, a], len(uniq)) for a in range(3)], 1) / count[:, None]
+    rgb = np.clip(np.round(mean), 0, 255).astype(int)
+    for key, (r, g, b) in zip((uniq + 0.5) * res, rgb, strict=True):
+        node = tree.search(key)
+        if node is not None and tree.isNodeOccupied(node):
+            tree.setNodeColor(key, int(r), int(g), int(b))
 
 
 @hookimpl

@@ -1,4 +1,4 @@
-"""Hostile .bt files: refused with InputError before OctoMap's reader, never a crash (issue 10).
+"""Hostile .bt and .ot files: refused with InputError before OctoMap's reader, never a crash (issue 10).
 
 Loads of crafted files run in a child process (`loadcheck`), so a SIGSEGV is a failed test
 with the file named, not a dead pytest.
@@ -6,6 +6,7 @@ with the file named, not a dead pytest.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -14,15 +15,20 @@ from loadcheck import load_in_child
 
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
-from repbench.plugins._bt import check_tree, parse_header, validate_bt
+from repbench.plugins._bt import check_tree, parse_header, validate_bt, validate_ot
 from repbench.plugins.octree import Octree
 
 
 @pytest.fixture(scope="module")
 def bt_bytes(sphere_captures: CaptureSet) -> bytes:
-    rep = Octree(Octree.Params(resolution=0.1))
-    rep.build(sphere_captures)
-    return rep._bt
+    """A plain OcTree .bt (what ROS and octovis exchange) of one view's depth."""
+    import octomap
+
+    tree = octomap.OcTree(0.1)
+    cam = sphere_captures.cameras[0]
+    pts, _ = cam.unproject(sphere_captures.depth[0])
+    tree.insertPointCloud(pts, cam.origin, -1.0, True, False)
+    return bytes(tree.writeBinary())
 
 
 def _header_of(data: bytes) -> bytes:
@@ -108,3 +114,34 @@ def test_load_refuses_ff_in_process(bt_bytes: bytes, tmp_path: Path) -> None:
     path.write_bytes(_header_of(bt_bytes) + b"\xff" * 200_000)
     with pytest.raises(InputError, match=r"ff\.bt"):
         Octree.load(path)
+
+
+@pytest.fixture(scope="module")
+def ot_bytes(sphere_captures: CaptureSet) -> bytes:
+    rep = Octree(Octree.Params(resolution=0.1))
+    rep.build(sphere_captures)
+    return rep._file
+
+
+def test_ot_validates_and_hostile_ot_refused(ot_bytes: bytes, tmp_path: Path) -> None:
+    header = validate_ot(ot_bytes, "map.ot")
+    assert header.tree_id == "ColorOcTree" and len(ot_bytes) - header.data_offset == 8 * header.size
+    head = ot_bytes[: header.data_offset]
+    n = header.size
+    cases = {
+        "ff.ot": head + b"\xff" * (8 * n),  # every node claims 8 children
+        "short.ot": ot_bytes[:-8],
+        "big.ot": head.replace(b"size %d" % n, b"size %d" % (n + 1)) + ot_bytes[len(head) :] + bytes(8),
+        "garbage.ot": head + np.random.default_rng(1).integers(0, 256, 8 * n, dtype=np.uint8).tobytes(),
+    }
+    for name, data in cases.items():
+        with pytest.raises(InputError, match=re.escape(name)):
+            validate_ot(data, name)
+    paths = []
+    for name, data in cases.items():
+        (tmp_path / name).write_bytes(data)
+        paths.append(tmp_path / name)
+    good = tmp_path / "good.ot"
+    good.write_bytes(ot_bytes)
+    out = load_in_child("octree", [*paths, good])
+    assert [o.status for o in out] == ["input_error"] * len(cases) + ["ok"], out

@@ -69,9 +69,9 @@ def test_volume(built: Octree, sphere16: CaptureSet) -> None:
 
 
 def test_save_load_identical(built: Octree, sphere16: CaptureSet, tmp_path: Path) -> None:
-    path = built.save(tmp_path / "map.bt")
+    path = built.save(tmp_path / "map.ot")
     assert built.size() == path.stat().st_size
-    assert path.read_bytes().startswith(b"# Octomap OcTree binary file")
+    assert path.read_bytes().startswith(b"# Octomap OcTree file\n")
     loaded = Octree.load(path)
     pts = _points(sphere16)
     np.testing.assert_array_equal(loaded.query(pts), built.query(pts))
@@ -112,3 +112,31 @@ def test_bad_input(sphere16: CaptureSet, tmp_path: Path) -> None:
     bad.write_bytes(b"# Octomap OcTree binary file\nres nope\ndata\n")
     with pytest.raises(InputError, match=r"bad\.bt"):
         Octree.load(bad)
+
+
+def test_render_is_in_colour(built: Octree, sphere16: CaptureSet, tmp_path: Path) -> None:
+    i = int(sphere16.test[0])
+    loaded = Octree.load(built.save(tmp_path / "map.ot"))
+    rgb, _ = loaded.render(sphere16.cameras[i])
+    both = (~np.all(rgb == 1.0, axis=2)) & sphere16.mask[i]
+    assert both.sum() > 0.5 * sphere16.mask[i].sum()
+    true = sphere16.rgb[i][both].astype(np.float32) / 255
+    # the leaves carry the captured colours: far closer than grey shading would be
+    assert np.abs(rgb[both] - true).mean() < 0.1
+    assert np.abs(rgb[both] - true).mean() < 0.5 * np.abs(rgb[both].mean() - true).mean() + 0.1
+    assert len(np.unique(rgb[both].round(3), axis=0)) > 10
+
+
+def test_plain_bt_still_loads_grey(built: Octree, sphere16: CaptureSet, tmp_path: Path) -> None:
+    import octomap
+
+    tree = octomap.OcTree(RES)
+    cam = sphere16.cameras[0]
+    pts, _ = cam.unproject(sphere16.depth[0])
+    tree.insertPointCloud(pts, cam.origin, -1.0, True, False)
+    path = tmp_path / "plain.bt"
+    path.write_bytes(bytes(tree.writeBinary()))
+    loaded = Octree.load(path)
+    rgb, _ = loaded.render(cam)
+    hit = ~np.all(rgb == 1.0, axis=2)
+    assert hit.any() and np.allclose(rgb[hit], rgb[hit][:, :1])  # grey: r = g = b
