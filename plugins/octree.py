@@ -254,7 +254,7 @@ class Octree(Representation):
         # a placeholder until build or load sets the real leaf size
         self.tree: Any = octomap.ColorOcTree(p.resolution or 1.0)
         self._file = b""
-        self._colour_cache: dict[tuple[int, int, int], NDArray[np.float32]] = {}
+        self._colour_cache: dict[tuple[int, int, int], NDArray[np.float32] | None] = {}
         self._k0 = np.zeros(3, np.int64)
         self._state = np.full((1, 1, 1), -1, np.int8)
         self._dense = True
@@ -450,7 +450,8 @@ class Octree(Representation):
         rgb[hit] = _FACE_SHADE[axis[hit]][:, None]
         if isinstance(self.tree, _color_tree_type()):
             for i in np.flatnonzero(hit):
-                colour = self._leaf_colour(tuple(int(c) for c in cell[i]), origin, res)
+                key = (int(cell[i, 0]), int(cell[i, 1]), int(cell[i, 2]))
+                colour = self._leaf_colour(key, origin, res)
                 if colour is not None:
                     rgb[i] = colour
         depth = np.where(hit, t, np.nan).astype(np.float32)
@@ -465,7 +466,7 @@ class Octree(Representation):
             value = None
             if node is not None and node.isColorSet():
                 value = np.array(node.getColor(), np.float32) / 255.0
-            self._colour_cache[cell] = value  # type: ignore[assignment]
+            self._colour_cache[cell] = value
         return self._colour_cache[cell]
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
@@ -490,7 +491,7 @@ class Octree(Representation):
 def _color_tree_type() -> type:
     import octomap
 
-    return octomap.ColorOcTree  # type: ignore[no-any-return]
+    return octomap.ColorOcTree
 
 
 def _colour_endpoints(tree: Any, captures: CaptureSet, res: float) -> None:
