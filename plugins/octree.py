@@ -15,12 +15,21 @@ only marks empty space the map does not cover. The result is then written into a
 lazily, then `updateInnerOccupancy`). Inside the bounds both modes give the same map up to
 cells a ray only grazes (tested).
 
-File: OctoMap binary `.bt` (`writeBinary`), what octovis and ROS read. `.bt` keeps the
-maximum-likelihood state only (occupied / free / unknown), not probabilities, so the map keeps
-exactly that: query gives 1.0 for an occupied leaf, 0.0 for a free leaf, and `UNKNOWN` (0.5,
-"no evidence either way") where no ray reached, e.g. the inside of a solid object. The built
-tree is converted to maximum likelihood and pruned as `writeBinary` does, so a loaded file
-answers every query bit-identically.
+Leaf size: `resolution` metres, or by default `resolution_fraction` (1 %) of the scene
+bounds' longest side (1.02 cm on R2D2, its former fixed 1 cm), so a 9 cm object and a 3 m one
+get the same number of cells.
+
+File: OctoMap's full `.ot` stream of a `ColorOcTree` (`write`), which octovis opens in colour:
+per node a float log-odds, an RGB colour and a child byte, so it is larger than the `.bt`
+binary (2 bits per leaf, no colour; about 30x smaller). Each occupied leaf's colour is the
+mean colour of the depth endpoints that fell in it (`_colour_endpoints`); inner nodes take
+their children's mean, as ColorOcTree does. The tree is converted to maximum likelihood
+(occupied / free / unknown) and pruned before it is written, so query gives 1.0 for an
+occupied leaf, 0.0 for a free leaf, and `UNKNOWN` (0.5, "no evidence either way") where no
+ray reached, e.g. the inside of a solid object, and a loaded file answers every query
+bit-identically. `load` also reads a plain OcTree `.bt` (what ROS exchanges), which renders
+grey. Both are validated before OctoMap's reader sees them (`_bt`): its recursion on
+untrusted child flags would crash the process.
 
 Fast query: at build/load time the leaves are copied once into a dense int8 grid over their
 key range (1 occupied, 0 free, -1 unknown), and a query is an index lookup with OctoMap's own
@@ -28,8 +37,8 @@ key arithmetic (floor(coord / resolution)). `query_reference` is the per-point `
 they agree (tested). If the known region is too large for a dense grid (full rays at fine
 resolution), queries fall back to the binding's vectorised `getLabels`.
 
-Rendering ray-casts the occupied cells (the voxel plugin's 3D-DDA); `.bt` has no colour, so
-hit pixels are grey, shaded by the axis of the face hit.
+Rendering ray-casts the occupied cells (the voxel plugin's 3D-DDA) and takes each hit leaf's
+colour; leaves without one (a `.bt` file) are grey, shaded by the axis of the face hit.
 """
 
 from __future__ import annotations
