@@ -145,3 +145,17 @@ def test_ot_validates_and_hostile_ot_refused(ot_bytes: bytes, tmp_path: Path) ->
     good.write_bytes(ot_bytes)
     out = load_in_child("octree", [*paths, good])
     assert [o.status for o in out] == ["input_error"] * len(cases) + ["ok"], out
+
+
+def test_far_apart_leaves_refused_before_indexing(tmp_path: Path) -> None:
+    # two occupied 1 cm leaves 600 m apart: a dense index of them would be 60000^3 cells
+    import octomap
+
+    tree = octomap.OcTree(0.01)
+    for x in (-300.0, 300.0):
+        tree.updateNode(np.array([x, x, x]), True)
+    tree.updateInnerOccupancy()
+    path = tmp_path / "far.bt"
+    path.write_bytes(bytes(tree.writeBinary()))
+    out = load_in_child("octree", [path])
+    assert out[0].status == "input_error" and "cells" in out[0].message, out[0]
