@@ -15,12 +15,21 @@ only marks empty space the map does not cover. The result is then written into a
 lazily, then `updateInnerOccupancy`). Inside the bounds both modes give the same map up to
 cells a ray only grazes (tested).
 
-File: OctoMap binary `.bt` (`writeBinary`), what octovis and ROS read. `.bt` keeps the
-maximum-likelihood state only (occupied / free / unknown), not probabilities, so the map keeps
-exactly that: query gives 1.0 for an occupied leaf, 0.0 for a free leaf, and `UNKNOWN` (0.5,
-"no evidence either way") where no ray reached, e.g. the inside of a solid object. The built
-tree is converted to maximum likelihood and pruned as `writeBinary` does, so a loaded file
-answers every query bit-identically.
+Leaf size: `resolution` metres, or by default `resolution_fraction` (1 %) of the scene
+bounds' longest side (1.02 cm on R2D2, its former fixed 1 cm), so a 9 cm object and a 3 m one
+get the same number of cells.
+
+File: OctoMap's full `.ot` stream of a `ColorOcTree` (`write`), which octovis opens in colour:
+per node a float log-odds, an RGB colour and a child byte, so it is larger than the `.bt`
+binary (2 bits per leaf, no colour; about 30x smaller). Each occupied leaf's colour is the
+mean colour of the depth endpoints that fell in it (`_colour_endpoints`); inner nodes take
+their children's mean, as ColorOcTree does. The tree is converted to maximum likelihood
+(occupied / free / unknown) and pruned before it is written, so query gives 1.0 for an
+occupied leaf, 0.0 for a free leaf, and `UNKNOWN` (0.5, "no evidence either way") where no
+ray reached, e.g. the inside of a solid object, and a loaded file answers every query
+bit-identically. `load` also reads a plain OcTree `.bt` (what ROS exchanges), which renders
+grey. Both are validated before OctoMap's reader sees them (`_bt`): its recursion on
+untrusted child flags would crash the process.
 
 Fast query: at build/load time the leaves are copied once into a dense int8 grid over their
 key range (1 occupied, 0 free, -1 unknown), and a query is an index lookup with OctoMap's own
@@ -28,8 +37,8 @@ key arithmetic (floor(coord / resolution)). `query_reference` is the per-point `
 they agree (tested). If the known region is too large for a dense grid (full rays at fine
 resolution), queries fall back to the binding's vectorised `getLabels`.
 
-Rendering ray-casts the occupied cells (the voxel plugin's 3D-DDA); `.bt` has no colour, so
-hit pixels are grey, shaded by the axis of the face hit.
+Rendering ray-casts the occupied cells (the voxel plugin's 3D-DDA) and takes each hit leaf's
+colour; leaves without one (a `.bt` file) are grey, shaded by the axis of the face hit.
 """
 
 from __future__ import annotations
@@ -51,10 +60,13 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
-from repbench.plugins._grid import grid_raycast, surface_mask
+from repbench.plugins._bt import OT_MAGIC, validate_bt, validate_ot
+from repbench.plugins._grid import grid_raycast, scene_length, surface_mask
 
 UNKNOWN = 0.5
-_BT_MAGIC = b"# Octomap OcTree binary file"
+#: the default leaf as a fraction of the scene bounds' longest side: 1.02 cm on R2D2 (1.02 m),
+#: its former fixed 1 cm, and the same cell count on any object size
+RESOLUTION_FRACTION = 0.01
 _GROUP = 16  # views traversed together
 _MAX_GRID_CELLS = 1 << 27  # dense lookup grids above this many cells fall back to getLabels
 _FACE_SHADE = np.array([0.75, 0.6, 0.45, 0.6], np.float32)  # x, y, z faces; last: started inside
@@ -209,12 +221,22 @@ class Octree(Representation):
     """An OctoMap OcTree fused from the depth views (see the module docstring)."""
 
     name: ClassVar[str] = "octree"
-    description: ClassVar[str] = "OctoMap occupancy octree fused from the depth views (octomap-python, .bt)."
-    suffix: ClassVar[str] = ".bt"
+    description: ClassVar[str] = (
+        "OctoMap ColorOcTree fused from the depth views, coloured leaves (octomap-python, .ot)."
+    )
+    suffix: ClassVar[str] = ".ot"
 
     @dataclass(frozen=True)
     class Params(RepParams):
-        resolution: float = param(0.01, "Leaf edge length in metres.", gt=0.0)
+        resolution: float = param(
+            0.0, "Leaf edge length in metres; 0: resolution_fraction of the bounds' longest side.", ge=0.0
+        )
+        resolution_fraction: float = param(
+            RESOLUTION_FRACTION,
+            "Leaf edge as a fraction of the scene bounds' longest side (when resolution is 0).",
+            gt=0.0,
+            le=1.0,
+        )
         prob_hit: float = param(0.7, "Occupancy probability of a hit (endpoint) update.", gt=0.5, lt=1.0)
         prob_miss: float = param(0.4, "Occupancy probability of a miss (free-space) update.", gt=0.0, lt=0.5)
         clamping_min: float = param(
@@ -238,8 +260,10 @@ class Octree(Representation):
 
         p = self.params
         assert isinstance(p, Octree.Params)
-        self.tree = octomap.OcTree(p.resolution)
-        self._bt = b""
+        # a placeholder until build or load sets the real leaf size
+        self.tree: Any = octomap.ColorOcTree(p.resolution or 1.0)
+        self._file = b""
+        self._colour_cache: dict[tuple[int, int, int], NDArray[np.float32] | None] = {}
         self._k0 = np.zeros(3, np.int64)
         self._state = np.full((1, 1, 1), -1, np.int8)
         self._dense = True
@@ -247,10 +271,11 @@ class Octree(Representation):
 
     @classmethod
     def profile_params(cls, profile: str) -> RepParams:
-        """smoke: 5 cm leaves on the tiny fixtures; quick and paper: 1 cm (the issue's target)."""
+        """smoke: leaves of 4 % of the bounds (5 cm on the 1.25 m test fixtures); quick and
+        paper: the default 1 % (1.02 cm on R2D2, its former fixed 1 cm)."""
         if profile not in PROFILES:
             return super().profile_params(profile)
-        return cls.Params(resolution=0.05) if profile == "smoke" else cls.Params()
+        return cls.Params(resolution_fraction=0.04) if profile == "smoke" else cls.Params()
 
     def _configure(self, tree: Any) -> None:
         p = self.params
@@ -273,7 +298,8 @@ class Octree(Representation):
         train = captures.train_set()
         if not (np.isfinite(train.depth) & (train.depth > 0)).any():
             raise InputError("octree: no train view has a valid (finite, positive) depth pixel")
-        tree = octomap.OcTree(p.resolution)
+        res = scene_length(p.resolution, p.resolution_fraction, train.bounds)
+        tree = octomap.ColorOcTree(res)
         self._configure(tree)
         if p.free_space == "full":
             for view, cam in enumerate(train.cameras):
@@ -284,14 +310,16 @@ class Octree(Representation):
                     )
         else:
             k0, state = clipped_fusion(
-                train, p.resolution, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
+                train, res, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
             )
             for value in (0, 1):
                 idx = np.argwhere(state == value)
                 if len(idx):
-                    tree.updateNodes((idx + k0 + 0.5) * p.resolution, bool(value), True)
-        tree.updateInnerOccupancy()
-        self._bt = bytes(tree.writeBinary())  # max-likelihood + prune in place, as a loaded file is
+                    tree.updateNodes((idx + k0 + 0.5) * res, bool(value), True)
+        _colour_endpoints(tree, train, res)
+        tree.updateInnerOccupancy()  # also sets inner nodes' colours to their children's mean
+        tree.writeBinary()  # discarded: it converts to max likelihood and prunes in place
+        self._file = bytes(tree.write())  # the full .ot stream, colour included
         self.tree = tree
         self.background = train.background.copy()
         self._index_leaves()
@@ -321,6 +349,13 @@ class Octree(Representation):
             lo, n, state_v = occ_lo, occ_n, state_v[state_v == 1]
             k0 = lo.min(0)
             dims = (lo + n[:, None]).max(0) - k0
+            if int(np.prod(dims)) > _MAX_GRID_CELLS:
+                # render and surface_points need the occupied cells as a dense grid: refuse a
+                # map (e.g. a crafted file with two occupied leaves far apart) that needs more
+                raise InputError(
+                    f"octree: the occupied leaves span {dims.tolist()} cells, more than the "
+                    f"{_MAX_GRID_CELLS} cells (int8) this plugin indexes"
+                )
         else:
             self._dense = True
         grid = np.full(tuple(dims), -1, np.int8)
@@ -335,36 +370,44 @@ class Octree(Representation):
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the OctoMap binary `.bt` file (maximum-likelihood occupancy), atomically."""
         with atomic_path(path) as tmp:
-            tmp.write_bytes(self._bt)
+            tmp.write_bytes(self._file)
         return Path(path)
 
     def size(self) -> int:
         """Bytes of the `.bt` file (kept in memory since the build)."""
-        return len(self._bt)
+        return len(self._file)
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Self:
-        """Read a `.bt` file (`OcTree.readBinary`).
+        """Read a ColorOcTree `.ot` (what `save` writes) or a plain OcTree `.bt` (no colour).
+
+        The format is told by the first line, not the extension. Either stream is validated
+        first (`_bt.validate_ot`, `_bt.validate_bt`): OctoMap's readers recurse on untrusted
+        child flags and a crafted file would crash the process.
 
         Raises:
-            FileNotFoundError: no such file. InputError: not an OctoMap binary file (names it).
+            FileNotFoundError: no such file. InputError: not a valid OctoMap file (names it).
         """
         import octomap
 
         path = Path(path)
         data = path.read_bytes()
-        if not data.startswith(_BT_MAGIC) or b"\ndata\n" not in data:
-            raise InputError(f"{path.name}: not an OctoMap binary (.bt) file")
-        res = _bt_resolution(data, path.name)
+        colour = data.startswith(OT_MAGIC)
+        res = (validate_ot if colour else validate_bt)(data, path.name).resolution
         rep = cls(cls.Params(resolution=res))
-        tree = octomap.OcTree(res)
-        # readBinary reads a file by name; use a private copy so the path can have any characters
-        with tempfile.TemporaryDirectory(prefix="repbench-bt-") as tmp:
-            copy = Path(tmp) / "map.bt"
+        # OctoMap reads a file by name; use a private copy so the path can have any characters
+        with tempfile.TemporaryDirectory(prefix="repbench-octomap-") as tmp:
+            copy = Path(tmp) / ("map.ot" if colour else "map.bt")
             copy.write_bytes(data)
-            if not tree.readBinary(str(copy).encode()):
-                raise InputError(f"{path.name}: OctoMap could not read this .bt file")
-        rep.tree, rep._bt = tree, data
+            if colour:
+                tree = octomap.ColorOcTree.read(str(copy).encode())
+            else:
+                tree = octomap.OcTree(res)
+                if not tree.readBinary(str(copy).encode()):
+                    tree = None
+        if tree is None:
+            raise InputError(f"{path.name}: OctoMap could not read this file")
+        rep.tree, rep._file = tree, data
         rep._index_leaves()
         return rep
 
@@ -374,6 +417,8 @@ class Octree(Representation):
         pts = check_points(points)
         lut = np.array([0.0, 1.0, UNKNOWN], np.float32)  # state -1 indexes the last entry
         if not self._dense:
+            if not hasattr(self.tree, "getLabels"):  # the binding has it for OcTree only
+                return self.query_reference(pts)
             return lut[np.asarray(self.tree.getLabels(pts), np.int64)]
         res = self.tree.getResolution()
         k = np.floor(pts * (1.0 / res)) - self._k0
@@ -401,14 +446,37 @@ class Octree(Representation):
         return self._state == 1, self._k0 * res
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-        """Ray-cast the occupied cells: grey shaded by face axis, depth at the entry face."""
+        """Ray-cast the occupied cells; depth at the entry face.
+
+        Colour: the hit leaf's ColorOcTree colour; a leaf with none (a `.bt` file, or a leaf
+        no endpoint coloured) is grey, shaded by the axis of the face hit.
+        """
         occ, origin = self._occupied()
+        res = self.tree.getResolution()
         o, d = camera.rays()
-        hit, t, _, axis = grid_raycast(occ, origin, self.tree.getResolution(), o, d)
+        hit, t, cell, axis = grid_raycast(occ, origin, res, o, d)
         rgb = np.broadcast_to(self.background, (len(o), 3)).astype(np.float32)
         rgb[hit] = _FACE_SHADE[axis[hit]][:, None]
+        if isinstance(self.tree, _color_tree_type()):
+            for i in np.flatnonzero(hit):
+                key = (int(cell[i, 0]), int(cell[i, 1]), int(cell[i, 2]))
+                colour = self._leaf_colour(key, origin, res)
+                if colour is not None:
+                    rgb[i] = colour
         depth = np.where(hit, t, np.nan).astype(np.float32)
         return rgb.reshape(camera.height, camera.width, 3), depth.reshape(camera.height, camera.width)
+
+    def _leaf_colour(
+        self, cell: tuple[int, int, int], origin: NDArray[np.float64], res: float
+    ) -> NDArray[np.float32] | None:
+        """The colour (3,) in [0, 1] of the leaf holding a grid cell, None when it has none."""
+        if cell not in self._colour_cache:
+            node = self.tree.search(origin + (np.array(cell) + 0.5) * res)
+            value = None
+            if node is not None and node.isColorSet():
+                value = np.array(node.getColor(), np.float32) / 255.0
+            self._colour_cache[cell] = value
+        return self._colour_cache[cell]
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """`n` centres of occupied cells next to a non-occupied one, sampled with a fixed seed."""
@@ -429,18 +497,36 @@ class Octree(Representation):
         }
 
 
-def _bt_resolution(data: bytes, name: str) -> float:
-    head = data[: data.find(b"\ndata\n")].decode("ascii", "replace").splitlines()
-    for line in head:
-        parts = line.split()
-        if len(parts) == 2 and parts[0] == "res":
-            try:
-                res = float(parts[1])
-            except ValueError:
-                break
-            if res > 0 and np.isfinite(res):
-                return res
-    raise InputError(f"{name}: .bt header has no valid 'res' line")
+def _color_tree_type() -> type:
+    import octomap
+
+    return octomap.ColorOcTree
+
+
+def _colour_endpoints(tree: Any, captures: CaptureSet, res: float) -> None:
+    """Give every occupied leaf the mean colour of the depth endpoints that fell in it.
+
+    Args:
+        tree: an `octomap.ColorOcTree` after the occupancy updates, before pruning.
+        captures: the train views. res: leaf edge, metres.
+    """
+    keys, cols = [], []
+    for view, cam in enumerate(captures.cameras):
+        pts, valid = cam.unproject(captures.depth[view])
+        keys.append(np.floor(pts * (1.0 / res)).astype(np.int64))  # OctoMap's key arithmetic
+        cols.append(captures.rgb[view][valid].astype(np.float64))
+    k, c = np.concatenate(keys), np.concatenate(cols)
+    if len(k) == 0:
+        return
+    uniq, inv = np.unique(k, axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    count = np.bincount(inv, minlength=len(uniq))
+    mean = np.stack([np.bincount(inv, c[:, a], len(uniq)) for a in range(3)], 1) / count[:, None]
+    rgb = np.clip(np.round(mean), 0, 255).astype(int)
+    for key, (r, g, b) in zip((uniq + 0.5) * res, rgb, strict=True):
+        node = tree.search(key)
+        if node is not None and tree.isNodeOccupied(node):
+            tree.setNodeColor(key, int(r), int(g), int(b))
 
 
 @hookimpl
