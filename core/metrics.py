@@ -3,26 +3,33 @@
 Pure functions on NumPy arrays. Images are float in [0, 1] with data range 1; points are
 world coordinates in metres. A perfect image has an infinite PSNR: it is returned as
 `math.inf`, written as JSON null and shown as "inf" in tables (`format_metric`).
+
+Over several views, `psnr` pools the error of all of them (one MSE), while `psnr_per_view`
+and `mean_std` give the mean of per-view PSNR with its spread, the figure nerfstudio,
+NerfBaselines and papers report. `is_collapsed` is the one rule for "no better than a
+constant image".
 """
 
 from __future__ import annotations
 
 import importlib.util
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
 
-# SSIM constants of tf.image.ssim and torchmetrics' structural_similarity_index_measure
+# SSIM constants of Wang et al. (2004), tf.image.ssim and scikit-image's structural_similarity
+# with gaussian_weights=True (its sigma 1.5 and truncate 3.5 give the same 11-tap window)
 SSIM_WINDOW = 11
 SSIM_SIGMA = 1.5
 SSIM_K1 = 0.01
 SSIM_K2 = 0.03
 
-# a model whose PSNR is this close to a constant prediction has learnt nothing
+# a model whose PSNR is this close to a constant prediction (or below it) has learnt nothing
 COLLAPSE_TOL_DB = 0.05
 
 
@@ -75,6 +82,60 @@ def psnr(
     return psnr_from_mse(mse(pred, target, mask))
 
 
+def psnr_per_view(
+    pred: NDArray[np.floating], target: NDArray[np.floating], mask: NDArray[np.bool_] | None = None
+) -> list[float]:
+    """PSNR in dB of each view on its own, data range 1 (what `mean_std` summarises).
+
+    Args:
+        pred, target: (N, H, W, C) float images in [0, 1], the same shape; or one (H, W, C)
+            image, taken as N = 1.
+        mask: optional (N, H, W) bool (or (H, W) for one image) of the pixels that count.
+
+    Returns:
+        N values in view order: `math.inf` for a view reproduced exactly, NaN for a view whose
+        mask selects no pixel.
+    """
+    p, t = _same_shape(pred, target)
+    m = None if mask is None else np.asarray(mask, bool)
+    if p.ndim == 3:
+        p, t = p[None], t[None]
+        m = None if m is None else m[None]
+    if p.ndim != 4:
+        raise ValueError(f"images must be (H, W, C) or (N, H, W, C), got {p.shape}")
+    if m is not None and m.shape != p.shape[:-1]:
+        raise ValueError(f"mask has shape {m.shape}, images are {p.shape}")
+    return [psnr(p[i], t[i], None if m is None else m[i]) for i in range(len(p))]
+
+
+class MeanStd(TypedDict):
+    """A per-view metric summarised over views: `mean`, sample `std` (ddof 1), `n` views."""
+
+    mean: float
+    std: float
+    n: int
+
+
+def mean_std(values: Iterable[float]) -> MeanStd:
+    """Mean and spread of per-view values, the convention of nerfstudio and NerfBaselines.
+
+    nerfstudio's `get_average_eval_image_metrics` reports `torch.std_mean` over the per-view
+    values: the mean of per-view PSNR (not the PSNR of the pooled error, which `psnr` gives)
+    and the sample standard deviation (Bessel's correction, ddof 1). NaN values (a view whose
+    mask selects no pixel has no PSNR) are left out and `n` counts the rest.
+
+    Returns:
+        {"mean", "std", "n"}: NaN mean when no value is left, NaN std for fewer than two;
+        an infinite value (a perfect view) makes the mean inf and the std NaN, as in torch.
+    """
+    v = np.array([float(x) for x in values if not math.isnan(float(x))], np.float64)
+    if v.size == 0:
+        return {"mean": math.nan, "std": math.nan, "n": 0}
+    # the std of an infinite value is undefined (inf - inf); torch.std_mean also gives NaN
+    std = float(np.std(v, ddof=1)) if v.size > 1 and np.isfinite(v).all() else math.nan
+    return {"mean": float(v.mean()), "std": std, "n": int(v.size)}
+
+
 def gaussian_window(size: int = SSIM_WINDOW, sigma: float = SSIM_SIGMA) -> NDArray[np.float64]:
     """(size,) float64 normalised 1-D Gaussian, centred (the separable SSIM window)."""
     x = np.arange(size, dtype=np.float64) - (size - 1) / 2.0
@@ -95,10 +156,18 @@ def _filter_valid(x: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.
 
 
 def ssim(pred: NDArray[np.floating], target: NDArray[np.floating]) -> float:
-    """Structural similarity, as tf.image.ssim and torchmetrics compute it.
+    """Structural similarity (Wang et al. 2004), as tf.image.ssim and scikit-image compute it.
 
-    Gaussian window 11, sigma 1.5, k1 0.01, k2 0.03, data range 1, 'valid' filtering (no
-    padding); the SSIM map is averaged over pixels and channels of each image, then over images.
+    Gaussian window 11, sigma 1.5, k1 0.01, k2 0.03, data range 1, population (not sample)
+    covariances, 'valid' filtering: only windows wholly inside the image count. The SSIM map is
+    averaged over pixels and channels of each image, then over images. It equals
+    `skimage.metrics.structural_similarity(p, t, gaussian_weights=True, sigma=1.5,
+    use_sample_covariance=False, data_range=1.0, channel_axis=-1)` per image (tested to 1e-10).
+
+    It does not equal torchmetrics' `structural_similarity_index_measure`: torchmetrics 1.9
+    reflect-pads the images by 5 pixels and averages the whole map, the padded border
+    included, so its values differ (0.94424 against 0.94115 here and in scikit-image on one
+    24x20 pair; the gap shrinks as images grow).
 
     Args:
         pred, target: (H, W, C) or (N, H, W, C) float images in [0, 1], H and W >= 11.
@@ -286,15 +355,24 @@ def constant_baselines(targets: NDArray[np.floating], background: NDArray[np.flo
 
 
 def is_collapsed(value: float | None, baselines: dict[str, float], tol: float = COLLAPSE_TOL_DB) -> bool:
-    """Whether a PSNR is within `tol` dB of a constant prediction's.
+    """Whether a PSNR is no better than a constant prediction's: `value <= baseline + tol`.
 
-    A model scoring no better than predicting one colour everywhere has collapsed, like 24 of
-    the paper's 36 Tiny-NeRF runs (2.6257 dB).
+    A model scoring within `tol` dB of predicting one colour everywhere, or below it, has
+    collapsed, like 24 of the paper's 36 Tiny-NeRF runs (2.6257 dB). The comparison is
+    one-sided on purpose: a model worse than a constant image by more than `tol` has learnt
+    nothing either. This is the one collapse rule; the harness, the sweeps and tiny_nerf's
+    health check all call it.
+
+    Args:
+        value: PSNR in dB; None or NaN (nothing measured) is not collapsed.
+        baselines: PSNR in dB of each constant prediction (`constant_baselines`); values that
+            are None or not finite (an all-background test set gives inf) are skipped.
+        tol: dB above a baseline that still counts as collapsed.
     """
     if value is None or math.isnan(value):
         return False
     finite = [b for b in baselines.values() if b is not None and math.isfinite(b)]
-    return any(abs(value - b) <= tol for b in finite)
+    return any(value <= b + tol for b in finite)
 
 
 # ----------------------------------------------------------------------------- display
