@@ -1,4 +1,11 @@
-"""Atomic file writes: a reader sees the old file or the whole new one, never half of it."""
+"""Atomic file writes: a reader sees the old file or the whole new one, never half of it.
+
+Every writer goes through a temporary file beside the target (same folder, so the rename
+stays on one filesystem), flushes it to disk and renames it over the target in one
+`os.replace`. A crash, a full disk or an exception before the rename leaves the old file as
+it was and no temporary behind; the data is synced before the rename, so a power cut after
+it cannot leave an empty file under the new name.
+"""
 
 from __future__ import annotations
 
@@ -26,12 +33,37 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     tmp = Path(tmp_name)
     try:
         yield tmp
+        _fsync_file(tmp)
         # mkstemp creates 0600 files; give the result the permissions a plain open() would
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def _fsync_file(path: Path) -> None:
+    # the writer (a library, for atomic_path) may have closed the file without syncing it
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(folder: Path) -> None:
+    # makes the rename itself durable; folders cannot be opened for syncing everywhere
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 def _umask() -> int:
