@@ -2,7 +2,10 @@
 
 Trains both modes on the default 106-view 100x100 capture in one run and writes
 `nerf_training.json` and `nerf_training.png` (PSNR-vs-time curves) to `--out`.
-Training time excludes the evaluations (their renders are timed apart).
+Training time excludes the evaluations (their renders are timed apart). PSNR is the mean of
+per-view PSNR (`repbench.core.metrics.psnr_per_view`, nerfstudio's convention); the pooled
+value is kept beside the final one, and the collapse rule compares it with the (pooled)
+constant baselines.
 
     .venv/bin/python benchmarks/nerf_training.py --fast-seconds 1200 --reference-seconds 3600
     .venv/bin/python benchmarks/nerf_training.py --fast-seconds 300 --reference-seconds 300   # short
@@ -29,12 +32,19 @@ def load_default_captures() -> tuple[Any, str]:
     return default_captures(), "pybullet:r2d2.urdf (default CaptureOptions)"
 
 
-def evaluate(rep: Any, captures: Any, views: list[int]) -> float:
-    """PSNR (dB, data range 1) of `rep`'s renders over the given test views, pooled."""
-    from repbench.plugins.tiny_nerf.health import psnr
+def evaluate(rep: Any, captures: Any, views: list[int]) -> dict[str, float]:
+    """PSNR (dB, data range 1) of `rep`'s renders over the given views.
+
+    Returns:
+        {"psnr": mean of per-view PSNR (the headline, as nerfstudio reports it),
+         "psnr_pooled": PSNR of the error pooled over the views (what the collapse rule
+         compares with the constant baselines, which are pooled too)}.
+    """
+    from repbench.core.metrics import mean_std, psnr, psnr_per_view
 
     preds = np.stack([rep.render(captures.cameras[i])[0] for i in views])
-    return psnr(preds, np.stack([captures.target_rgb(i) for i in views]))
+    targets = np.stack([captures.target_rgb(i) for i in views])
+    return {"psnr": mean_std(psnr_per_view(preds, targets))["mean"], "psnr_pooled": psnr(preds, targets)}
 
 
 def run_mode(
@@ -46,7 +56,8 @@ def run_mode(
     overrides: dict[str, str],
     iterations: int,
 ) -> dict[str, Any]:
-    from repbench.plugins.tiny_nerf.health import classify_run, constant_baselines
+    from repbench.core.metrics import constant_baselines
+    from repbench.plugins.tiny_nerf.health import classify_run
     from repbench.plugins.tiny_nerf.plugin import TinyNeRFMap
 
     base = TinyNeRFMap.profile_params("paper")
@@ -66,7 +77,7 @@ def run_mode(
         if train_s >= next_eval[0]:
             t0 = time.perf_counter()
             rep.model, rep.scene = model, rep.scene  # the trainer's live model
-            p = evaluate(rep, captures, eval_views)
+            p = evaluate(rep, captures, eval_views)["psnr"]
             eval_s[0] += time.perf_counter() - t0
             curve.append({"seconds": train_s, "step": step, "psnr": p})
             print(
@@ -81,7 +92,8 @@ def run_mode(
     rep.build(captures, callback=callback, max_seconds=seconds)
     wall = time.perf_counter() - t0
     test = [int(i) for i in captures.test]
-    final = evaluate(rep, captures, test)
+    scores = evaluate(rep, captures, test)
+    final = scores["psnr"]
     hist = rep.history
     curve.append(
         {
@@ -98,7 +110,8 @@ def run_mode(
         "bf16": rep.bf16,
         "curve": curve,
         "final_test_psnr": final,
-        "status": classify_run(final, baselines, hist.loss),
+        "final_test_psnr_pooled": scores["psnr_pooled"],
+        "status": classify_run(scores["psnr_pooled"], baselines, hist.loss),
         "baselines": baselines,
         "train_seconds": curve[-1]["seconds"],
         "wall_seconds": wall,

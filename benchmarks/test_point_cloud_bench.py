@@ -59,4 +59,5 @@ def test_render(benchmark: Any, built: PointCloud, default_captures: CaptureSet)
     benchmark.group = "point_cloud-render"
     cam = default_captures.cameras[int(default_captures.test[0])]
     benchmark(built.render, cam)
-    benchmark.extra_info.update(pixels=cam.width * cam.height)
+    pixels = cam.width * cam.height
+    benchmark.extra_info.update(pixels=pixels, pixels_per_s=pixels / benchmark.stats.stats.median)

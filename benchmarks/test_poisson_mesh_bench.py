@@ -2,8 +2,9 @@
 
 Run: .venv/bin/pytest benchmarks/test_poisson_mesh_bench.py --benchmark-only
 Targets on a 2-core CPU: build < 10 s, query > 1M points/s. The group "poisson_mesh-build"
-also holds Poisson on every raw depth point (voxel_size=0, no down-sampling), run once, so the
-ratio to the default shows.
+also holds Poisson on every raw depth point (voxel_size=0, no down-sampling), run once: both
+build a mesh from the same capture (the same `raw_points` in extra_info), so the ratio is the
+cost of skipping the down-sampling, and `size_bytes`/`vertices` show what it buys.
 """
 
 from __future__ import annotations
@@ -42,6 +43,9 @@ def test_build_default(benchmark: Any, default_captures: CaptureSet) -> None:
     rep = benchmark.pedantic(_build, args=(default_captures, PoissonMesh.Params()), rounds=3, iterations=1)
     _info(benchmark, rep)
     benchmark.extra_info["raw_points"] = len(unproject_views(default_captures).points)
+    benchmark.extra_info["raw_points_per_s"] = (
+        benchmark.extra_info["raw_points"] / benchmark.stats.stats.median
+    )
 
 
 def test_build_all_raw_points(benchmark: Any, default_captures: CaptureSet) -> None:
@@ -50,6 +54,10 @@ def test_build_all_raw_points(benchmark: Any, default_captures: CaptureSet) -> N
     params = PoissonMesh.Params(voxel_size=0.0)
     rep = benchmark.pedantic(_build, args=(default_captures, params), rounds=1, iterations=1)
     _info(benchmark, rep)
+    benchmark.extra_info["raw_points"] = len(unproject_views(default_captures).points)
+    benchmark.extra_info["raw_points_per_s"] = (
+        benchmark.extra_info["raw_points"] / benchmark.stats.stats.median
+    )
 
 
 def test_query(benchmark: Any, built: PoissonMesh, default_captures: CaptureSet) -> None:
@@ -70,4 +78,5 @@ def test_render(benchmark: Any, built: PoissonMesh, default_captures: CaptureSet
     benchmark.group = "poisson_mesh-render"
     cam = default_captures.cameras[int(default_captures.test[0])]
     benchmark(built.render, cam)
-    benchmark.extra_info.update(pixels=cam.width * cam.height)
+    pixels = cam.width * cam.height
+    benchmark.extra_info.update(pixels=pixels, pixels_per_s=pixels / benchmark.stats.stats.median)

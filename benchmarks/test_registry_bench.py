@@ -3,7 +3,9 @@
 Each plugin gets a build benchmark (one round: builds take seconds to minutes) and a query
 benchmark (1M points uniform in the bounds, several rounds), on the default R2D2 capture.
 Size, build parameters and quality (PSNR/SSIM on the held-out views, Chamfer-L1, F-score,
-IoU) go into `benchmark.extra_info`, so saved runs can be compared between commits::
+IoU) go into `benchmark.extra_info`, so saved runs can be compared between commits. Each
+group holds the same work for every plugin (the build from the same capture; the query of
+the same 1M points, its rate in `query_rate`), so the ratios compare plugins like for like::
 
     pytest benchmarks/test_registry_bench.py --benchmark-autosave
     pytest benchmarks/test_registry_bench.py --benchmark-compare      # against the last save

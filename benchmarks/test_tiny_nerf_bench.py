@@ -1,7 +1,16 @@
-"""tiny_nerf speed on the default 106-view 100x100 capture: one training step per mode,
-query of 1M points and a full render. Compare the groups' medians in the same run:
+"""tiny_nerf speed on the default 106-view 100x100 capture: training steps per mode, query
+of 1M points and a full render.
 
-    .venv/bin/pytest benchmarks/test_tiny_nerf_bench.py --benchmark-group-by=group
+    .venv/bin/pytest benchmarks/test_tiny_nerf_bench.py --benchmark-columns=median,ops
+
+The two trainers' steps do different work (reference: one whole image, H*W rays at 64
+samples near..far, fp32; fast: `rays_per_batch` rays at `samples_per_ray` samples inside
+the hull, bf16 where supported), so each mode has its own group and a ratio of their
+medians would mean nothing. A timed call is the trainer's setup plus a few steps;
+extra_info holds the step time on the trainer's own clock (`step_s`, setup excluded), the
+setup time, rays and samples per step, and `rays_per_s` / `samples_per_s`. Which trainer
+learns faster is measured like for like, as held-out PSNR against training time, by
+`benchmarks/nerf_training.py`.
 """
 
 from __future__ import annotations
@@ -14,9 +23,15 @@ import pytest
 from repbench.core.captures import CaptureSet
 from repbench.plugins.tiny_nerf.plugin import TinyNeRFMap
 
+STEPS = 4  # training steps per timed call; the first also pays the trainer's setup
 
-def _stepper(captures: CaptureSet, mode: str) -> tuple[TinyNeRFMap, Any]:
-    """A model built with one step, and a function running one more training step."""
+
+def _stepper(captures: CaptureSet, mode: str, steps: int = 1) -> tuple[TinyNeRFMap, Any]:
+    """A model built with one step, and a function running `steps` more training steps.
+
+    The function returns the trainer's `History`; with `log_every=1` its `seconds` are the
+    cumulative training time after each step (the first step includes the setup).
+    """
     from repbench.plugins.tiny_nerf import train as T
 
     base = TinyNeRFMap.profile_params("paper")
@@ -33,23 +48,48 @@ def _stepper(captures: CaptureSet, mode: str) -> tuple[TinyNeRFMap, Any]:
         mode=mode,
         lr=params.lr,
         seed=0,
-        iterations=1,
+        iterations=steps,
         rays_per_batch=params.rays_per_batch,
         samples_per_ray=params.samples_per_ray,
         bf16=rep.bf16,
         progress=False,
+        log_every=1,
         chunk_points=params.chunk_points if mode == "fast" else 1 << 62,
     )
     model, scene = rep.model, rep.scene
     return rep, lambda: T.train(model, train, scene, cfg)
 
 
-@pytest.mark.benchmark(group="tiny_nerf-train-step")
 @pytest.mark.parametrize("mode", ["fast", "reference"])
 def test_train_step(benchmark: Any, default_captures: CaptureSet, mode: str) -> None:
-    # each call includes the trainer's per-run setup (rays, hull intervals): a few steps' worth
-    _, step = _stepper(default_captures, mode)
-    benchmark.pedantic(step, rounds=3, iterations=1)
+    benchmark.group = f"tiny_nerf-train-{mode}"
+    # a timed call is the trainer's per-run setup plus STEPS steps; the setup (rays, hull
+    # intervals) runs lazily inside the first step and can dominate, so the per-step time is
+    # read from the trainer's own per-step clock over steps 2..STEPS
+    rep, run = _stepper(default_captures, mode, STEPS)
+    step_s: list[float] = []
+    first_s: list[float] = []
+
+    def timed() -> None:
+        seconds = run().seconds  # cumulative training time after each step
+        first_s.append(seconds[0])
+        step_s.append((seconds[-1] - seconds[0]) / (STEPS - 1))
+
+    benchmark.pedantic(timed, rounds=3, iterations=1)
+    h, w = default_captures.image_size
+    rays = h * w if mode == "reference" else rep.p.rays_per_batch
+    step = float(np.median(step_s))
+    benchmark.extra_info.update(
+        mode=mode,
+        steps_per_call=STEPS,
+        step_s=step,
+        setup_s=float(np.median(first_s)) - step,
+        rays_per_step=rays,
+        samples_per_ray=rep.p.samples_per_ray,
+        bf16=rep.bf16,
+        rays_per_s=rays / step,
+        samples_per_s=rays * rep.p.samples_per_ray / step,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -57,12 +97,14 @@ def fast_model(default_captures: CaptureSet) -> TinyNeRFMap:
     return _stepper(default_captures, "fast")[0]
 
 
-@pytest.mark.benchmark(group="tiny_nerf-query")
+@pytest.mark.benchmark(group="tiny_nerf-query-1M")
 def test_query_1m(benchmark: Any, fast_model: TinyNeRFMap, default_captures: CaptureSet) -> None:
     lo, hi = default_captures.bounds
-    pts = np.random.default_rng(0).uniform(lo, hi, size=(1_000_000, 3))
+    n = 1_000_000
+    pts = np.random.default_rng(0).uniform(lo, hi, size=(n, 3))
     occ = benchmark.pedantic(fast_model.query, args=(pts,), rounds=3, iterations=1)
-    assert occ.shape == (1_000_000,)
+    assert occ.shape == (n,)
+    benchmark.extra_info.update(points=n, points_per_s=n / benchmark.stats.stats.median)
 
 
 @pytest.mark.benchmark(group="tiny_nerf-render")
@@ -70,3 +112,5 @@ def test_render(benchmark: Any, fast_model: TinyNeRFMap, default_captures: Captu
     cam = default_captures.cameras[int(default_captures.test[0])]
     rgb, _ = benchmark.pedantic(fast_model.render, args=(cam,), rounds=3, iterations=1)
     assert rgb.shape == (cam.height, cam.width, 3)
+    pixels = cam.width * cam.height
+    benchmark.extra_info.update(pixels=pixels, pixels_per_s=pixels / benchmark.stats.stats.median)
