@@ -30,7 +30,7 @@ OPTIONS = MeasureOptions(
 
 
 class GridToy(Representation):
-    """A cheap renderer: seed 1 draws the background (collapsed), other seeds a grey of level b/10.
+    """A cheap renderer: seed 1 draws the background (collapsed), other seeds the sphere in grey b/10.
 
     Each build appends a line to $REPBENCH_SWEEP_TEST_LOG, so a test counts the child runs;
     the point named by `crash_on` ("seed:b") kills its own process mid-build.
@@ -78,8 +78,16 @@ class GridToy(Representation):
 
     def render(self, camera: Camera) -> tuple[Any, Any]:
         assert isinstance(self.params, GridToy.Params)
-        colour = self.background if self.params.seed == 1 else np.full(3, self.params.b / 10, np.float32)
-        rgb = np.broadcast_to(colour, (camera.height, camera.width, 3)).astype(np.float32)
+        rgb = np.broadcast_to(self.background, (camera.height, camera.width, 3)).astype(np.float32)
+        if self.params.seed != 1:
+            # the test scene's sphere (radius 0.5 at the origin) in grey b/10: better than any
+            # constant image, so not collapsed (a constant grey would score below both baselines)
+            o, d = camera.rays()
+            d = d / np.linalg.norm(d, axis=1, keepdims=True)
+            od = (o * d).sum(1)
+            hit = (od < 0) & (od**2 - (o * o).sum(1) + 0.25 >= 0)
+            rgb = rgb.copy()
+            rgb[hit.reshape(camera.height, camera.width)] = self.params.b / 10
         return rgb, np.full((camera.height, camera.width), np.nan, np.float32)
 
 
