@@ -51,7 +51,7 @@ def test_build_default(benchmark: Any, default_captures: CaptureSet) -> None:
 def test_build_all_raw_points(benchmark: Any, default_captures: CaptureSet) -> None:
     # the reference the down-sampling avoids: Poisson on every raw point (tens of seconds)
     benchmark.group = "poisson_mesh-build"
-    params = PoissonMesh.Params(voxel_size=0.0)
+    params = PoissonMesh.Params(voxel_fraction=0.0)
     rep = benchmark.pedantic(_build, args=(default_captures, params), rounds=1, iterations=1)
     _info(benchmark, rep)
     benchmark.extra_info["raw_points"] = len(unproject_views(default_captures).points)

@@ -717,22 +717,18 @@ def psnr_summary(
         "psnr" (mean of per-view PSNR, dB), "psnr_std", "psnr_views" (N values),
         "psnr_pooled", "psnr_object" (mean over views with object pixels), "psnr_object_pooled".
     """
-    views = [metrics.psnr(a, b) for a, b in zip(pred, target, strict=True)]
-    objects = [metrics.psnr(a, b, c) for a, b, c in zip(pred, target, mask, strict=True)]
-    objects = [v for v in objects if not math.isnan(v)]  # a view without the object says nothing
+    views = metrics.psnr_per_view(pred, target)
+    whole = metrics.mean_std(views)
+    # a view without the object says nothing about it: mean_std leaves its NaN out
+    objects = metrics.mean_std(metrics.psnr_per_view(pred, target, mask))
     return {
-        "psnr": _mean(views),
-        "psnr_std": float(np.std(views)) if views and all(math.isfinite(v) for v in views) else None,
+        "psnr": whole["mean"] if views else math.nan,
+        "psnr_std": whole["std"] if math.isfinite(whole["std"]) else None,
         "psnr_views": views,
         "psnr_pooled": metrics.psnr(pred, target),
-        "psnr_object": _mean(objects),
+        "psnr_object": objects["mean"],
         "psnr_object_pooled": metrics.psnr(pred, target, mask),
     }
-
-
-def _mean(values: list[float]) -> float:
-    # one perfect view (inf) makes the mean inf, as it does in nerfstudio's average
-    return float(np.mean(values)) if values else math.nan
 
 
 def geometry_metrics(rep: Any, gt: Any, options: MeasureOptions) -> dict[str, Any]:

@@ -98,9 +98,9 @@ PAPER_PSNR: dict[tuple[int, float, int], float] = {
 # tiny_nerf has no width parameter: its points trade training steps for quality at one size.
 RATE_DISTORTION_GRIDS: dict[str, dict[str, list[Any]]] = {
     "voxel_carving": {"resolution": [32, 64, 128, 256]},
-    "octree": {"resolution": [0.04, 0.02, 0.01]},
+    "octree": {"resolution_fraction": [0.04, 0.02, 0.01]},
     "poisson_mesh": {"depth": [6, 7, 8, 9]},
-    "point_cloud": {"voxel_size": [0.02, 0.01, 0.005, 0.0]},
+    "point_cloud": {"voxel_fraction": [0.02, 0.01, 0.005, 0.0]},
     "tiny_nerf": {"iterations": [500, 1000, 2000, 4000]},
 }
 

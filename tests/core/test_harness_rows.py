@@ -24,7 +24,7 @@ def test_psnr_is_the_mean_of_per_view_psnr_beside_the_pooled_value() -> None:
     out = psnr_summary(pred, target, mask)
     assert out["psnr_views"] == pytest.approx([20.0, 40.0])
     assert out["psnr"] == pytest.approx(30.0)
-    assert out["psnr_std"] == pytest.approx(10.0)
+    assert out["psnr_std"] == pytest.approx(math.sqrt(200.0))  # sample std (ddof 1), as nerfstudio
     assert out["psnr_pooled"] == pytest.approx(-10 * math.log10((1e-2 + 1e-4) / 2))
     assert out["psnr_object"] == pytest.approx(20.0)
     assert out["psnr_object_pooled"] == pytest.approx(20.0)
