@@ -33,7 +33,7 @@ _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
 
 def tiny_captures() -> CaptureSet:
     """The conformance fixture: an analytic sphere, 12 views of 32x32 (9 train, 3 test)."""
-    from repbench.datasets.analytic import analytic_captures
+    from repbench.core.analytic import analytic_captures
 
     return analytic_captures("sphere", size=0.5, views=12, width=32, height=32)
 

@@ -26,10 +26,10 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
+from repbench.core.poses import hemisphere_poses, split_views
+from repbench.core.visibility import visible_points
 from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEWS
 from repbench.datasets.ground_truth import body_parts, object_ground_truth, parts_mesh
-from repbench.datasets.poses import hemisphere_poses, split_views
-from repbench.datasets.visibility import visible_points
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 # PyBullet reads these mesh formats itself; others are converted to .obj for it first
@@ -379,7 +379,7 @@ def generate_captures(
             "pybullet_api_version": int(api),
             "seed": opts.seed,
             "simulator": "pybullet/TinyRenderer",
-            # how ground_truth.visible_points was made (repbench.datasets.visibility)
+            # how ground_truth.visible_points was made (repbench.core.visibility)
             "visibility": {"cameras": "all views", "ground_occludes": opts.ground},
         },
     )

@@ -6,5 +6,5 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/mypy core plugins datasets
+.venv/bin/mypy core datasets bench cli plugins
 .venv/bin/python -m pytest "$@"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
+from repbench.core.analytic import analytic_captures
 from repbench.core.captures import CaptureSet
-from repbench.datasets.analytic import analytic_captures
 
 
 def cuda_available() -> bool:

@@ -6,22 +6,26 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def pyproject() -> dict:
+    return tomllib.loads((ROOT / "pyproject.toml").read_text())
+
+
 # the source folders and the package each installs as (pyproject's package-dir)
-FOLDERS = {"core": "repbench.core", "plugins": "repbench.plugins", "datasets": "repbench.datasets"}
+FOLDERS = {folder: package for package, folder in pyproject()["tool"]["setuptools"]["package-dir"].items()}
 
 
 def packages_on_disk(root: Path = ROOT) -> set[str]:
     """Dotted names of every folder with an __init__.py under the source folders."""
     found = set()
     for folder, package in FOLDERS.items():
+        if not (root / folder).is_dir():
+            continue
         for init in (root / folder).rglob("__init__.py"):
             rel = init.parent.relative_to(root / folder)
             found.add(".".join([package, *rel.parts]))
     return found
-
-
-def pyproject() -> dict:
-    return tomllib.loads((ROOT / "pyproject.toml").read_text())
 
 
 def test_every_subpackage_is_listed_in_pyproject() -> None:

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from repbench.core.cli import main
+from repbench.cli.main import main
 from repbench.core.conformance import ConformanceSuite
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
@@ -119,7 +119,7 @@ def test_unknown_name_lists_the_available_ones() -> None:
 
 def test_no_plugin_manager_at_import_time() -> None:
     # importing the package must not load entry points (datasette's mistake)
-    code = "import repbench.core.registry, repbench.core.cli, sys; print('repbench_hull' in sys.modules)"
+    code = "import repbench.core.registry, repbench.cli.main, sys; print('repbench_hull' in sys.modules)"
     import subprocess
 
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

@@ -14,9 +14,9 @@ from typing import Any
 import pytest
 from click.testing import CliRunner
 
+from repbench.cli.main import main
 from repbench.core.atomic import atomic_dir
 from repbench.core.captures import CaptureSet
-from repbench.core.cli import main
 from repbench.datasets import cache
 from repbench.datasets.formats import TRANSFORMS, remove_stale_temps, save_captures
 from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
@@ -87,7 +87,7 @@ def test_killed_save_then_next_save_cleans_up(tmp_path: Path) -> None:
     # a child starts a save into tmp/cap and is killed with SIGKILL in the middle of it
     code = (
         "import os, signal, numpy as np\n"
-        "from repbench.datasets.analytic import analytic_captures\n"
+        "from repbench.core.analytic import analytic_captures\n"
         "from repbench.datasets import formats\n"
         "cs = analytic_captures('box', views=4, width=8, height=8)\n"
         "real = np.save\n"
@@ -100,7 +100,7 @@ def test_killed_save_then_next_save_cleans_up(tmp_path: Path) -> None:
     assert proc.returncode == -9
     leftovers = [p for p in tmp_path.iterdir() if p.name.startswith(".cap.")]
     assert len(leftovers) == 1 and not (tmp_path / "cap").exists()
-    from repbench.datasets.analytic import analytic_captures
+    from repbench.core.analytic import analytic_captures
 
     save_captures(analytic_captures("box", views=4, width=8, height=8), tmp_path / "cap")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cap"]
@@ -155,7 +155,7 @@ def test_progress_bar_on_a_terminal(tmp_path: Path) -> None:
 
     reader = threading.Thread(target=drain)
     reader.start()
-    code = "import sys; from repbench.core.cli import main; sys.exit(main())"
+    code = "import sys; from repbench.cli.main import main; sys.exit(main())"
     args = ["capture", str(tmp_path / "cap"), "--views", "3", "--size", "8"]
     proc = subprocess.run(
         [sys.executable, "-c", code, *args], stderr=slave, stdout=subprocess.PIPE, timeout=120, check=False
@@ -172,7 +172,7 @@ def test_two_real_processes_generate_the_cache_once(tmp_path: Path) -> None:
     # each child replaces the generator by a slow fake that logs its call, then asks the cache
     code = (
         "import sys, time\n"
-        "from repbench.datasets.analytic import analytic_captures\n"
+        "from repbench.core.analytic import analytic_captures\n"
         "import repbench.datasets.pybullet_capture as pc\n"
         "from repbench.datasets import cache\n"
         "def fake(opts):\n"

@@ -25,8 +25,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from repbench.core.analytic import analytic_captures
 from repbench.core.errors import CaptureError
-from repbench.datasets.analytic import analytic_captures
 from repbench.datasets.formats import load_captures, save_captures
 
 MEMORY_LIMIT = 2 * 2**30  # the child's address space: far below what a bad header asks for

@@ -14,8 +14,8 @@ import trimesh
 from click.testing import CliRunner
 from PIL import Image
 
+from repbench.cli.main import main
 from repbench.core.captures import CaptureSet
-from repbench.core.cli import main
 from repbench.core.errors import CaptureError
 from repbench.datasets.formats import load_captures, save_captures
 from repbench.datasets.safe_read import read_json, read_npy

@@ -11,9 +11,9 @@ import trimesh
 
 from repbench.core.camera import Camera, look_at
 from repbench.core.captures import CaptureSet
+from repbench.core.visibility import visible_mask
 from repbench.datasets.formats import load_captures, save_captures
 from repbench.datasets.summary import capture_summary
-from repbench.datasets.visibility import visible_mask
 
 UP = np.array([0.0, 0.0, 1.0])
 

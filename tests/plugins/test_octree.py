@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from repbench.core.analytic import analytic_captures, true_volume
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
-from repbench.datasets.analytic import analytic_captures, true_volume
 from repbench.plugins.octree import UNKNOWN, Octree
 
 RES = 0.05

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from repbench.core.analytic import analytic_captures, analytic_ground_truth
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
-from repbench.datasets.analytic import analytic_captures, analytic_ground_truth
 from repbench.plugins.point_cloud import PointCloud, unproject_views
 
 VOXEL = 0.05

@@ -16,11 +16,11 @@ from functools import cache
 import numpy as np
 import pytest
 
+from repbench.core.analytic import analytic_captures
 from repbench.core.captures import CaptureSet
 from repbench.core.metrics import fscore
 from repbench.core.registry import load_registry
 from repbench.core.representation import Representation
-from repbench.datasets.analytic import analytic_captures
 from repbench.plugins.octree import Octree
 
 #: 0.09 m and 3 m across: pybullet_data's duck and a large teddy, as in the issue

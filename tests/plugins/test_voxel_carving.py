@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from repbench.core.analytic import analytic_captures, true_volume
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
-from repbench.datasets.analytic import analytic_captures, true_volume
 from repbench.plugins._grid import surface_mask
 from repbench.plugins.voxel_carving import (
     VoxelCarving,

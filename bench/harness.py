@@ -127,7 +127,7 @@ def default_memory_limit_bytes(fraction: float = DEFAULT_MEMORY_FRACTION) -> int
     `repbench run` and `repbench sweep` pass this to `run_plugin(memory_limit_bytes=...)` when
     no `--memory-limit` is given. None when the total is unknown (then there is no limit).
     """
-    from repbench.core.environment import total_memory_bytes
+    from repbench.bench.environment import total_memory_bytes
 
     total = total_memory_bytes()
     return int(total * fraction) if total else None

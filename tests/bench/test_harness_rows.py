@@ -8,10 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from repbench.bench.harness import MeasureOptions, geometry_metrics, image_metrics, psnr_summary
 from repbench.core import metrics
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet, GroundTruth
-from repbench.core.harness import MeasureOptions, geometry_metrics, image_metrics, psnr_summary
 
 
 def test_psnr_is_the_mean_of_per_view_psnr_beside_the_pooled_value() -> None:

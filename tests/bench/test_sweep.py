@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from repbench.core import sweep as S
-from repbench.core import sweep_report as R
+from repbench.bench import sweep as S
+from repbench.bench import sweep_report as R
+from repbench.bench.harness import MeasureOptions
 from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
-from repbench.core.harness import MeasureOptions
 from repbench.core.params import RepParams, param
 from repbench.core.registry import Registry
 from repbench.core.representation import Representation, check_points
@@ -93,7 +93,7 @@ class GridToy(Representation):
 
 @pytest.fixture(scope="module")
 def capture_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from repbench.datasets.analytic import analytic_captures
+    from repbench.core.analytic import analytic_captures
     from repbench.datasets.formats import save_captures
 
     folder = tmp_path_factory.mktemp("sweep") / "captures"
@@ -329,8 +329,8 @@ def test_ray_missing_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> Non
 # ----------------------------------------------------------------------------- CLI
 @pytest.fixture
 def cli(monkeypatch: pytest.MonkeyPatch) -> Any:
+    from repbench.cli.main import main
     from repbench.core import registry as reg
-    from repbench.core.cli import main
 
     registry = Registry()
     registry.add(GridToy)
@@ -487,8 +487,8 @@ def test_cli_timeout_must_be_finite_and_positive(cli: Any, capture_dir: Path, va
 
 
 def test_parse_memory_limit() -> None:
-    import repbench.core.cli  # noqa: F401  (cli_sweep is loaded through the CLI it plugs into)
-    from repbench.core.cli_sweep import parse_memory_limit
+    import repbench.cli.main  # noqa: F401  (cli_sweep is loaded through the CLI it plugs into)
+    from repbench.cli.sweep import parse_memory_limit
 
     assert parse_memory_limit(None) is None
     assert parse_memory_limit("8G") == 8 * 10**9 and parse_memory_limit("512MiB") == 512 * 2**20
@@ -501,7 +501,7 @@ def test_parse_memory_limit() -> None:
 @pytest.fixture
 def limit_aware_harness(monkeypatch: pytest.MonkeyPatch) -> list[int | None]:
     """A run_plugin that takes memory_limit_bytes (as the harness's will) and records it."""
-    from repbench.core import harness
+    from repbench.bench import harness
 
     real = harness.run_plugin
     seen: list[int | None] = []
@@ -555,7 +555,7 @@ def test_without_memory_limit_the_harness_default_applies(
 
 
 def test_memory_limit_needs_a_harness_that_takes_it(monkeypatch: pytest.MonkeyPatch) -> None:
-    from repbench.core import harness
+    from repbench.bench import harness
 
     def old_run_plugin(job: Any, captures_dir: Path, run_dir: Path, options: Any) -> dict[str, Any]:
         raise AssertionError("not called")

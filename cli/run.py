@@ -23,22 +23,22 @@ from typing import Any
 
 import click
 
+from repbench.bench.results import check_can_create
 from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError, ParamError
 from repbench.core.registry import Registry, load_registry
 from repbench.core.representation import PROFILES, Representation
-from repbench.core.results import check_can_create
 
 
 def input_errors_exit_2(func: Callable[..., Any]) -> Callable[..., Any]:
-    """`repbench.core.cli.input_errors_exit_2`, imported when called.
+    """`repbench.cli.main.input_errors_exit_2`, imported when called.
 
-    core/cli.py imports this module to register the commands, so importing it here at load
+    cli/main.py imports this module to register the commands, so importing it here at load
     time would be circular.
     """
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        from repbench.core.cli import input_errors_exit_2 as wrap
+        from repbench.cli.main import input_errors_exit_2 as wrap
 
         return wrap(func)(*args, **kwargs)
 
@@ -92,7 +92,7 @@ class _MemoryLimitOption(click.Option):
         record = super().get_help_record(ctx)
         if record is None:
             return None
-        from repbench.core.harness import DEFAULT_MEMORY_FRACTION, default_memory_limit_bytes
+        from repbench.bench.harness import DEFAULT_MEMORY_FRACTION, default_memory_limit_bytes
 
         limit = default_memory_limit_bytes()
         here = f"{limit / 1024**3:.1f}G here" if limit else "no limit here: the total is unknown"
@@ -273,7 +273,7 @@ def run_cmd(
     as_json: bool,
 ) -> None:
     """Build and measure every registered representation on one capture set."""
-    from repbench.core.harness import MeasureOptions, default_memory_limit_bytes
+    from repbench.bench.harness import MeasureOptions, default_memory_limit_bytes
 
     registry = load_registry()
     names = list(dict.fromkeys(plugins)) if plugins else registry.names()
@@ -301,7 +301,7 @@ def run_cmd(
     if as_json:
         click.echo(_results_json(run_dir, rows))
     else:
-        from repbench.core.report import format_table
+        from repbench.bench.report import format_table
 
         click.echo(format_table(rows))
         click.echo(f"\nrun folder: {run_dir}")
@@ -330,9 +330,9 @@ def run_benchmark(
     the run folder is marked interrupted, the report of the finished rows written, and
     `KeyboardInterrupt` raised again.
     """
-    from repbench.core.environment import collect_environment
-    from repbench.core.harness import PluginJob, run_plugin
-    from repbench.core.results import RunFolder
+    from repbench.bench.environment import collect_environment
+    from repbench.bench.harness import PluginJob, run_plugin
+    from repbench.bench.results import RunFolder
     from repbench.datasets.formats import load_captures
 
     captures = load_captures(captures_dir)
@@ -375,7 +375,7 @@ def write_report_or_reason(run_dir: Path) -> str | None:
 
     The rows are on disk before the report is written, so a failure here loses nothing else.
     """
-    from repbench.core.report import write_report
+    from repbench.bench.report import write_report
 
     try:
         write_report(run_dir)
@@ -443,8 +443,8 @@ def _save_ground_truth_views(captures: Any, folder: Any, count: int) -> None:
 
 def _results_json(run_dir: Path, rows: list[dict[str, Any]]) -> str:
     """The rows as strict JSON (infinite values null and listed under "infinite")."""
+    from repbench.bench.results import encode_row
     from repbench.core.atomic import _finite
-    from repbench.core.results import encode_row
 
     doc = {"run_dir": str(run_dir), "results": [encode_row(r) for r in rows]}
     return json.dumps(_finite(doc), indent=2, default=str)
@@ -456,7 +456,7 @@ def _results_json(run_dir: Path, rows: list[dict[str, Any]]) -> str:
 @input_errors_exit_2
 def report_cmd(run_dir: Path, as_json: bool) -> None:
     """Write report.md and a self-contained report.html for RUN_DIR."""
-    from repbench.core.report import write_report
+    from repbench.bench.report import write_report
 
     if not (run_dir / "run.json").is_file():
         raise InputError(f"{run_dir}: not a run folder (no run.json)")

@@ -20,10 +20,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from repbench.bench.figures import pyplot, save_figure
+from repbench.bench.results import STATUS_OK, RunFolder
 from repbench.core.atomic import write_text
-from repbench.core.figures import pyplot, save_figure
 from repbench.core.metrics import format_metric
-from repbench.core.results import STATUS_OK, RunFolder
 
 MB = 1e6  # the paper's MB are 10^6 bytes
 

@@ -17,10 +17,7 @@ import psutil
 import pytest
 from click.testing import CliRunner
 
-from repbench.core import cli_run, progress
-from repbench.core.cli import main
-from repbench.core.errors import EXIT_BAD_INPUT, EXIT_PLUGIN_FAILED
-from repbench.core.harness import (
+from repbench.bench.harness import (
     MeasureOptions,
     PluginJob,
     _forward_progress,
@@ -28,8 +25,12 @@ from repbench.core.harness import (
     resolve_class,
     run_plugin,
 )
+from repbench.cli import run as cli_run
+from repbench.cli.main import main
+from repbench.core import progress
+from repbench.core.analytic import analytic_captures
+from repbench.core.errors import EXIT_BAD_INPUT, EXIT_PLUGIN_FAILED
 from repbench.core.registry import Registry, load_registry
-from repbench.datasets.analytic import analytic_captures
 from repbench.datasets.formats import save_captures
 
 
@@ -244,7 +245,7 @@ DRIVER = """
 import sys
 sys.path.insert(0, sys.argv[3])
 import _harness_plugins as hp
-from repbench.core.harness import MeasureOptions, PluginJob, run_plugin
+from repbench.bench.harness import MeasureOptions, PluginJob, run_plugin
 job = PluginJob.from_class(hp.HangMap, hp.HangMap.Params())
 run_plugin(job, sys.argv[1], sys.argv[2], MeasureOptions(timeout_s=120),
            lambda name, stage, t: print(stage, flush=True))
@@ -253,7 +254,7 @@ run_plugin(job, sys.argv[1], sys.argv[2], MeasureOptions(timeout_s=120),
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
 def test_child_dies_with_its_parent(captures_dir: Path, tmp_path: Path) -> None:
-    here = str(Path(__file__).parent)
+    here = str(Path(__file__).parents[1])  # where _harness_plugins lives
     driver = subprocess.Popen(
         [sys.executable, "-c", DRIVER, str(captures_dir), str(tmp_path), here],
         stdout=subprocess.PIPE,

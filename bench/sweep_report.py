@@ -23,11 +23,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from repbench.core.atomic import write_text
-from repbench.core.figures import pyplot, save_figure
-from repbench.core.metrics import format_metric
-from repbench.core.results import csv_cell
-from repbench.core.sweep import (
+from repbench.bench.figures import pyplot, save_figure
+from repbench.bench.results import csv_cell
+from repbench.bench.sweep import (
     PAPER_GRID,
     PAPER_PLUGIN,
     SEED_FACTOR,
@@ -37,6 +35,8 @@ from repbench.core.sweep import (
     paper_status,
     run_status,
 )
+from repbench.core.atomic import write_text
+from repbench.core.metrics import format_metric
 
 # (column, digits) of the metrics in Table 1; build_info's final_loss first
 METRICS = (

@@ -476,7 +476,7 @@ class SweepFolder:
             lock.release()
 
     def write_row(self, row: dict[str, Any]) -> None:
-        from repbench.core.results import encode_row
+        from repbench.bench.results import encode_row
 
         write_json(self.row_path(str(row["run_id"])), encode_row(row))
 
@@ -486,7 +486,7 @@ class SweepFolder:
         Raises:
             InputError: a row file that is not JSON (named).
         """
-        from repbench.core.results import decode_row
+        from repbench.bench.results import decode_row
 
         rows: list[dict[str, Any]] = []
         if not self.runs_dir.is_dir():
@@ -560,7 +560,7 @@ def plugin_kwargs(memory_limit_bytes: int | None) -> dict[str, Any]:
         return {}
     import inspect
 
-    from repbench.core.harness import run_plugin
+    from repbench.bench.harness import run_plugin
 
     if "memory_limit_bytes" not in inspect.signature(run_plugin).parameters:
         raise InputError("--memory-limit: this version of the harness cannot limit a run's memory")
@@ -579,7 +579,7 @@ def local_executor(
     """
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
-    from repbench.core.harness import run_plugin
+    from repbench.bench.harness import run_plugin
 
     started = time.time()
     pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="repbench-sweep")
@@ -636,7 +636,7 @@ def _ray_task(
     job: Any, captures_dir: str, run_dir: str, options: Any, run_kwargs: dict[str, Any]
 ) -> dict[str, Any]:
     """The body of one Ray task: the same `run_plugin` child as the local executor."""
-    from repbench.core.harness import run_plugin
+    from repbench.bench.harness import run_plugin
 
     return run_plugin(job, Path(captures_dir), Path(run_dir), options, **run_kwargs)
 
@@ -786,8 +786,8 @@ def run_sweep(
             another sweep running in the folder, Ray missing.
         SweepInterrupted: on KeyboardInterrupt, after saving what finished.
     """
-    from repbench.core.harness import PluginJob
-    from repbench.core.sweep_report import write_tables
+    from repbench.bench.harness import PluginJob
+    from repbench.bench.sweep_report import write_tables
     from repbench.datasets.formats import load_captures
 
     captures_dir = Path(captures_dir).resolve()

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from repbench.core import report
-from repbench.core.results import RunFolder, decode_row, encode_row
+from repbench.bench import report
+from repbench.bench.results import RunFolder, decode_row, encode_row
 
 MB = 1_000_000
 

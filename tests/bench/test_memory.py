@@ -10,7 +10,7 @@ import numpy as np
 import psutil
 import pytest
 
-from repbench.core.harness import (
+from repbench.bench.harness import (
     RSS_METHOD_HWM,
     BuildMemory,
     MeasureOptions,
@@ -18,7 +18,7 @@ from repbench.core.harness import (
     default_memory_limit_bytes,
     run_plugin,
 )
-from repbench.datasets.analytic import analytic_captures
+from repbench.core.analytic import analytic_captures
 from repbench.datasets.formats import save_captures
 
 MB = 1_000_000

@@ -19,7 +19,7 @@ from typing import Any
 
 import click
 
-from repbench.core.cli import input_errors_exit_2
+from repbench.cli.main import input_errors_exit_2
 from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
 from repbench.core.representation import PROFILES
 
@@ -236,9 +236,9 @@ def sweep_cmd(
       repbench sweep tiny_nerf --paper --workers 2
       repbench sweep --rate-distortion --out sweeps/rd
     """
-    from repbench.core.harness import MeasureOptions
+    from repbench.bench.harness import MeasureOptions
+    from repbench.bench.sweep import make_spec, paper_grid_texts, parse_grid
     from repbench.core.registry import load_registry
-    from repbench.core.sweep import make_spec, paper_grid_texts, parse_grid
 
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
@@ -303,8 +303,8 @@ def _run(
     retry_failed: bool,
     label: str,
 ) -> Any:
-    from repbench.core.sweep import SweepInterrupted, run_sweep
-    from repbench.core.sweep_report import write_sweep_report
+    from repbench.bench.sweep import SweepInterrupted, run_sweep
+    from repbench.bench.sweep_report import write_sweep_report
 
     try:
         result = run_sweep(
@@ -334,9 +334,9 @@ def _run(
 
 def _finish(folders: list[Path], as_json: bool) -> None:
     """Print the tables (or JSON) and exit 1 when a run failed."""
+    from repbench.bench.sweep import SweepFolder
+    from repbench.bench.sweep_report import table1, table2
     from repbench.core.atomic import _finite
-    from repbench.core.sweep import SweepFolder
-    from repbench.core.sweep_report import table1, table2
 
     docs, failed = [], False
     for root in folders:
@@ -379,10 +379,10 @@ def _rate_distortion(
     retry_failed: bool,
     as_json: bool,
 ) -> None:
+    from repbench.bench.harness import MeasureOptions
+    from repbench.bench.sweep import check_out_path, format_value, make_spec, rate_distortion_grid
+    from repbench.bench.sweep_report import write_rate_distortion
     from repbench.core.errors import ParamError
-    from repbench.core.harness import MeasureOptions
-    from repbench.core.sweep import check_out_path, format_value, make_spec, rate_distortion_grid
-    from repbench.core.sweep_report import write_rate_distortion
 
     names = list(dict.fromkeys(plugins)) or [
         n for n in registry.names() if rate_distortion_grid(registry.get(n))

@@ -10,11 +10,12 @@ import _harness_plugins as hp
 import pytest
 from click.testing import CliRunner
 
-from repbench.core import cli_run, harness
-from repbench.core.cli import main
+from repbench.bench import harness
+from repbench.cli import run as cli_run
+from repbench.cli.main import main
+from repbench.core.analytic import analytic_captures
 from repbench.core.errors import EXIT_BAD_INPUT, EXIT_PLUGIN_FAILED, ParamError
 from repbench.core.registry import Registry, load_registry
-from repbench.datasets.analytic import analytic_captures
 from repbench.datasets.formats import save_captures
 
 FAST = ("--plugin", "ball_map")
@@ -112,7 +113,7 @@ def test_memory_limit_reaches_the_harness(
         return {"name": job.name, "status": "ok", "error": None, "params": job.params}
 
     monkeypatch.setattr(harness, "run_plugin", fake)
-    monkeypatch.setattr("repbench.core.report.write_report", lambda root: {})
+    monkeypatch.setattr("repbench.bench.report.write_report", lambda root: {})
     assert (
         _run(
             "--captures", str(captures_dir), *FAST, "--memory-limit", "2G", "--out", str(tmp_path / "a")
@@ -180,7 +181,7 @@ def test_a_report_that_cannot_be_written_keeps_the_rows(
     def full_disk(root: Path) -> None:
         raise OSError(28, "No space left on device", str(root / "report.html"))
 
-    monkeypatch.setattr("repbench.core.report.write_report", full_disk)
+    monkeypatch.setattr("repbench.bench.report.write_report", full_disk)
     out = tmp_path / "r"
     res = _run("--captures", str(captures_dir), *FAST, "--out", str(out), "--json")
     assert res.exit_code == EXIT_PLUGIN_FAILED
@@ -243,7 +244,7 @@ def test_report_command_on_a_full_disk_says_so(tmp_path: Path, monkeypatch: pyte
     def full_disk(root: Path) -> None:
         raise OSError(28, "No space left on device", str(root / "report.md"))
 
-    monkeypatch.setattr("repbench.core.report.write_report", full_disk)
+    monkeypatch.setattr("repbench.bench.report.write_report", full_disk)
     res = CliRunner().invoke(main, ["report", str(tmp_path / "run")], catch_exceptions=False)
     assert res.exit_code == EXIT_PLUGIN_FAILED
     assert (

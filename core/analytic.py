@@ -15,8 +15,8 @@ from numpy.typing import NDArray
 
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet, GroundTruth
-from repbench.datasets.poses import hemisphere_poses, split_views
-from repbench.datasets.visibility import visible_points
+from repbench.core.poses import hemisphere_poses, split_views
+from repbench.core.visibility import visible_points
 
 Shape = Literal["sphere", "box"]
 

@@ -45,7 +45,7 @@ def main() -> None:
 @click.option("--errors/--no-errors", default=True, help="Show plugins that failed to load.")
 def list_cmd(as_json: bool, errors: bool) -> None:
     """List every registered representation: description, parameters, capabilities."""
-    from repbench.core.listing import describe_registry, format_registry
+    from repbench.cli.listing import describe_registry, format_registry
     from repbench.core.registry import load_registry
 
     registry = load_registry()
@@ -130,8 +130,8 @@ def capture_cmd(
 
 
 # commands that live in their own modules; imported last because they use this module's helpers
-from repbench.core.cli_run import report_cmd, run_cmd  # noqa: E402
-from repbench.core.cli_sweep import sweep_cmd  # noqa: E402
+from repbench.cli.run import report_cmd, run_cmd  # noqa: E402
+from repbench.cli.sweep import sweep_cmd  # noqa: E402
 
 for _command in (run_cmd, report_cmd, sweep_cmd):
     main.add_command(_command)
