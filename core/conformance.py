@@ -26,7 +26,13 @@ import pytest
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.params import RepParams
-from repbench.core.representation import HasSurface, Renderable, Representation
+from repbench.core.representation import (
+    Distance,
+    HasSurface,
+    Renderable,
+    Representation,
+    distance_is_signed,
+)
 
 _SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
 
@@ -172,6 +178,40 @@ class ConformanceSuite:
             pytest.skip(f"{built.name} has no surface_points")
         pts = built.surface_points(500)
         assert pts.shape == (500, 3) and pts.dtype == np.float32 and np.isfinite(pts).all()
+
+    # ------------------------------------------------------------------ distance (optional)
+    def test_distance_shape_dtype_sign(self, built: Representation, captures: CaptureSet) -> None:
+        if not isinstance(built, Distance):
+            pytest.skip(f"{built.name} has no distance")
+        pts = query_points(captures)
+        dist = built.distance(pts)
+        assert isinstance(dist, np.ndarray) and dist.shape == (len(pts),) and dist.dtype == np.float32
+        assert np.isfinite(dist).all(), "distance must be finite everywhere, far points included"
+        if not distance_is_signed(built):
+            assert (dist >= 0).all(), "an unsigned distance is never negative"
+        assert built.distance(pts.astype(np.float32)).shape == (len(pts),)
+        assert built.distance(np.zeros((0, 3))).shape == (0,)
+
+    def test_distance_rejects_bad_input(self, built: Representation) -> None:
+        if not isinstance(built, Distance):
+            pytest.skip(f"{built.name} has no distance")
+        with pytest.raises(InputError, match=r"points.*\(N, 3\)"):
+            built.distance(np.zeros((4, 2)))
+        with pytest.raises(InputError, match=r"points.*NaN"):
+            built.distance(np.array([[0.0, np.nan, 0.0]]))
+        with pytest.raises(InputError, match=r"points.*NaN"):
+            built.distance(np.array([[np.inf, 0.0, 0.0]]))
+
+    def test_distance_save_load_identical(
+        self, built: Representation, captures: CaptureSet, tmp_path: Path
+    ) -> None:
+        if not isinstance(built, Distance):
+            pytest.skip(f"{built.name} has no distance")
+        path = built.save(tmp_path / f"map{built.suffix}")
+        loaded = type(built).load(path)
+        assert isinstance(loaded, Distance)
+        pts = query_points(captures)
+        np.testing.assert_array_equal(loaded.distance(pts), built.distance(pts))
 
 
 def _nan0(a: np.ndarray) -> np.ndarray:

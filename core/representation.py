@@ -1,9 +1,10 @@
 """The `Representation` contract every plugin implements.
 
 A representation is built from a capture set's train split, saved in its own open format,
-loaded back without executing code, sized in bytes on disk, and queried for occupancy. Two
+loaded back without executing code, sized in bytes on disk, and queried for occupancy. Three
 optional capabilities are found with `isinstance` on the protocols below: `Renderable`
-(image metrics) and `HasSurface` (geometric metrics).
+(image metrics), `HasSurface` (geometric metrics) and `Distance` (distance metrics: the
+planner's "how far is the nearest obstacle?").
 """
 
 from __future__ import annotations
@@ -123,6 +124,36 @@ class HasSurface(Protocol):
         ...
 
 
+@runtime_checkable
+class Distance(Protocol):
+    """A representation that answers "how far is the nearest surface?" (a planner's question).
+
+    The answer is unsigned (>= 0) unless the plugin states it is signed: then positive
+    outside the object, negative inside, zero on the surface (a TSDF/ESDF's convention). A
+    plugin states which with the class attribute `distance_signed: ClassVar[bool]` (absent:
+    unsigned), so a harness can compare against the exact unsigned or signed distance.
+    """
+
+    def distance(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Distance from world points to the map's nearest surface.
+
+        Args:
+            points: (N, 3) float world points, metres; validated with `check_points`.
+
+        Returns:
+            (N,) float32 metres, finite; >= 0 unless the plugin is signed (see the class doc).
+
+        Raises:
+            InputError: `points` is not (N, 3) or not finite; the message names the argument.
+        """
+        ...
+
+
+def distance_is_signed(cls_or_obj: type[Representation] | Representation) -> bool:
+    """Whether a plugin's `distance` is signed (its `distance_signed` attribute; default False)."""
+    return bool(getattr(cls_or_obj, "distance_signed", False))
+
+
 def check_points(points: NDArray[np.floating], what: str = "points") -> NDArray[np.float64]:
     """Validate a query array at the API boundary and return it as (N, 3) float64.
 
@@ -139,5 +170,6 @@ def check_points(points: NDArray[np.floating], what: str = "points") -> NDArray[
 
 
 def capabilities(cls_or_obj: type[Representation] | Representation) -> list[str]:
-    """The optional capabilities a representation offers: "render", "surface_points"."""
-    return [name for name in ("render", "surface_points") if callable(getattr(cls_or_obj, name, None))]
+    """The optional capabilities a representation offers: "render", "surface_points", "distance"."""
+    names = ("render", "surface_points", "distance")
+    return [name for name in names if callable(getattr(cls_or_obj, name, None))]
