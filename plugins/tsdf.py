@@ -1,0 +1,745 @@
+"""Truncated signed distance field (TSDF) fused from the depth views, with an ESDF beyond the band.
+
+The map robot arms and mobile bases build today (KinectFusion, voxblox, nvblox): every train
+view's depth (NaN -> 0, which Open3D skips) and colour is integrated into Open3D's tensor
+`VoxelBlockGrid` (hashed blocks of `block_resolution`^3 voxels allocated around the depth
+points; measured faster here than the legacy `ScalableTSDFVolume`, see
+benchmarks/test_tsdf_bench.py). Our cameras are OpenGL camera-to-world; Open3D wants an
+OpenCV world-to-camera extrinsic, so the extrinsic is `inv(c2w @ diag(1, -1, -1, 1))`.
+
+Open3D samples the TSDF at grid points: voxel (block b, local l) holds the value at world
+`(b * r + l) * voxel_size`, in units of the truncation distance (`tsdf * trunc` is metres,
+positive in front of the surface, clamped to [-1, 1]). After the build only NumPy arrays are
+kept: the blocks, and a dense copy over the scene bounds (and every block) that answers
+queries, distances and the ESDF.
+
+File (`.npz`, `np.savez_compressed`, loads with `allow_pickle=False`; no object arrays):
+`magic` "repbench.tsdf", `version` 1, scalars `voxel_size` (m), `trunc_voxels`,
+`block_resolution`, `depth_max` (m), `weight_threshold`; `bounds` (2, 3) float64,
+`background` (3,) float32; `block_keys` (B, 3) int32, `tsdf` (B, r, r, r) float16 (units
+of the truncation distance), `weight` (B, r, r, r) float16 (observation counts, exact in
+float16 up to 2048), `color` (B, r, r, r, 3) uint8; and the extracted marching-cubes mesh
+`mesh_vertices` (V, 3) float32, `mesh_faces` (F, 3) int32, `mesh_colors` (V, 3) uint8, saved
+in the same file, so `size()` (the file's bytes) counts the mesh.
+"""
+
+from __future__ import annotations
+
+import os
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+from repbench.core.atomic import atomic_path
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError, ParamError
+from repbench.core.hookspecs import hookimpl
+from repbench.core.params import RepParams, param
+from repbench.core.representation import PROFILES, Representation, check_points
+
+MAGIC = "repbench.tsdf"
+VERSION = 1
+#: occupancy of a voxel never observed (or below the weight threshold), as the octree's
+UNKNOWN = 0.5
+#: the dense query/ESDF grid may hold at most this many voxels (memory and EDT time bound)
+MAX_DENSE_VOXELS = 2**25
+#: a loaded file's dense grid may hold at most this many times its stored voxels (or
+#: LOAD_DENSE_FLOOR), so a small hostile file cannot make a huge grid through wide block keys
+LOAD_DENSE_RATIO = 256
+LOAD_DENSE_FLOOR = 2**22
+#: deflate cannot expand a stored member by more than about 1032x; a larger declared array is hostile
+MAX_DEFLATE_RATIO = 1100
+#: OpenGL camera axes (y up, looking down -z) to OpenCV's (y down, looking down +z)
+GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+SEED = 0
+
+_SCALARS = {
+    "voxel_size": np.float64,
+    "trunc_voxels": np.float64,
+    "block_resolution": np.int64,
+    "depth_max": np.float64,
+    "weight_threshold": np.float64,
+}
+
+
+# ------------------------------------------------------------------------------- the map arrays
+@dataclass(frozen=True)
+class Blocks:
+    """The integrated voxel blocks, sorted by key (exactly what the file holds).
+
+    Attributes:
+        keys: (B, 3) int32 block coordinates. tsdf: (B, r, r, r) float16 in [-1, 1], units of
+        the truncation distance. weight: (B, r, r, r) float16 observation counts.
+        color: (B, r, r, r, 3) uint8.
+    """
+
+    keys: NDArray[np.int32]
+    tsdf: NDArray[np.float16]
+    weight: NDArray[np.float16]
+    color: NDArray[np.uint8]
+
+
+@dataclass(frozen=True)
+class Mesh:
+    """The marching-cubes mesh: vertices (V, 3) float32 m, faces (F, 3) int32, colors (V, 3) uint8."""
+
+    vertices: NDArray[np.float32]
+    faces: NDArray[np.int32]
+    colors: NDArray[np.uint8]
+
+
+def opencv_extrinsic(camera: Camera) -> NDArray[np.float64]:
+    """(4, 4) OpenCV world-to-camera extrinsic (x right, y down, z forward) of an OpenGL camera."""
+    return np.linalg.inv(camera.c2w @ GL_TO_CV)
+
+
+def intrinsic_matrix(camera: Camera) -> NDArray[np.float64]:
+    """(3, 3) pinhole K. Open3D truncates the projected u to the pixel index, so pixel j covers
+    [j, j+1) as in `Camera.project`: cx and cy are used as they are."""
+    return np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
+
+
+def integrate_vbg(
+    train: CaptureSet, voxel: float, block_res: int, trunc_voxels: float, depth_max: float
+) -> Any:
+    """Integrate every view of `train` into a new Open3D `VoxelBlockGrid` (tsdf, weight, color).
+
+    Depth NaN becomes 0 (Open3D's "no measurement"); colour is float32 in [0, 1].
+    """
+    import open3d
+
+    o3d: Any = open3d  # Open3D's stubs reject NumPy arrays its pybind API takes
+
+    vbg = o3d.t.geometry.VoxelBlockGrid(
+        ("tsdf", "weight", "color"),
+        (o3d.core.float32, o3d.core.float32, o3d.core.float32),
+        ((1), (1), (3)),
+        voxel,
+        block_res,
+        1000,
+    )
+    for i, cam in enumerate(train.cameras):
+        depth = o3d.t.geometry.Image(
+            o3d.core.Tensor(np.nan_to_num(train.depth[i], nan=0.0).astype(np.float32))
+        )
+        color = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(train.rgb[i], np.float32) / 255.0))
+        k = o3d.core.Tensor(intrinsic_matrix(cam))
+        e = o3d.core.Tensor(opencv_extrinsic(cam))
+        coords = vbg.compute_unique_block_coordinates(depth, k, e, 1.0, depth_max, trunc_voxels)
+        vbg.integrate(coords, depth, color, k, e, 1.0, depth_max, trunc_voxels)
+    return vbg
+
+
+def integrate_legacy(
+    train: CaptureSet, voxel: float, block_res: int, trunc_voxels: float, depth_max: float
+) -> Any:
+    """The same fusion with Open3D's legacy `ScalableTSDFVolume` (the benchmark's other path).
+
+    On open3d-cpu 0.20 here this volume integrates nothing (an empty point cloud and mesh
+    even for one frame with an identity extrinsic, where `UniformTSDFVolume` works), so it is
+    measured, not used.
+    """
+    import open3d
+
+    o3d: Any = open3d  # Open3D's stubs reject NumPy arrays its pybind API takes
+
+    integ = o3d.pipelines.integration
+    vol = integ.ScalableTSDFVolume(
+        voxel_length=voxel,
+        sdf_trunc=trunc_voxels * voxel,
+        color_type=integ.TSDFVolumeColorType.RGB8,
+        volume_unit_resolution=block_res,
+    )
+    for i, cam in enumerate(train.cameras):
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(train.rgb[i])),
+            o3d.geometry.Image(np.nan_to_num(train.depth[i], nan=0.0).astype(np.float32)),
+            depth_scale=1.0,
+            depth_trunc=depth_max,
+            convert_rgb_to_intensity=False,
+        )
+        # the legacy pipeline puts pixel j's centre at j, ours at j + 0.5
+        intr = o3d.camera.PinholeCameraIntrinsic(
+            cam.width, cam.height, cam.fx, cam.fy, cam.cx - 0.5, cam.cy - 0.5
+        )
+        vol.integrate(rgbd, intr, opencv_extrinsic(cam))
+    return vol
+
+
+def vbg_arrays(vbg: Any, weight_threshold: float) -> tuple[Blocks, Mesh]:
+    """The grid's blocks (sorted by key, rounded to the file's dtypes) and its extracted mesh."""
+    import open3d as o3d
+
+    hm = vbg.hashmap()
+    idx = hm.active_buf_indices().to(o3d.core.int64)
+    keys = hm.key_tensor()[idx].numpy().astype(np.int32)
+    order = np.lexsort((keys[:, 2], keys[:, 1], keys[:, 0]))
+    r = int(vbg.attribute("tsdf").shape[1])
+
+    def attr(name: str, channels: int) -> NDArray[np.float32]:
+        # a block's voxels are stored x fastest (index x + r * (y + r * z)): (B, z, y, x) in C
+        # order, transposed here to [block, x, y, z] like the keys
+        a = vbg.attribute(name)[idx].numpy().reshape(len(keys), r, r, r, channels)
+        return np.ascontiguousarray(a.transpose(0, 3, 2, 1, 4)[order])
+
+    blocks = Blocks(
+        keys=np.ascontiguousarray(keys[order]),
+        tsdf=attr("tsdf", 1)[..., 0].astype(np.float16),
+        weight=attr("weight", 1)[..., 0].astype(np.float16),
+        color=np.round(np.clip(attr("color", 3), 0, 1) * 255).astype(np.uint8),
+    )
+    legacy = vbg.extract_triangle_mesh(weight_threshold=max(weight_threshold, 1e-3)).to_legacy()
+    v = np.asarray(legacy.vertices, np.float32)
+    c = np.asarray(legacy.vertex_colors) if legacy.has_vertex_colors() else np.ones((len(v), 3))
+    mesh = Mesh(
+        vertices=np.ascontiguousarray(v),
+        faces=np.asarray(legacy.triangles, np.int32).reshape(-1, 3),
+        colors=np.round(np.clip(c, 0, 1) * 255).astype(np.uint8).reshape(-1, 3),
+    )
+    return blocks, mesh
+
+
+# ------------------------------------------------------------------------------- the dense index
+@dataclass(frozen=True)
+class DenseIndex:
+    """Dense copies over one box of grid points, for constant-time lookups.
+
+    Grid point (i, j, k) of the arrays is at world `(origin_index + (i, j, k)) * voxel`.
+
+    Attributes:
+        origin_index: (3,) int64 grid index of array element (0, 0, 0).
+        voxel: voxel edge, metres.
+        state: int8, -1 unobserved (or below the weight threshold), 0 observed in front of the
+            surface, 1 observed behind it (inside).
+        signed: float32 signed distance, metres: the TSDF inside the band, the signed ESDF
+            beyond it (magnitude: the distance to the nearest surface grid point; sign: the
+            TSDF's where observed, else that of the nearest observed grid point).
+        surface: (S, 3) float64 world surface grid points (the ESDF's sources).
+    """
+
+    origin_index: NDArray[np.int64]
+    voxel: float
+    state: NDArray[np.int8]
+    signed: NDArray[np.float32]
+    surface: NDArray[np.float64]
+
+
+def dense_box(
+    keys: NDArray[np.int32], block_res: int, bounds: NDArray[np.float64], voxel: float
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The grid-index box (origin, dims) that holds every block and the scene bounds, plus one
+    voxel of margin."""
+    lo = np.floor(bounds[0] / voxel).astype(np.int64) - 1
+    hi = np.ceil(bounds[1] / voxel).astype(np.int64) + 2
+    if len(keys):
+        lo = np.minimum(lo, keys.min(0).astype(np.int64) * block_res - 1)
+        hi = np.maximum(hi, (keys.max(0).astype(np.int64) + 1) * block_res + 1)
+    return lo, hi - lo
+
+
+def dense_index(
+    blocks: Blocks,
+    block_res: int,
+    bounds: NDArray[np.float64],
+    voxel: float,
+    trunc_voxels: float,
+    weight_threshold: float,
+    what: str,
+    limit: int = MAX_DENSE_VOXELS,
+) -> DenseIndex:
+    """Scatter the blocks into a dense box and compute the ESDF (scipy `distance_transform_edt`).
+
+    Raises:
+        InputError: the box would exceed `limit` voxels (`what` names the file or the build),
+            or no grid point reached the weight threshold.
+    """
+    from scipy import ndimage
+
+    origin, dims = dense_box(blocks.keys, block_res, bounds, voxel)
+    total = int(np.prod(dims))
+    if total > limit:
+        raise InputError(
+            f"{what}: the dense distance grid would hold {total} voxels (> {limit}); "
+            "block_keys or bounds span too much for the voxel_size"
+        )
+    tsdf = np.ones(tuple(dims), np.float32)
+    weight = np.zeros(tuple(dims), np.float32)
+    local = np.stack(np.meshgrid(*[np.arange(block_res)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    idx = (blocks.keys.astype(np.int64)[:, None, :] * block_res + local[None] - origin).reshape(-1, 3)
+    flat = np.ravel_multi_index(idx.T, tuple(dims))
+    tsdf.reshape(-1)[flat] = blocks.tsdf.reshape(-1)
+    weight.reshape(-1)[flat] = blocks.weight.reshape(-1)
+    observed = (weight > 0) & (weight >= weight_threshold)
+    if not observed.any():
+        raise InputError(f"{what}: no voxel reached the weight threshold; the map is empty")
+    state = np.where(observed, (tsdf < 0).astype(np.int8), np.int8(-1)).astype(np.int8)
+    surf = _surface_points(tsdf, observed)
+    trunc = trunc_voxels * voxel
+    # nearest observed grid point of every grid point: its TSDF sign is the sign beyond the band
+    _, near = ndimage.distance_transform_edt(~observed, return_distances=True, return_indices=True)
+    sign = np.where(tsdf[tuple(near)] < 0, -1.0, 1.0).astype(np.float32)
+    if surf.any():
+        esdf = ndimage.distance_transform_edt(~surf, sampling=voxel).astype(np.float32)
+    else:  # every observed voxel is on one side: nothing is nearer than the box
+        esdf = np.full(tuple(dims), float(np.linalg.norm(dims) * voxel), np.float32)
+    band = observed & (np.abs(tsdf) < 1.0)
+    signed = np.where(band, tsdf * trunc, sign * np.maximum(esdf, trunc)).astype(np.float32)
+    surface = (np.argwhere(surf) + origin) * voxel
+    return DenseIndex(origin, voxel, state, signed, surface.astype(np.float64))
+
+
+def _surface_points(tsdf: NDArray[np.float32], observed: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Observed grid points with an observed 6-neighbour of the other sign (a zero crossing)."""
+    neg = tsdf < 0
+    surf = np.zeros(tsdf.shape, bool)
+    for axis in range(3):
+        a = [slice(None)] * 3
+        b = [slice(None)] * 3
+        a[axis], b[axis] = slice(0, -1), slice(1, None)
+        cross = observed[tuple(a)] & observed[tuple(b)] & (neg[tuple(a)] != neg[tuple(b)])
+        surf[tuple(a)] |= cross
+        surf[tuple(b)] |= cross
+    return surf
+
+
+def trilinear(grid: NDArray[np.float32], f: NDArray[np.float64]) -> NDArray[np.float32]:
+    """Trilinear interpolation of `grid` at fractional indices `f` (N, 3), each in [0, dims - 1]."""
+    dims = np.array(grid.shape)
+    i0 = np.minimum(np.floor(f).astype(np.int64), dims - 2)
+    w = (f - i0).astype(np.float32)
+    out = np.zeros(len(f), np.float32)
+    for corner in range(8):
+        bits = np.array([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
+        wk = np.prod(np.where(bits, w, 1 - w), axis=1)
+        c = i0 + bits
+        out += wk * grid[c[:, 0], c[:, 1], c[:, 2]]
+    return out
+
+
+# ------------------------------------------------------------------------------- the plugin
+class Tsdf(Representation):
+    """A TSDF (Open3D VoxelBlockGrid) with an ESDF beyond its band (see the module docstring).
+
+    `distance` is signed (`distance_signed = True`): positive outside, negative inside.
+    """
+
+    name: ClassVar[str] = "tsdf"
+    description: ClassVar[str] = (
+        "Truncated signed distance field fused from depth (Open3D VoxelBlockGrid, .npz)"
+    )
+    suffix: ClassVar[str] = ".npz"
+    distance_signed: ClassVar[bool] = True
+    #: `repbench sweep --rate-distortion`: voxel edge in metres, as the octree's leaf sizes
+    rate_distortion_grid: ClassVar[dict[str, list[Any]]] = {"voxel_size": [0.04, 0.02, 0.01, 0.005]}
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        voxel_fraction: float = param(
+            1 / 128,
+            "Voxel edge as a fraction of the bounds' longest side (when voxel_size is 0).",
+            gt=0.0,
+            le=0.25,
+        )
+        voxel_size: float = param(
+            0.0, "Voxel edge in metres; 0: voxel_fraction of the bounds.", ge=0.0, le=1.0
+        )
+        trunc_voxels: float = param(
+            4.0, "Truncation distance (the band's half-width) in voxels.", ge=1.0, le=64.0
+        )
+        block_resolution: int = param(8, "Voxels per side of a hashed block.", ge=2, le=32)
+        depth_max: float = param(
+            0.0, "Depths beyond this (metres) are ignored; 0: the capture's far plus the band.", ge=0.0
+        )
+        weight_threshold: float = param(
+            1.0, "Voxels with less integration weight count as unobserved (and hold no mesh).", ge=0.0
+        )
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        self.voxel = 0.0
+        self.bounds = np.zeros((2, 3), np.float64)
+        self.background = np.ones(3, np.float32)
+        self.depth_max = 0.0
+        self.blocks = Blocks(
+            np.zeros((0, 3), np.int32),
+            np.zeros((0, 1, 1, 1), np.float16),
+            np.zeros((0, 1, 1, 1), np.float16),
+            np.zeros((0, 1, 1, 1, 3), np.uint8),
+        )
+        self.mesh = Mesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
+        self._index: DenseIndex | None = None
+        self._scene: Any = None
+        self._tree: Any = None
+
+    @classmethod
+    def profile_params(cls, profile: str) -> RepParams:
+        """smoke: 1/24 of the bounds (the 32x32 fixtures); quick and paper: the defaults."""
+        if profile not in PROFILES:
+            return super().profile_params(profile)
+        return cls.Params(voxel_fraction=1 / 24) if profile == "smoke" else cls.Params()
+
+    def _p(self) -> Tsdf.Params:
+        p = self.params
+        assert isinstance(p, Tsdf.Params)
+        return p
+
+    def voxel_for(self, captures: CaptureSet) -> float:
+        """The voxel edge in metres: `voxel_size`, or `voxel_fraction` of the bounds' longest side."""
+        p = self._p()
+        if p.voxel_size > 0:
+            return p.voxel_size
+        return float(p.voxel_fraction * (captures.bounds[1] - captures.bounds[0]).max())
+
+    def build(self, captures: CaptureSet) -> None:
+        """Integrate every train view's depth and colour, extract the mesh, index the grid.
+
+        Raises:
+            InputError: no train view has a valid depth pixel, or nothing was integrated.
+            ParamError: the voxel size makes the dense grid too large (names voxel_size).
+        """
+        p = self._p()
+        train = captures.train_set()
+        if not (np.isfinite(train.depth) & (train.depth > 0)).any():
+            raise InputError(
+                f"tsdf: the capture has no depth (no finite, positive depth pixel in its "
+                f"{train.num_views} train views); a TSDF is fused from depth images"
+            )
+        voxel = self.voxel_for(captures)
+        depth_max = p.depth_max if p.depth_max > 0 else float(captures.far + p.trunc_voxels * voxel)
+        _, dims = dense_box(np.zeros((0, 3), np.int32), p.block_resolution, captures.bounds, voxel)
+        if int(np.prod(dims)) > MAX_DENSE_VOXELS:
+            raise ParamError(
+                f"Tsdf.Params.voxel_size: {voxel:.4g} m gives {int(np.prod(dims))} voxels over the bounds "
+                f"(> {MAX_DENSE_VOXELS}); use a larger voxel_size or voxel_fraction"
+            )
+        vbg = integrate_vbg(train, voxel, p.block_resolution, p.trunc_voxels, depth_max)
+        blocks, mesh = vbg_arrays(vbg, p.weight_threshold)
+        self.voxel, self.depth_max = voxel, depth_max
+        self.bounds = captures.bounds.astype(np.float64).copy()
+        self.background = captures.background.astype(np.float32).copy()
+        self._set(blocks, mesh, "tsdf build")
+
+    def _set(self, blocks: Blocks, mesh: Mesh, what: str, limit: int = MAX_DENSE_VOXELS) -> None:
+        p = self._p()
+        self.blocks, self.mesh = blocks, mesh
+        self._index = dense_index(
+            blocks,
+            p.block_resolution,
+            self.bounds,
+            self.voxel,
+            p.trunc_voxels,
+            p.weight_threshold,
+            what,
+            limit,
+        )
+        self._scene = self._tree = None
+
+    def _dense(self) -> DenseIndex:
+        if self._index is None:
+            raise InputError("tsdf: the map is not built or loaded yet")
+        return self._index
+
+    # ------------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the `.npz` described in the module docstring (compressed), atomically."""
+        p = self._p()
+        arrays: dict[str, NDArray[Any]] = {
+            "magic": np.array(MAGIC),
+            "version": np.array(VERSION, np.int64),
+            "voxel_size": np.array(self.voxel, np.float64),
+            "trunc_voxels": np.array(p.trunc_voxels, np.float64),
+            "block_resolution": np.array(p.block_resolution, np.int64),
+            "depth_max": np.array(self.depth_max, np.float64),
+            "weight_threshold": np.array(p.weight_threshold, np.float64),
+            "bounds": self.bounds,
+            "background": self.background,
+            "block_keys": self.blocks.keys,
+            "tsdf": self.blocks.tsdf,
+            "weight": self.blocks.weight,
+            "color": self.blocks.color,
+            "mesh_vertices": self.mesh.vertices,
+            "mesh_faces": self.mesh.faces,
+            "mesh_colors": self.mesh.colors,
+        }
+        with atomic_path(path) as tmp, tmp.open("wb") as fh:
+            np.savez_compressed(fh, allow_pickle=False, **arrays)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a file written by `save` (no pickle; every array's dtype and shape checked).
+
+        Raises:
+            FileNotFoundError: no such file.
+            InputError: not a repbench TSDF file, or a field malformed; names the file and field.
+        """
+        path = Path(path)
+        arrays = read_npz(path)
+        scalars = {k: _scalar(arrays, k, t, path.name) for k, t in _SCALARS.items()}
+        try:
+            params = cls.Params(
+                voxel_size=float(scalars["voxel_size"]),
+                trunc_voxels=float(scalars["trunc_voxels"]),
+                block_resolution=int(scalars["block_resolution"]),
+                depth_max=float(scalars["depth_max"]),
+                weight_threshold=float(scalars["weight_threshold"]),
+            )
+        except ParamError as exc:
+            raise InputError(f"{path.name}: {exc}") from None
+        if params.voxel_size <= 0:
+            raise InputError(f"{path.name}: field voxel_size must be > 0")
+        rep = cls(params)
+        rep.voxel, rep.depth_max = params.voxel_size, params.depth_max
+        rep.bounds = _array(arrays, "bounds", np.float64, (2, 3), path.name)
+        rep.background = _array(arrays, "background", np.float32, (3,), path.name)
+        if not (np.isfinite(rep.bounds).all() and (rep.bounds[0] <= rep.bounds[1]).all()):
+            raise InputError(f"{path.name}: field bounds must be finite with min <= max")
+        if not (
+            np.isfinite(rep.background).all() and (rep.background >= 0).all() and (rep.background <= 1).all()
+        ):
+            raise InputError(f"{path.name}: field background must lie in [0, 1]")
+        blocks, mesh = _read_map(arrays, params.block_resolution, path.name)
+        limit = min(MAX_DENSE_VOXELS, max(LOAD_DENSE_FLOOR, LOAD_DENSE_RATIO * blocks.tsdf.size))
+        rep._set(blocks, mesh, path.name, limit)
+        return rep
+
+    # ------------------------------------------------------------------------ queries
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Occupancy from the TSDF at the nearest grid point.
+
+        1.0 observed behind the surface (TSDF < 0, inside), 0.0 observed in front of it,
+        `UNKNOWN` (0.5) where unobserved or below the weight threshold (as the octree): a
+        TSDF only observes its band around the surface, so deep inside a solid and far from
+        it are unknown.
+
+        Args:
+            points: (N, 3) world points, metres.
+
+        Returns:
+            (N,) float32 in {0, 0.5, 1}.
+        """
+        pts = check_points(points)
+        ix = self._dense()
+        k = np.floor(pts / ix.voxel + 0.5).astype(np.int64) - ix.origin_index
+        inside = ((k >= 0) & (k < np.array(ix.state.shape))).all(1)
+        lut = np.array([0.0, 1.0, UNKNOWN], np.float32)  # state -1 indexes the last entry
+        out = np.full(len(pts), UNKNOWN, np.float32)
+        ki = k[inside]
+        out[inside] = lut[ix.state[ki[:, 0], ki[:, 1], ki[:, 2]]]
+        return out
+
+    def distance(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Signed distance to the nearest surface, metres: positive outside, negative inside.
+
+        Inside the truncation band the (weight-averaged, projective) TSDF; beyond it the ESDF
+        (Euclidean distance transform of the surface grid points, computed once at build or
+        load), signed by the TSDF, as voxblox does; trilinear between grid points. Points
+        outside the dense box: the distance to the nearest surface grid point (a KD-tree),
+        positive.
+
+        Args:
+            points: (N, 3) world points, metres.
+
+        Returns:
+            (N,) float32 metres.
+        """
+        pts = check_points(points)
+        ix = self._dense()
+        f = pts / ix.voxel - ix.origin_index
+        inside = ((f >= 0) & (f <= np.array(ix.signed.shape) - 1)).all(1)
+        out = np.empty(len(pts), np.float32)
+        out[inside] = trilinear(ix.signed, f[inside])
+        if (~inside).any():
+            out[~inside] = self._far_distance(pts[~inside])
+        return out
+
+    def _far_distance(self, pts: NDArray[np.float64]) -> NDArray[np.float32]:
+        from scipy.spatial import cKDTree
+
+        ix = self._dense()
+        if len(ix.surface) == 0:
+            lo = ix.origin_index * ix.voxel
+            hi = (ix.origin_index + np.array(ix.signed.shape) - 1) * ix.voxel
+            return np.linalg.norm(pts - np.clip(pts, lo, hi), axis=1).astype(np.float32)
+        if self._tree is None:
+            self._tree = cKDTree(ix.surface)
+        d, _ = self._tree.query(pts)
+        return np.asarray(d, np.float32)
+
+    # ------------------------------------------------------------------------ capabilities
+    def _raycasting_scene(self) -> Any:
+        import open3d as o3d
+
+        if self._scene is None:
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.mesh.vertices)),
+                o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.mesh.faces.astype(np.uint32))),
+            )
+            self._scene = scene
+        return self._scene
+
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Ray-cast the extracted mesh (Open3D `RaycastingScene`), barycentric vertex colours.
+
+        Why the mesh and not `VoxelBlockGrid.ray_cast`: on the CPU build of Open3D 0.20 the
+        grid's ray cast returned no hits at all on our captures (its range-map estimate failed),
+        and the mesh is the TSDF's own zero crossing (marching cubes), saved in the file, so
+        a loaded map renders without rebuilding a hash map. Depth is along the optical axis
+        (`Camera.rays` scales directions so t is depth); the background where nothing is hit.
+        """
+        h, w = camera.height, camera.width
+        rgb = np.broadcast_to(self.background, (h * w, 3)).astype(np.float32)
+        depth = np.full(h * w, np.nan, np.float32)
+        if len(self.mesh.faces):
+            import open3d as o3d
+
+            o, d = camera.rays()
+            rays = o3d.core.Tensor.from_numpy(np.concatenate([o, d], 1).astype(np.float32))
+            ans = self._raycasting_scene().cast_rays(rays)
+            t = ans["t_hit"].numpy()
+            hit = np.isfinite(t)
+            tri = self.mesh.faces[ans["primitive_ids"].numpy()[hit].astype(np.int64)]
+            uv = ans["primitive_uvs"].numpy()[hit].astype(np.float32)
+            bary = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)[:, :, None]
+            cols = self.mesh.colors.astype(np.float32) / 255.0
+            rgb[hit] = np.clip((cols[tri] * bary).sum(1), 0, 1)
+            depth[hit] = t[hit]
+        return rgb.reshape(h, w, 3), depth.reshape(h, w)
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        """`n` area-weighted samples of the extracted mesh, seed 0.
+
+        Raises:
+            InputError: the mesh has no area.
+        """
+        v = self.mesh.vertices.astype(np.float64)[self.mesh.faces]
+        areas = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
+        if len(areas) == 0 or areas.sum() <= 0:
+            raise InputError("tsdf: the extracted mesh has no area: no surface points to sample")
+        rng = np.random.default_rng(SEED)
+        tri = rng.choice(len(areas), size=n, p=areas / areas.sum())
+        s, r2 = np.sqrt(rng.random(n)), rng.random(n)
+        t = v[tri]
+        pts = (1 - s)[:, None] * t[:, 0] + (s * (1 - r2))[:, None] * t[:, 1] + (s * r2)[:, None] * t[:, 2]
+        return pts.astype(np.float32)
+
+    def stats(self) -> dict[str, Any]:
+        """Counts for benchmark extra_info."""
+        return {
+            "voxel_size_m": self.voxel,
+            "blocks": len(self.blocks.keys),
+            "mesh_vertices": len(self.mesh.vertices),
+            "mesh_faces": len(self.mesh.faces),
+        }
+
+
+# ------------------------------------------------------------------------------- reading files
+def read_npz(path: Path) -> dict[str, NDArray[Any]]:
+    """Every member of a `.npz`, with declared sizes bounded before anything is allocated.
+
+    Raises:
+        FileNotFoundError: no such file. InputError: not a zip of `.npy` members, an object
+            array, or a member declaring more bytes than its compressed size can hold.
+    """
+    size = path.stat().st_size
+    try:
+        zf = zipfile.ZipFile(path)
+    except zipfile.BadZipFile:
+        raise InputError(f"{path.name}: not a repbench TSDF file (not an .npz zip archive)") from None
+    out: dict[str, NDArray[Any]] = {}
+    with zf:
+        for info in zf.infolist():
+            name = info.filename.removesuffix(".npy")
+            if info.file_size > MAX_DEFLATE_RATIO * max(info.compress_size, 1) or info.compress_size > size:
+                raise InputError(
+                    f"{path.name}: field {name} declares {info.file_size} bytes; not a real array"
+                )
+            try:
+                with zf.open(info) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    read_header = (
+                        np.lib.format.read_array_header_1_0
+                        if version == (1, 0)
+                        else np.lib.format.read_array_header_2_0
+                    )
+                    shape, _, dtype = read_header(fh)
+                    if dtype.hasobject:
+                        raise InputError(f"{path.name}: field {name} is an object array (refused: no pickle)")
+                    if int(np.prod(shape, dtype=np.int64)) * dtype.itemsize > info.file_size:
+                        raise InputError(f"{path.name}: field {name} declares more data than it holds")
+                with zf.open(info) as fh:
+                    out[name] = np.lib.format.read_array(fh, allow_pickle=False)
+            except (ValueError, OSError, zipfile.BadZipFile, EOFError) as exc:
+                if isinstance(exc, InputError):
+                    raise
+                raise InputError(f"{path.name}: field {name} is not a valid array ({exc})") from None
+    magic = out.get("magic")
+    if magic is None or magic.shape != () or str(magic) != MAGIC:
+        raise InputError(f"{path.name}: not a repbench TSDF file (field magic is not {MAGIC!r})")
+    fmt = out.get("version")
+    if fmt is None or fmt.shape != () or int(fmt) != VERSION:
+        raise InputError(f"{path.name}: field version must be {VERSION}")
+    return out
+
+
+def _array(
+    arrays: dict[str, NDArray[Any]], key: str, dtype: Any, shape: tuple[int | None, ...], name: str
+) -> NDArray[Any]:
+    """arrays[key], checked for dtype and shape (None: any length)."""
+    a = arrays.get(key)
+    if a is None:
+        raise InputError(f"{name}: field {key} is missing")
+    if (
+        a.dtype != np.dtype(dtype)
+        or a.ndim != len(shape)
+        or any(s is not None and s != d for s, d in zip(shape, a.shape, strict=True))
+    ):
+        raise InputError(
+            f"{name}: field {key} must be {np.dtype(dtype)} of shape {shape}, got {a.dtype} {a.shape}"
+        )
+    return a
+
+
+def _scalar(arrays: dict[str, NDArray[Any]], key: str, dtype: Any, name: str) -> Any:
+    a = _array(arrays, key, dtype, (), name)
+    if not np.isfinite(a):
+        raise InputError(f"{name}: field {key} must be finite")
+    return a.item()
+
+
+def _read_map(arrays: dict[str, NDArray[Any]], r: int, name: str) -> tuple[Blocks, Mesh]:
+    keys = _array(arrays, "block_keys", np.int32, (None, 3), name)
+    b = len(keys)
+    blocks = Blocks(
+        keys=keys,
+        tsdf=_array(arrays, "tsdf", np.float16, (b, r, r, r), name),
+        weight=_array(arrays, "weight", np.float16, (b, r, r, r), name),
+        color=_array(arrays, "color", np.uint8, (b, r, r, r, 3), name),
+    )
+    if not (np.isfinite(blocks.tsdf).all() and np.isfinite(blocks.weight).all()):
+        raise InputError(f"{name}: fields tsdf and weight must be finite")
+    if len(np.unique(keys, axis=0)) != b:
+        raise InputError(f"{name}: field block_keys has repeated blocks")
+    verts = _array(arrays, "mesh_vertices", np.float32, (None, 3), name)
+    mesh = Mesh(
+        vertices=verts,
+        faces=_array(arrays, "mesh_faces", np.int32, (None, 3), name),
+        colors=_array(arrays, "mesh_colors", np.uint8, (len(verts), 3), name),
+    )
+    if not np.isfinite(verts).all():
+        raise InputError(f"{name}: field mesh_vertices must be finite")
+    if len(mesh.faces) and (mesh.faces.min() < 0 or mesh.faces.max() >= len(verts)):
+        raise InputError(f"{name}: field mesh_faces indexes past mesh_vertices")
+    return blocks, mesh
+
+
+@hookimpl
+def repbench_register_representations(registry: Any) -> None:
+    """Register `Tsdf`."""
+    registry.add(Tsdf)
