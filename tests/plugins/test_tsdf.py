@@ -14,7 +14,7 @@ from repbench.core.errors import InputError, ParamError
 from repbench.core.metrics import fscore
 from repbench.core.representation import Distance, distance_is_signed
 from repbench.datasets.analytic import analytic_captures
-from repbench.plugins.tsdf import UNKNOWN, Tsdf, opencv_extrinsic
+from repbench.plugins.tsdf import UNKNOWN, Tsdf, opencv_extrinsic, trilinear, trilinear_reference
 
 RADIUS = 0.5
 HALF = 0.4
@@ -249,3 +249,15 @@ def test_voxel_size_default_is_relative_to_the_bounds(sphere: CaptureSet) -> Non
     rep = Tsdf()
     assert rep.voxel_for(sphere) == pytest.approx((sphere.bounds[1] - sphere.bounds[0]).max() / 128)
     assert Tsdf(Tsdf.Params(voxel_size=0.05)).voxel_for(sphere) == 0.05
+
+
+def test_fast_trilinear_equals_reference() -> None:
+    rng = np.random.default_rng(5)
+    grid = rng.normal(size=(5, 6, 7)).astype(np.float32)
+    f = rng.uniform(0, 1, (500, 3)) * (np.array(grid.shape) - 1)
+    f[:3] = np.array(grid.shape) - 1  # the upper faces
+    f[3:6] = 0.0
+    f[6] = [2.0, 3.0, 4.0]  # exactly on a grid point
+    fast = trilinear(grid, f)
+    np.testing.assert_allclose(fast, trilinear_reference(grid, f), rtol=0, atol=1e-5)
+    assert fast[6] == grid[2, 3, 4]
