@@ -196,12 +196,33 @@ def vbg_arrays(vbg: Any, weight_threshold: float) -> tuple[Blocks, Mesh]:
     legacy = vbg.extract_triangle_mesh(weight_threshold=max(weight_threshold, 1e-3)).to_legacy()
     v = np.asarray(legacy.vertices, np.float32)
     c = np.asarray(legacy.vertex_colors) if legacy.has_vertex_colors() else np.ones((len(v), 3))
-    mesh = Mesh(
-        vertices=np.ascontiguousarray(v),
-        faces=np.asarray(legacy.triangles, np.int32).reshape(-1, 3),
-        colors=np.round(np.clip(c, 0, 1) * 255).astype(np.uint8).reshape(-1, 3),
+    mesh = canonical_mesh(
+        v,
+        np.asarray(legacy.triangles, np.int64).reshape(-1, 3),
+        np.round(np.clip(c, 0, 1) * 255).astype(np.uint8).reshape(-1, 3),
     )
     return blocks, mesh
+
+
+def canonical_mesh(
+    vertices: NDArray[np.float32], faces: NDArray[np.int64], colors: NDArray[np.uint8]
+) -> Mesh:
+    """The mesh in an order independent of Open3D's threads and hash map: vertices sorted by
+    position, each face rotated to start at its smallest index (orientation kept), faces sorted.
+
+    Args:
+        vertices: (V, 3) float32. faces: (F, 3) int vertex indices. colors: (V, 3) uint8.
+    """
+    order = np.lexsort((vertices[:, 2], vertices[:, 1], vertices[:, 0]))
+    rank = np.empty(len(order), np.int64)
+    rank[order] = np.arange(len(order))
+    f = rank[faces]
+    shift = np.argmin(f, axis=1)
+    f = np.take_along_axis(f, (shift[:, None] + np.arange(3)) % 3, axis=1)
+    f = f[np.lexsort((f[:, 2], f[:, 1], f[:, 0]))]
+    return Mesh(
+        np.ascontiguousarray(vertices[order]), f.astype(np.int32), np.ascontiguousarray(colors[order])
+    )
 
 
 # ------------------------------------------------------------------------------- the dense index

@@ -14,7 +14,14 @@ from repbench.core.errors import InputError, ParamError
 from repbench.core.metrics import fscore
 from repbench.core.representation import Distance, distance_is_signed
 from repbench.datasets.analytic import analytic_captures
-from repbench.plugins.tsdf import UNKNOWN, Tsdf, opencv_extrinsic, trilinear, trilinear_reference
+from repbench.plugins.tsdf import (
+    UNKNOWN,
+    Tsdf,
+    canonical_mesh,
+    opencv_extrinsic,
+    trilinear,
+    trilinear_reference,
+)
 
 RADIUS = 0.5
 HALF = 0.4
@@ -261,3 +268,25 @@ def test_fast_trilinear_equals_reference() -> None:
     fast = trilinear(grid, f)
     np.testing.assert_allclose(fast, trilinear_reference(grid, f), rtol=0, atol=1e-5)
     assert fast[6] == grid[2, 3, 4]
+
+
+def test_build_is_deterministic(sphere_map: Tsdf, sphere: CaptureSet) -> None:
+    # Open3D's marching cubes emits vertices in thread order; the map sorts them
+    again = Tsdf(sphere_map.params)
+    again.build(sphere)
+    for a, b in ((again.blocks, sphere_map.blocks), (again.mesh, sphere_map.mesh)):
+        for field in a.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+
+
+def test_canonical_mesh_keeps_triangles_and_orientation() -> None:
+    v = np.array([[1, 0, 0], [0, 0, 0], [0, 1, 0], [0, 0, 1]], np.float32)
+    f = np.array([[0, 1, 2], [3, 1, 0]], np.int64)
+    c = np.arange(12, dtype=np.uint8).reshape(4, 3)
+    m = canonical_mesh(v, f, c)
+    assert (np.diff(m.vertices[:, 0]) >= 0).all()
+    before = {tuple(map(tuple, v[t])) for t in f}
+    after = {tuple(map(tuple, m.vertices[t])) for t in m.faces}
+    rot = {t[k:] + t[:k] for t in after for k in range(3)}
+    assert before <= rot  # same triangles, same cyclic order (orientation)
+    np.testing.assert_array_equal(m.colors[np.argsort(np.lexsort(v.T[::-1]))], c)
