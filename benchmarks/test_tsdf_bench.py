@@ -5,8 +5,9 @@ Group tsdf-integrate times both Open3D paths on the same input (the 95 train vie
 default voxel, 1/128 of the bounds' longest side, 4-voxel band, 8^3 blocks): the tensor
 `VoxelBlockGrid` the plugin uses and the legacy `ScalableTSDFVolume`; extra_info holds ms per
 frame and what each produced (the legacy volume integrates nothing with open3d-cpu 0.20 here,
-which its mesh_vertices = 0 shows). voxblox reports a few ms to tens of ms per frame and nvblox
-well under a millisecond on a GPU, both at 640x480; our frames are 100x100. Targets on a 2-core
+which its mesh_vertices = 0 shows). voxblox and nvblox publish per-frame integration times for
+640x480 depth frames (nvblox on a GPU); our frames are 100x100, so compare per pixel, not per frame.
+Targets on a 2-core
 CPU: integration < 1 s, query and distance > 1M points/s.
 """
 
