@@ -7,8 +7,7 @@ default voxel, 1/128 of the bounds' longest side, 4-voxel band, 8^3 blocks): the
 frame and what each produced (the legacy volume integrates nothing with open3d-cpu 0.20 here,
 which its mesh_vertices = 0 shows). voxblox and nvblox publish per-frame integration times for
 640x480 depth frames (nvblox on a GPU); our frames are 100x100, so compare per pixel, not per frame.
-Targets on a 2-core
-CPU: integration < 1 s, query and distance > 1M points/s.
+Targets on a 2-core CPU: integration < 1 s, query and distance > 1M points/s.
 """
 
 from __future__ import annotations
