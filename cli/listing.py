@@ -44,7 +44,7 @@ def format_registry(registry: Registry, *, show_errors: bool = True) -> str:
     desc = describe_registry(registry)
     lines: list[str] = []
     for p in desc["plugins"]:
-        extra = [c for c in p["capabilities"] if c in ("render", "surface_points")]
+        extra = [c for c in p["capabilities"] if c in ("render", "surface_points", "distance")]
         lines.append(f"{p['name']}  ({p['source']})")
         lines.append(f"  {p['description']}")
         lines.append(f"  saves: *{p['suffix']}   optional: {', '.join(extra) or 'none'}")

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from repbench.core.analytic import analytic_captures
 from repbench.core.captures import CaptureSet
 from repbench.core.conformance import ConformanceSuite
 from repbench.core.errors import InputError, ParamError
 from repbench.core.metrics import fscore
 from repbench.core.representation import Distance, distance_is_signed
-from repbench.datasets.analytic import analytic_captures
 from repbench.plugins.tsdf import (
     UNKNOWN,
     Tsdf,
