@@ -49,6 +49,8 @@ DEFAULT_MEMORY_FRACTION = 0.75
 GIB = 2**30  # memory limits are in binary units, as `--memory-limit 8G` means 8 GiB
 # seconds a child may take to start Python and import the harness before its clock starts
 STARTUP_GRACE_S = 60.0
+# each plugin's time limit by profile when none is given (--timeout): generous, a hang still ends
+DEFAULT_TIMEOUT_S = {"smoke": 300.0, "quick": 900.0, "paper": 86400.0}
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,11 @@ class MeasureOptions:
     saved_renders: int = 3
     fscore_fraction: float = 0.01
     seed: int = 0
+
+    @classmethod
+    def for_profile(cls, profile: str, timeout_s: float | None = None, **fields: Any) -> MeasureOptions:
+        """The options of a run in `profile`: `timeout_s` seconds, else `DEFAULT_TIMEOUT_S[profile]`."""
+        return cls(timeout_s=timeout_s if timeout_s is not None else DEFAULT_TIMEOUT_S[profile], **fields)
 
 
 @dataclass
@@ -167,19 +174,8 @@ def run_plugin(
         The row: status "ok" or "failed" with "error" (the reason) and "stage" (where it
         failed), and "child_pid" (the child's process id, gone when this returns).
     """
-    import multiprocessing as mp
-
-    ctx = mp.get_context("spawn")
-    recv, send = ctx.Pipe(duplex=False)
-    proc = ctx.Process(
-        target=child_main,
-        args=(send, job, str(Path(captures_dir).resolve()), str(Path(run_dir).resolve()), options),
-        kwargs={"parent_pid": os.getpid()},
-        name=f"repbench-{job.name}",
-    )
     t0 = time.perf_counter()
-    proc.start()
-    send.close()  # the parent only reads; EOF then means the child is gone
+    proc, recv = _start_child(job, captures_dir, run_dir, options)
     watch = _ChildWatch()
     ps = _ps_process(proc.pid)
     outcome: tuple[str, Any] | None = None
@@ -201,6 +197,25 @@ def run_plugin(
         memory_limit_bytes=memory_limit_bytes,
     )
     return row
+
+
+def _start_child(
+    job: PluginJob, captures_dir: Path, run_dir: Path, options: MeasureOptions
+) -> tuple[Any, Any]:
+    """Spawn the child that builds and measures `job`; returns (process, the parent's pipe end)."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    recv, send = ctx.Pipe(duplex=False)
+    proc = ctx.Process(
+        target=child_main,
+        args=(send, job, str(Path(captures_dir).resolve()), str(Path(run_dir).resolve()), options),
+        kwargs={"parent_pid": os.getpid()},
+        name=f"repbench-{job.name}",
+    )
+    proc.start()
+    send.close()  # the parent only reads; EOF then means the child is gone
+    return proc, recv
 
 
 def _watch_child(

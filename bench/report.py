@@ -21,39 +21,10 @@ from pathlib import Path
 from typing import Any
 
 from repbench.bench.figures import pyplot, save_figure
+from repbench.bench.paper import CLAIMS, MB, PAPER_NERF_TABLE_TIME_S, PAPER_ROWS, paper_caveats
 from repbench.bench.results import STATUS_OK, RunFolder
 from repbench.core.atomic import write_text
 from repbench.core.metrics import format_metric
-
-MB = 1e6  # the paper's MB are 10^6 bytes
-
-
-@dataclass(frozen=True)
-class PaperRow:
-    """One row of the paper's results table (Gante et al.)."""
-
-    label: str
-    plugin: str
-    size_mb: float
-    time_s: float
-    note: str = ""
-
-
-PAPER_ROWS = (
-    PaperRow("mesh", "poisson_mesh", 4.5, 28800.0),
-    PaperRow("point cloud", "point_cloud", 12.0, 2.0),
-    PaperRow("voxel map", "voxel_carving", 21.2, 166.0),
-    PaperRow("Tiny-NeRF", "tiny_nerf", 1.5, 1808.33, "1808.33 s per run in the text, 1008 s in the table"),
-)
-PAPER_NERF_TABLE_TIME_S = 1008.0
-
-# the paper's conclusion, "Tiny-NeRF needs about 3x less memory and about 6x more time":
-# 3x is the mesh's size over Tiny-NeRF's (4.5 / 1.5); 6x is Tiny-NeRF's table time over the
-# voxel map's (1008 / 166 = 6.07; with the text's 1808.33 s it is 10.9)
-CLAIMS = (
-    ("less memory", "Tiny-NeRF needs {r}x less memory than the mesh", "poisson_mesh", "tiny_nerf", "size"),
-    ("more time", "Tiny-NeRF needs {r}x more time than the voxel map", "tiny_nerf", "voxel_carving", "time"),
-)
 
 
 # (header, cell function) columns; a cell function gets the row and returns text or a Link
@@ -310,13 +281,6 @@ def _ok(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 NOT_SELECTED = "not selected"
 NOT_MEASURED = "not measured (a plugin is missing or failed)"
-# the paper's capture protocol (docs/paper.md): what a run must match to be set beside it
-PAPER_OBJECT = "r2d2.urdf"
-PAPER_VIEWS = 106
-PAPER_IMAGE = [100, 100]
-PAPER_CAMERA_PATH = "hemisphere"
-PAPER_FOV_DEG = 17.70
-PAPER_PROFILE = "paper"
 
 
 def selected_plugins(info: dict[str, Any], rows: list[dict[str, Any]]) -> set[str] | None:
@@ -334,56 +298,6 @@ def selected_plugins(info: dict[str, Any], rows: list[dict[str, Any]]) -> set[st
 def _absent(plugin: str, selected: set[str] | None) -> str:
     """Why a paper row has no number of ours: left out by the user, or missing/failed."""
     return NOT_SELECTED if selected is not None and plugin not in selected else NOT_MEASURED
-
-
-def _mapping(value: Any) -> dict[str, Any]:
-    """`value` when it is a dict, else {} (run.json written by older or other tools)."""
-    return value if isinstance(value, dict) else {}
-
-
-def _camera_path(meta: dict[str, Any]) -> str | None:
-    """The capture's camera path name where its metadata records one."""
-    opts = _mapping(meta.get("options"))
-    for src in (meta, opts):
-        for key in ("camera_path", "path"):
-            if isinstance(src.get(key), str):
-                return str(src[key])
-    return None
-
-
-def paper_caveats(info: dict[str, Any]) -> list[str]:
-    """Why this run's numbers are not comparable with the paper's ([] when they are).
-
-    The paper used r2d2.urdf, 106 hemisphere views of 100x100 px at 17.70 degrees, and its own
-    settings (the `paper` profile: e.g. Tiny-NeRF's 5000 iterations). Read from run_info's
-    profile and the capture's metadata; a capture that records no generator options (a Blender
-    or npz set) is not known to follow the protocol.
-    """
-    caps = _mapping(info.get("captures"))
-    meta = _mapping(caps.get("metadata"))
-    opts = _mapping(meta.get("options"))
-    out = []
-    profile = info.get("profile")
-    if profile != PAPER_PROFILE:
-        out.append(f"the {profile or 'unknown'} profile, not the paper's settings (--profile paper)")
-    obj = meta.get("object")
-    if obj != PAPER_OBJECT:
-        out.append(f"object {obj or 'unknown'}, not {PAPER_OBJECT}")
-    if caps.get("views") != PAPER_VIEWS:
-        out.append(f"{caps.get('views', 'unknown')} views, not {PAPER_VIEWS}")
-    size = list(caps.get("image_size") or [])
-    if size != PAPER_IMAGE:
-        shown = "x".join(map(str, size)) or "unknown"
-        out.append(f"{shown} px images, not {'x'.join(map(str, PAPER_IMAGE))}")
-    path = _camera_path(meta)
-    if path is not None and path != PAPER_CAMERA_PATH:
-        out.append(f"camera path {path}, not the paper's {PAPER_CAMERA_PATH}")
-    elif path is None and not opts:
-        out.append("camera poses of unknown origin (the capture records no generator options)")
-    fov = opts.get("fov_deg")
-    if isinstance(fov, int | float) and not math.isclose(float(fov), PAPER_FOV_DEG, abs_tol=1e-6):
-        out.append(f"field of view {fov:g} degrees, not {PAPER_FOV_DEG:g}")
-    return out
 
 
 def paper_comparison(

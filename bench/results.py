@@ -38,7 +38,8 @@ from pathlib import Path
 from typing import Any
 
 from repbench.core.atomic import write_json, write_text
-from repbench.core.errors import InputError
+from repbench.core.errors import CaptureError, InputError
+from repbench.datasets.safe_read import read_json
 
 # the columns of results.csv, in order; rows may hold more keys (results.json keeps them all)
 COLUMNS = (
@@ -160,10 +161,12 @@ class RunFolder:
 
     # reading -----------------------------------------------------------------
     def read_run_info(self) -> dict[str, Any]:
-        return _read_json_or_empty(self.root / "run.json")
+        """run.json, or {} when absent (a run folder made by an older or another tool)."""
+        return read_json_object(self.root / "run.json", "a run file", missing_ok=True)
 
     def read_environment(self) -> dict[str, Any]:
-        return _read_json_or_empty(self.root / "environment.json")
+        """environment.json, or {} when absent."""
+        return read_json_object(self.root / "environment.json", "an environment file", missing_ok=True)
 
     def read_rows(self, order: list[str] | None = None) -> list[dict[str, Any]]:
         """Every finished row, in `order` (default: the run's plugin order, then by name)."""
@@ -171,15 +174,7 @@ class RunFolder:
             return []
         rows = {}
         for path in sorted(self.results_dir.glob("*.json")):
-            try:
-                doc = json.loads(path.read_text())
-            except (OSError, ValueError) as exc:
-                raise InputError(f"{path}: not a result file ({exc})") from None
-            if not isinstance(doc, dict):
-                raise InputError(
-                    f"{path}: not a result file (expected a JSON object, got {type(doc).__name__})"
-                )
-            rows[path.stem] = decode_row(doc)
+            rows[path.stem] = decode_row(read_json_object(path, "a result file"))
         if order is None:
             order = [p["name"] for p in self.read_run_info().get("plugins", [])]
         ranked = [n for n in order if n in rows] + sorted(n for n in rows if n not in order)
@@ -239,13 +234,24 @@ def csv_cell(value: Any, text: Callable[[Any], str] = str) -> str:
     return text(value)
 
 
-def _read_json_or_empty(path: Path) -> dict[str, Any]:
-    if not path.is_file():
+def read_json_object(path: Path, what: str, *, missing_ok: bool = False) -> dict[str, Any]:
+    """The JSON object in `path`, read with the bounded capture reader (`safe_read.read_json`).
+
+    Args:
+        path: the file.
+        what: what the file should be, for the message ("a result file").
+        missing_ok: return {} when there is no such file instead of failing.
+
+    Raises:
+        InputError: "<path>: not <what> (<why>)": unreadable, too large, not UTF-8, not JSON,
+            or JSON that is not an object.
+    """
+    if missing_ok and not path.is_file():
         return {}
     try:
-        doc = json.loads(path.read_text())
-    except ValueError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
+        doc = read_json(path)
+    except CaptureError as exc:
+        raise InputError(f"{path}: not {what} ({str(exc).removeprefix(f'{path}: ')})") from None
     if not isinstance(doc, dict):
-        raise InputError(f"{path}: expected a JSON object")
+        raise InputError(f"{path}: not {what} (expected a JSON object, got {type(doc).__name__})")
     return doc

@@ -1,4 +1,4 @@
-"""Tables and figures of a sweep folder (see `core.sweep` for the layout).
+"""Tables and figures of a sweep folder (see `sweep` for the layout).
 
 Table 1 has one row per run: its factors, final loss, PSNR, SSIM, LPIPS, build time, size,
 Chamfer-L1, F-score, IoU, query rate and status (ok, collapsed, diverged or failed), with the
@@ -24,17 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from repbench.bench.figures import pyplot, save_figure
+from repbench.bench.paper import PAPER_GRID, PAPER_PLUGIN, paper_psnr, paper_status
 from repbench.bench.results import csv_cell
-from repbench.bench.sweep import (
-    PAPER_GRID,
-    PAPER_PLUGIN,
-    SEED_FACTOR,
-    SweepFolder,
-    format_value,
-    paper_psnr,
-    paper_status,
-    run_status,
-)
+from repbench.bench.sweep_folder import SEED_FACTOR, SweepFolder, format_value, run_status
 from repbench.core.atomic import write_text
 from repbench.core.metrics import format_metric
 

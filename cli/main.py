@@ -6,32 +6,16 @@ traceback). Machine-readable output (`--json`) goes to stdout, progress to stder
 
 from __future__ import annotations
 
-import functools
 import json
 import sys
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
 
 import click
 
-from repbench.core.errors import EXIT_BAD_INPUT, InputError
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-
-def input_errors_exit_2(func: F) -> F:
-    """Turn an `InputError` into its message on stderr and exit code 2."""
-
-    @functools.wraps(func)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        try:
-            return func(*args, **kwargs)
-        except InputError as exc:
-            click.echo(f"error: {exc}", err=True)
-            sys.exit(EXIT_BAD_INPUT)
-
-    return wrapper  # type: ignore[return-value]
+from repbench.cli.options import input_errors_exit_2
+from repbench.cli.run import report_cmd, run_cmd
+from repbench.cli.sweep import sweep_cmd
+from repbench.core.errors import InputError
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -129,9 +113,6 @@ def capture_cmd(
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
 
 
-# commands that live in their own modules; imported last because they use this module's helpers
-from repbench.cli.run import report_cmd, run_cmd  # noqa: E402
-from repbench.cli.sweep import sweep_cmd  # noqa: E402
-
+# commands that live in their own modules
 for _command in (run_cmd, report_cmd, sweep_cmd):
     main.add_command(_command)

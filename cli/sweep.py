@@ -10,139 +10,79 @@ the runs left, and the same command finishes them).
 from __future__ import annotations
 
 import json
-import math
-import re
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import click
 
-from repbench.cli.main import input_errors_exit_2
-from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
-from repbench.core.representation import PROFILES
-
-EXIT_INTERRUPTED = 130
-DEFAULT_TIMEOUT_S = {"smoke": 300.0, "quick": 900.0, "paper": 86400.0}
+from repbench.bench.harness import MeasureOptions
+from repbench.bench.sweep import (
+    SweepInterrupted,
+    SweepSpec,
+    check_out_path,
+    format_value,
+    make_spec,
+    paper_grid_texts,
+    parse_grid,
+    rate_distortion_grid,
+    run_sweep,
+)
+from repbench.bench.sweep_folder import SweepFolder
+from repbench.bench.sweep_report import table1, table2, write_rate_distortion, write_sweep_report
+from repbench.cli.options import (
+    EXIT_INTERRUPTED,
+    capture_options,
+    group_sets,
+    input_errors_exit_2,
+    json_option,
+    limit_options,
+    out_option,
+    profile_option,
+    resolve_captures,
+    set_option,
+)
+from repbench.cli.progress import ProgressPrinter
+from repbench.core import registry as _registry
+from repbench.core.atomic import _finite
+from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError, ParamError
+from repbench.core.registry import Registry
 
 # a sweep compares quality across settings; 100k points time the query well enough, and 1M
 # through a NeRF costs more than its training on a CPU
 SWEEP_QUERY_POINTS = 100_000
 
 
-_SIZE = re.compile(r"^\s*([0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*([A-Za-z]*)\s*$")
-_UNITS = {
-    "": 1,
-    "b": 1,
-    "k": 10**3,
-    "kb": 10**3,
-    "m": 10**6,
-    "mb": 10**6,
-    "g": 10**9,
-    "gb": 10**9,
-    "t": 10**12,
-    "tb": 10**12,
-    "kib": 2**10,
-    "mib": 2**20,
-    "gib": 2**30,
-    "tib": 2**40,
-}
+@dataclass(frozen=True)
+class SweepSettings:
+    """What every sweep of one `repbench sweep` command shares (all but the grid and --out).
 
-
-def parse_memory_limit(text: str | None) -> int | None:
-    """`--memory-limit` text ("8G", "512MiB", "2e9", bytes) as bytes; None when not given.
-
-    Decimal units (k, M, G, T, with or without B) are powers of 1000, KiB/MiB/GiB/TiB of 1024.
-
-    Raises:
-        InputError: unreadable text, an unknown unit, or a limit below 1 MB.
+    Attributes:
+        captures, obj: `--captures` / `--object` (`resolve_captures`, once the grid is valid).
+        profile: the base params' profile.
+        sets: the `--set` texts.
+        timeout: seconds each run may take; None: the profile's default.
+        memory_limit_bytes: each run's memory limit (the harness default when not given).
+        executor, workers, address, retry_failed: as `run_sweep` takes them.
+        as_json: print JSON instead of the tables.
     """
-    if text is None:
-        return None
-    m = _SIZE.match(text)
-    unit = m.group(2).lower() if m else ""
-    if m is None or unit not in _UNITS:
-        raise InputError(f"--memory-limit {text!r}: expected a size such as 8G, 512MiB or 2000000000 (bytes)")
-    value = float(m.group(1)) * _UNITS[unit]
-    if not math.isfinite(value) or value < 1e6:
-        raise InputError(f"--memory-limit {text!r}: must be at least 1 MB")
-    return int(value)
 
+    captures: Path | None
+    obj: str | None
+    profile: str
+    sets: tuple[str, ...]
+    timeout: float | None
+    memory_limit_bytes: int | None
+    executor: str
+    workers: int | None
+    address: str | None
+    retry_failed: bool
+    as_json: bool
 
-def check_timeout(timeout: float | None) -> None:
-    """`--timeout` must be a finite number of seconds > 0 (nan or inf would turn the limit off).
-
-    Raises:
-        InputError: naming the value.
-    """
-    if timeout is not None and not (math.isfinite(timeout) and timeout > 0):
-        raise InputError(f"--timeout must be a finite number of seconds > 0, got {timeout:g}")
-
-
-def split_sets(values: Sequence[str], plugins: Sequence[str]) -> dict[str, dict[str, str]]:
-    """`--set param=value` (one plugin) or `--set plugin.param=value`, grouped by plugin.
-
-    Raises:
-        InputError: malformed text, or a plugin not in this sweep.
-    """
-    out: dict[str, dict[str, str]] = {p: {} for p in plugins}
-    for text in values:
-        key, sep, value = text.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise InputError(f"--set {text!r}: expected param=value or plugin.param=value")
-        plugin, dot, name = key.partition(".")
-        if not dot:
-            if len(plugins) != 1:
-                raise InputError(
-                    f"--set {text!r}: name the plugin (plugin.param=value) when sweeping several"
-                )
-            plugin, name = plugins[0], key
-        if plugin not in out:
-            raise InputError(f"--set {text!r}: plugin {plugin!r} is not in this sweep ({', '.join(plugins)})")
-        if not name:
-            raise InputError(f"--set {text!r}: the parameter name is empty")
-        out[plugin][name] = value
-    return out
-
-
-def _captures_dir(captures: Path | None) -> Path:
-    if captures is not None:
-        if not captures.exists():
-            raise InputError(f"--captures {captures}: no such file or folder")
-        return captures.resolve()
-    from repbench.datasets.cache import cached_capture_dir
-
-    return cached_capture_dir()
-
-
-class _Progress:
-    """One line per finished run on stderr."""
-
-    def __init__(self, label: str = "") -> None:
-        self.label = label
-
-    def __call__(self, kind: str, data: dict[str, Any]) -> None:
-        from repbench.core.metrics import format_metric
-
-        pre = f"{self.label}: " if self.label else ""
-        if kind == "start":
-            skipped = len(data["skipped"])
-            note = f", {skipped} already finished (skipped)" if skipped else ""
-            click.echo(
-                f"{pre}sweep folder {data['folder']}: {len(data['todo'])} run(s) to do{note}", err=True
-            )
-        elif kind == "row":
-            row = data["row"]
-            status = row["sweep_status"]
-            what = f"FAILED: {row.get('error')}" if status == "failed" else status
-            psnr = f", PSNR {format_metric(row.get('psnr'), 2)}" if row.get("psnr") is not None else ""
-            click.echo(
-                f"{pre}[{data['done']}/{data['total']}] {row['run_id']}: {what}{psnr} "
-                f"({format_metric(row.get('child_wall_s'), 1)} s)",
-                err=True,
-            )
+    def measure_options(self) -> MeasureOptions:
+        return MeasureOptions.for_profile(self.profile, self.timeout, query_points=SWEEP_QUERY_POINTS)
 
 
 @click.command("sweep")
@@ -166,39 +106,11 @@ class _Progress:
     help="Run each plugin's preset grid over its resolution-like parameter (all plugins "
     "that declare one, or those named) and draw size against quality.",
 )
-@click.option(
-    "--captures",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="A capture folder or tiny_nerf_data.npz (default: the cached R2D2 capture).",
-)
-@click.option(
-    "--profile",
-    type=click.Choice(PROFILES),
-    default=None,
-    help="Base params of every run (default quick; paper with --paper).",
-)
-@click.option(
-    "--set",
-    "sets",
-    multiple=True,
-    metavar="[PLUGIN.]PARAM=VALUE",
-    help="A fixed build parameter of every run (repeatable).",
-)
-@click.option("--timeout", type=float, default=None, help="Seconds each run may take (default by profile).")
-@click.option(
-    "--memory-limit",
-    "memory_limit",
-    default=None,
-    metavar="SIZE",
-    help="Memory each run may use, e.g. 8G or 512MiB; a run over it fails (default: the harness's).",
-)
-@click.option(
-    "--out",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="Sweep folder (default sweeps/<plugin>-<settings hash>); the same folder resumes.",
-)
+@capture_options
+@profile_option(None, "Base params of every run (default quick; paper with --paper).")
+@set_option
+@limit_options("run")
+@out_option("Sweep folder (default sweeps/<plugin>-<settings hash>); the same folder resumes.")
 @click.option(
     "--executor",
     type=click.Choice(("local", "ray")),
@@ -209,24 +121,15 @@ class _Progress:
 @click.option("--workers", type=int, default=None, help="Runs at a time (default: the CPU cores).")
 @click.option("--address", default=None, help="Ray cluster: auto or HOST:PORT (default: start a local Ray).")
 @click.option("--retry-failed", is_flag=True, help="Run again the runs that failed before.")
-@click.option("--json", "as_json", is_flag=True, help="Print the tables as JSON on stdout.")
+@json_option("Print the tables as JSON on stdout.")
 @input_errors_exit_2
 def sweep_cmd(
     plugins: tuple[str, ...],
     grids: tuple[str, ...],
     paper: bool,
     rate_distortion: bool,
-    captures: Path | None,
-    profile: str | None,
-    sets: tuple[str, ...],
-    timeout: float | None,
-    memory_limit: str | None,
     out: Path | None,
-    executor: str,
-    workers: int | None,
-    address: str | None,
-    retry_failed: bool,
-    as_json: bool,
+    **shared: Any,
 ) -> None:
     """Run PLUGIN over a grid of its build parameters; resumable (finished runs are skipped).
 
@@ -236,36 +139,52 @@ def sweep_cmd(
       repbench sweep tiny_nerf --paper --workers 2
       repbench sweep --rate-distortion --out sweeps/rd
     """
-    from repbench.bench.harness import MeasureOptions
-    from repbench.bench.sweep import make_spec, paper_grid_texts, parse_grid
-    from repbench.core.registry import load_registry
-
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers must be >= 1, got {workers}")
-    check_timeout(timeout)
-    memory_limit_bytes = parse_memory_limit(memory_limit)
-    if address and executor != "ray":
-        raise InputError("--address is for --executor ray")
+    settings = _settings(shared, paper)
     if rate_distortion and (grids or paper):
         raise InputError("--rate-distortion runs preset grids; leave out --grid and --paper")
-    registry = load_registry()
+    registry = _registry.load_registry()
     if rate_distortion:
-        _rate_distortion(
-            registry,
-            plugins,
-            sets,
-            captures,
-            profile or "quick",
-            timeout,
-            memory_limit_bytes,
-            out,
-            executor,
-            workers,
-            address,
-            retry_failed,
-            as_json,
-        )
+        _rate_distortion(registry, plugins, out, settings)
         return
+    spec = _one_spec(registry, plugins, grids, paper, settings)
+    folder = _run(spec, resolve_captures(settings.captures, settings.obj), out, settings, "")
+    _finish([folder], settings.as_json)
+
+
+def _settings(shared: dict[str, Any], paper: bool) -> SweepSettings:
+    """The command's shared options, checked.
+
+    Raises:
+        InputError: --workers below 1, or --address without --executor ray.
+    """
+    workers, executor = shared["workers"], shared["executor"]
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be >= 1, got {workers}")
+    if shared["address"] and executor != "ray":
+        raise InputError("--address is for --executor ray")
+    return SweepSettings(
+        captures=shared["captures"],
+        obj=shared["obj"],
+        profile=shared["profile"] or ("paper" if paper else "quick"),
+        sets=shared["sets"],
+        timeout=shared["timeout"],
+        memory_limit_bytes=shared["memory_limit"],
+        executor=executor,
+        workers=workers,
+        address=shared["address"],
+        retry_failed=shared["retry_failed"],
+        as_json=shared["as_json"],
+    )
+
+
+def _one_spec(
+    registry: Registry, plugins: Sequence[str], grids: Sequence[str], paper: bool, settings: SweepSettings
+) -> SweepSpec:
+    """The sweep of one PLUGIN over `--grid` factors (or the paper's grid), validated.
+
+    Raises:
+        InputError / ParamError: not one plugin, --paper misused, a bad grid or --set.
+    """
     if len(plugins) != 1:
         raise InputError("give exactly one PLUGIN to sweep (or --rate-distortion)")
     name = plugins[0]
@@ -275,49 +194,25 @@ def sweep_cmd(
             raise InputError("--paper is the paper's tiny_nerf grid; it needs PLUGIN tiny_nerf")
         if grids:
             raise InputError("--paper sets the grid; leave out --grid")
-        grid = paper_grid_texts()
-    else:
-        grid = parse_grid(grids)
-    profile = profile or ("paper" if paper else "quick")
-    spec = make_spec(rep_cls, grid, split_sets(sets, [name])[name], profile)
-    options = MeasureOptions(
-        timeout_s=timeout if timeout is not None else DEFAULT_TIMEOUT_S[profile],
-        query_points=SWEEP_QUERY_POINTS,
-    )
-    captures_dir = _captures_dir(captures)
-    result = _run(
-        spec, captures_dir, out, options, memory_limit_bytes, executor, workers, address, retry_failed, ""
-    )
-    _finish([result.folder], as_json)
+    grid = paper_grid_texts() if paper else parse_grid(grids)
+    fixed = group_sets(settings.sets, [name], registry, "sweep")[name]
+    return make_spec(rep_cls, grid, fixed, settings.profile)
 
 
-def _run(
-    spec: Any,
-    captures_dir: Path,
-    out: Path | None,
-    options: Any,
-    memory_limit_bytes: int | None,
-    executor: str,
-    workers: int | None,
-    address: str | None,
-    retry_failed: bool,
-    label: str,
-) -> Any:
-    from repbench.bench.sweep import SweepInterrupted, run_sweep
-    from repbench.bench.sweep_report import write_sweep_report
-
+def _run(spec: SweepSpec, captures_dir: Path, out: Path | None, settings: SweepSettings, label: str) -> Path:
+    """Run one sweep and write its report; returns its folder (exit 130 on Ctrl-C)."""
     try:
         result = run_sweep(
             spec,
             captures_dir,
             out,
-            options,
-            executor=executor,
-            workers=workers,
-            address=address,
-            retry_failed=retry_failed,
-            on_event=_Progress(label),
-            memory_limit_bytes=memory_limit_bytes,
+            settings.measure_options(),
+            executor=settings.executor,
+            workers=settings.workers,
+            address=settings.address,
+            retry_failed=settings.retry_failed,
+            on_event=ProgressPrinter(label),
+            memory_limit_bytes=settings.memory_limit_bytes,
         )
     except SweepInterrupted as exc:
         write_sweep_report(exc.folder)
@@ -329,15 +224,11 @@ def _run(
         )
         sys.exit(EXIT_INTERRUPTED)
     write_sweep_report(result.folder)
-    return result
+    return result.folder
 
 
 def _finish(folders: list[Path], as_json: bool) -> None:
     """Print the tables (or JSON) and exit 1 when a run failed."""
-    from repbench.bench.sweep import SweepFolder
-    from repbench.bench.sweep_report import table1, table2
-    from repbench.core.atomic import _finite
-
     docs, failed = [], False
     for root in folders:
         f = SweepFolder(root)
@@ -365,31 +256,38 @@ def _finish(folders: list[Path], as_json: bool) -> None:
 
 
 def _rate_distortion(
-    registry: Any,
-    plugins: Sequence[str],
-    sets: Sequence[str],
-    captures: Path | None,
-    profile: str,
-    timeout: float | None,
-    memory_limit_bytes: int | None,
-    out: Path | None,
-    executor: str,
-    workers: int | None,
-    address: str | None,
-    retry_failed: bool,
-    as_json: bool,
+    registry: Registry, plugins: Sequence[str], out: Path | None, settings: SweepSettings
 ) -> None:
-    from repbench.bench.harness import MeasureOptions
-    from repbench.bench.sweep import check_out_path, format_value, make_spec, rate_distortion_grid
-    from repbench.bench.sweep_report import write_rate_distortion
-    from repbench.core.errors import ParamError
+    """Sweep each plugin's preset grid into OUT/<plugin>, then draw them all on one figure."""
+    specs = _rate_distortion_specs(registry, plugins, settings)
+    root = out if out is not None else Path("sweeps") / f"rate-distortion-{settings.profile}"
+    check_out_path(root)
+    captures_dir = resolve_captures(settings.captures, settings.obj)
+    folders = {n: _run(s, captures_dir, root / n, settings, n) for n, s in specs.items()}
+    paths = write_rate_distortion(root, folders)
+    if not settings.as_json:
+        click.echo(f"rate-distortion: {paths.get('figure', paths['report'])}", err=True)
+    _finish(list(folders.values()), settings.as_json)
 
+
+def _rate_distortion_specs(
+    registry: Registry, plugins: Sequence[str], settings: SweepSettings
+) -> dict[str, SweepSpec]:
+    """The preset sweep of each named plugin (default: every one that declares a preset).
+
+    A preset that no longer fits its plugin's params is skipped with a message when the
+    plugins were not named, so it does not stop the others.
+
+    Raises:
+        InputError / ParamError: no plugin with a preset, a named plugin without one, a bad
+            --set, or (named plugins) a preset that does not fit.
+    """
     names = list(dict.fromkeys(plugins)) or [
         n for n in registry.names() if rate_distortion_grid(registry.get(n))
     ]
     if not names:
         raise InputError("no registered plugin declares a rate-distortion grid")
-    fixed = split_sets(sets, names)
+    fixed = group_sets(settings.sets, names, registry, "sweep")
     specs = {}
     for n in names:
         cls = registry.get(n)
@@ -398,35 +296,9 @@ def _rate_distortion(
             raise InputError(f"{n} declares no rate-distortion grid (class attribute rate_distortion_grid)")
         grid = {k: [format_value(v) for v in vs] for k, vs in preset.items()}
         try:
-            specs[n] = make_spec(cls, grid, fixed[n], profile)
+            specs[n] = make_spec(cls, grid, fixed[n], settings.profile)
         except ParamError as exc:
             if plugins:
                 raise
-            # a preset that no longer matches the plugin's params must not stop the others
             click.echo(f"skipping {n}: its rate-distortion preset does not fit its params ({exc})", err=True)
-    options = MeasureOptions(
-        timeout_s=timeout if timeout is not None else DEFAULT_TIMEOUT_S[profile],
-        query_points=SWEEP_QUERY_POINTS,
-    )
-    captures_dir = _captures_dir(captures)
-    root = out if out is not None else Path("sweeps") / f"rate-distortion-{profile}"
-    check_out_path(root)
-    folders = {
-        n: _run(
-            s,
-            captures_dir,
-            root / n,
-            options,
-            memory_limit_bytes,
-            executor,
-            workers,
-            address,
-            retry_failed,
-            n,
-        ).folder
-        for n, s in specs.items()
-    }
-    paths = write_rate_distortion(root, folders)
-    if not as_json:
-        click.echo(f"rate-distortion: {paths.get('figure', paths['report'])}", err=True)
-    _finish(list(folders.values()), as_json)
+    return specs

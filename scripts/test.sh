@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up (scripts/setup.sh), then the one check: ruff, mypy and the test suite.
+# Set up (scripts/setup.sh), then the one check: ruff, mypy, the import layers and the test suite.
 # Extra arguments go to pytest, e.g. `bash scripts/test.sh -k conformance`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -7,4 +7,6 @@ bash scripts/setup.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
 .venv/bin/mypy core datasets bench cli plugins
+# the layers cli -> bench -> datasets -> core, plugins -> core ([tool.importlinter] in pyproject.toml)
+.venv/bin/lint-imports --no-cache
 .venv/bin/python -m pytest "$@"

@@ -25,9 +25,9 @@ from repbench.bench.harness import (
     resolve_class,
     run_plugin,
 )
-from repbench.cli import run as cli_run
 from repbench.cli.main import main
 from repbench.core import progress
+from repbench.core import registry as core_registry
 from repbench.core.analytic import analytic_captures
 from repbench.core.errors import EXIT_BAD_INPUT, EXIT_PLUGIN_FAILED
 from repbench.core.registry import Registry, load_registry
@@ -46,7 +46,7 @@ def captures_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_registry(monkeypatch: pytest.MonkeyPatch) -> Registry:
     """Only the test plugins, so the run does not depend on the real ones."""
     registry = load_registry(extra_plugins=[_harness_plugins], entry_points=False)
-    monkeypatch.setattr(cli_run, "load_registry", lambda: registry)
+    monkeypatch.setattr(core_registry, "load_registry", lambda: registry)
     return registry
 
 
@@ -139,7 +139,8 @@ def test_unknown_plugin_lists_the_available_ones(test_registry: Registry, captur
         ("ball_map.radius=2", "unknown parameter 'ball_map.radius'; known: scale"),
         ("ball_map.scale=-1", "scale: must be > 0"),
         ("ball_map.scale=big", "ball_map.scale: cannot read 'big' as float"),
-        ("scale=2", "expected plugin.param=value"),
+        ("ball_map.=2", "expected plugin.param=value"),
+        ("=2", "expected plugin.param=value"),
         ("crash_map.x=1", "plugin 'crash_map' is not in this run"),
     ],
 )

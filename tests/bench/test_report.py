@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from repbench.bench import report
+from repbench.bench import paper, report
 from repbench.bench.results import RunFolder, decode_row, encode_row
 
 MB = 1_000_000
@@ -159,7 +159,7 @@ def _paper_info(**change: object) -> dict[str, object]:
     """run_info of a run on the paper's protocol; `change` overrides top-level keys."""
     info: dict[str, object] = {
         "profile": "paper",
-        "plugins": [{"name": p.plugin} for p in report.PAPER_ROWS],
+        "plugins": [{"name": p.plugin} for p in paper.PAPER_ROWS],
         "captures": {
             "views": 106,
             "image_size": [100, 100],

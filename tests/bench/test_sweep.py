@@ -12,7 +12,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from repbench.bench import executors, paper
 from repbench.bench import sweep as S
+from repbench.bench import sweep_folder as F
 from repbench.bench import sweep_report as R
 from repbench.bench.harness import MeasureOptions
 from repbench.core.atomic import atomic_path
@@ -158,15 +160,15 @@ def test_run_id_is_sorted_and_file_safe() -> None:
 
 
 def test_paper_table_and_status() -> None:
-    assert len(S.PAPER_PSNR) == 36
-    status = [S.paper_status(v) for v in S.PAPER_PSNR.values()]
+    assert len(paper.PAPER_PSNR) == 36
+    status = [paper.paper_status(v) for v in paper.PAPER_PSNR.values()]
     assert (status.count("collapsed"), status.count("poor"), status.count("ok")) == (
         22,
         2,
         12,
     )  # 24 of 36 failed
-    assert S.paper_psnr("tiny_nerf", {"seed": 5680, "lr": 0.0005, "num_freqs": 12}) == 26.1979
-    assert S.paper_psnr("tiny_nerf", {"seed": 1, "lr": 0.0005, "num_freqs": 12}) is None
+    assert paper.paper_psnr("tiny_nerf", {"seed": 5680, "lr": 0.0005, "num_freqs": 12}) == 26.1979
+    assert paper.paper_psnr("tiny_nerf", {"seed": 1, "lr": 0.0005, "num_freqs": 12}) is None
     assert len(S.make_spec(_tiny_nerf(), S.paper_grid_texts()).points()) == 36
 
 
@@ -183,19 +185,19 @@ def test_rate_distortion_presets_match_plugin_params() -> None:
     for name in registry.names():
         grid = S.rate_distortion_grid(registry.get(name))
         if grid is not None:
-            S.make_spec(registry.get(name), {k: [S.format_value(v) for v in vs] for k, vs in grid.items()})
+            S.make_spec(registry.get(name), {k: [F.format_value(v) for v in vs] for k, vs in grid.items()})
 
 
 def test_run_status_from_build_info_and_baselines() -> None:
     base = {"background": 3.0, "mean": 8.0}
-    assert S.run_status({"status": "failed"}, base) == "failed"
-    assert S.run_status({"status": "ok", "psnr": 20.0}, base) == "ok"
-    assert S.run_status({"status": "ok", "psnr": 3.01}, base) == "collapsed"
-    assert S.run_status({"status": "ok", "psnr": 20.0, "collapsed": True}, base) == "collapsed"
+    assert F.run_status({"status": "failed"}, base) == "failed"
+    assert F.run_status({"status": "ok", "psnr": 20.0}, base) == "ok"
+    assert F.run_status({"status": "ok", "psnr": 3.01}, base) == "collapsed"
+    assert F.run_status({"status": "ok", "psnr": 20.0, "collapsed": True}, base) == "collapsed"
     assert (
-        S.run_status({"status": "ok", "psnr": 20.0, "build_info": {"status": "diverged"}}, base) == "diverged"
+        F.run_status({"status": "ok", "psnr": 20.0, "build_info": {"status": "diverged"}}, base) == "diverged"
     )
-    assert S.run_status({"status": "ok", "build_info": {"final_loss": float("nan")}}, base) == "diverged"
+    assert F.run_status({"status": "ok", "build_info": {"final_loss": float("nan")}}, base) == "diverged"
 
 
 def test_tables_from_rows() -> None:
@@ -228,8 +230,8 @@ def test_tables_from_rows() -> None:
 
 # ----------------------------------------------------------------------------- runs
 def _check_tables(folder: Path) -> None:
-    info = S.SweepFolder(folder).read_info()
-    t1 = R.table1(S.SweepFolder(folder).read_rows(), info)
+    info = F.SweepFolder(folder).read_info()
+    t1 = R.table1(F.SweepFolder(folder).read_rows(), info)
     status = {r["run_id"]: r["status"] for r in t1}
     assert status == {
         "b=1__seed=1": "collapsed",
@@ -239,7 +241,7 @@ def _check_tables(folder: Path) -> None:
     }
     ok = next(r for r in t1 if r["status"] == "ok")
     assert ok["psnr"] is not None and ok["build_s"] is not None and ok["size_bytes"] > 0
-    raw = next(r for r in S.SweepFolder(folder).read_rows() if r["run_id"] == ok["run_id"])
+    raw = next(r for r in F.SweepFolder(folder).read_rows() if r["run_id"] == ok["run_id"])
     # the harness adds build_info where the representation defines build_info()
     assert ok["final_loss"] == (pytest.approx(0.1) if "build_info" in raw else None)
     t2 = {g["b"]: g for g in R.table2(t1, info)}
@@ -267,7 +269,7 @@ def test_local_sweep_crash_resume_and_extend(capture_dir: Path, tmp_path: Path, 
     bigger = S.make_spec(GridToy, {"seed": ["1", "2"], "b": ["1", "2", "3"]}, {"crash_on": "2:2"})
     res = S.run_sweep(bigger, capture_dir, out, OPTIONS, workers=2, retry_failed=True)
     assert builds(log) == ["1:3", "2:2", "2:3"]  # only what is missing, and the retried failure
-    assert S.SweepFolder(out).read_info()["factors"]["b"] == [1, 2, 3]
+    assert F.SweepFolder(out).read_info()["factors"]["b"] == [1, 2, 3]
 
     paths = R.write_sweep_report(out)
     assert paths["heatmap"].stat().st_size > 0 and "Table 2" in paths["report"].read_text()
@@ -294,7 +296,7 @@ def test_interrupt_keeps_finished_runs_and_names_the_rest(
     with pytest.raises(S.SweepInterrupted) as err:
         S.run_sweep(s, capture_dir, out, OPTIONS, workers=1, on_event=interrupt)
     assert err.value.left == ["b=2", "b=3"]
-    assert S.SweepFolder(out).finished_ids() == {"b=1"}
+    assert F.SweepFolder(out).finished_ids() == {"b=1"}
     log.unlink()
     res = S.run_sweep(s, capture_dir, out, OPTIONS, workers=1)
     assert sorted(res.ran) == err.value.left and builds(log) == ["0:2", "0:3"]
@@ -323,7 +325,7 @@ def test_ray_missing_says_how_to_install(monkeypatch: pytest.MonkeyPatch) -> Non
 
     monkeypatch.setattr(builtins, "__import__", no_ray)
     with pytest.raises(InputError, match=r"pip install 'repbench\[ray\]'"):
-        S.import_ray()
+        executors.import_ray()
 
 
 # ----------------------------------------------------------------------------- CLI
@@ -451,7 +453,7 @@ def test_the_lock_holds_across_processes(capture_dir: Path, tmp_path: Path, log:
     out.mkdir()
     code = (
         "import sys; from filelock import FileLock; "
-        f"lock = FileLock({str(out / S.LOCK_FILE)!r}); lock.acquire(); print('held', flush=True); sys.stdin.read()"
+        f"lock = FileLock({str(out / F.LOCK_FILE)!r}); lock.acquire(); print('held', flush=True); sys.stdin.read()"
     )
     holder = subprocess.Popen(
         [sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True
@@ -483,19 +485,7 @@ def test_cli_out_under_a_file_exits_2_naming_it(cli: Any, capture_dir: Path, tmp
 def test_cli_timeout_must_be_finite_and_positive(cli: Any, capture_dir: Path, value: str) -> None:
     res = cli("grid_toy", "--grid", "b=1", "--captures", str(capture_dir), "--timeout", value)
     assert res.exit_code == 2, res.output
-    assert "--timeout must be a finite number of seconds > 0" in res.output
-
-
-def test_parse_memory_limit() -> None:
-    import repbench.cli.main  # noqa: F401  (cli_sweep is loaded through the CLI it plugs into)
-    from repbench.cli.sweep import parse_memory_limit
-
-    assert parse_memory_limit(None) is None
-    assert parse_memory_limit("8G") == 8 * 10**9 and parse_memory_limit("512MiB") == 512 * 2**20
-    assert parse_memory_limit("2e9") == 2 * 10**9 and parse_memory_limit("1.5 GB") == 1_500_000_000
-    for bad in ("lots", "8 parsecs", "10", "nan", ""):
-        with pytest.raises(InputError, match="--memory-limit"):
-            parse_memory_limit(bad)
+    assert "--timeout" in res.output and "must be a finite number of seconds > 0" in res.output
 
 
 @pytest.fixture
@@ -539,7 +529,7 @@ def test_cli_memory_limit_reaches_every_run(
     res = cli(*args, "--memory-limit", "512MiB")
     assert res.exit_code == 0, res.output
     assert limit_aware_harness == [512 * 2**20] * 2
-    assert S.SweepFolder(out).read_info()["memory_limit_bytes"] == 512 * 2**20
+    assert F.SweepFolder(out).read_info()["memory_limit_bytes"] == 512 * 2**20
     # not part of the config key (like the time limit): another limit resumes the same folder
     res = cli(*args, "--memory-limit", "1G")
     assert res.exit_code == 0 and "2 already finished (skipped)" in res.output, res.output
@@ -549,21 +539,24 @@ def test_cli_memory_limit_reaches_every_run(
 def test_without_memory_limit_the_harness_default_applies(
     cli: Any, capture_dir: Path, tmp_path: Path, log: Path, limit_aware_harness: list[int | None]
 ) -> None:
-    res = cli("grid_toy", "--grid", "b=1", "--captures", str(capture_dir), "--out", str(tmp_path / "s"))
-    assert res.exit_code == 0, res.output
-    assert limit_aware_harness == [None]  # nothing passed: run_plugin's own default
-
-
-def test_memory_limit_needs_a_harness_that_takes_it(monkeypatch: pytest.MonkeyPatch) -> None:
     from repbench.bench import harness
 
-    def old_run_plugin(job: Any, captures_dir: Path, run_dir: Path, options: Any) -> dict[str, Any]:
-        raise AssertionError("not called")
+    out = tmp_path / "s"
+    res = cli("grid_toy", "--grid", "b=1", "--captures", str(capture_dir), "--out", str(out))
+    assert res.exit_code == 0, res.output
+    # the same default as `repbench run`: a share of this machine's RAM, not "no limit"
+    default = harness.default_memory_limit_bytes()
+    assert default is not None and limit_aware_harness == [default]
+    assert F.SweepFolder(out).read_info()["memory_limit_bytes"] == default
 
-    monkeypatch.setattr(harness, "run_plugin", old_run_plugin)
-    assert S.plugin_kwargs(None) == {}
-    with pytest.raises(InputError, match="--memory-limit"):
-        S.plugin_kwargs(10**9)
+
+def test_the_memory_limit_reaches_every_local_run(
+    capture_dir: Path, tmp_path: Path, log: Path, limit_aware_harness: list[int | None]
+) -> None:
+    S.run_sweep(
+        spec({"b": ["1", "2"]}), capture_dir, tmp_path / "s", OPTIONS, workers=2, memory_limit_bytes=2**30
+    )
+    assert limit_aware_harness == [2**30, 2**30]
 
 
 # ----------------------------------------------------------------------------- issue 12: columns fit the map

@@ -11,8 +11,11 @@ import pytest
 from click.testing import CliRunner
 
 from repbench.bench import harness
+from repbench.bench import run as bench_run
+from repbench.cli import options
 from repbench.cli import run as cli_run
 from repbench.cli.main import main
+from repbench.core import registry as core_registry
 from repbench.core.analytic import analytic_captures
 from repbench.core.errors import EXIT_BAD_INPUT, EXIT_PLUGIN_FAILED, ParamError
 from repbench.core.registry import Registry, load_registry
@@ -31,7 +34,7 @@ def captures_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture
 def registry(monkeypatch: pytest.MonkeyPatch) -> Registry:
     reg = load_registry(extra_plugins=[hp, hp.EXTRA], entry_points=False)
-    monkeypatch.setattr(cli_run, "load_registry", lambda: reg)
+    monkeypatch.setattr(core_registry, "load_registry", lambda: reg)
     return reg
 
 
@@ -75,18 +78,21 @@ def test_timeout_must_be_finite_and_positive(
 @pytest.mark.parametrize(
     ("text", "expected"),
     [
-        ("1000", 1000),
+        ("1048576", 2**20),
+        ("2e9", 2 * 10**9),
         ("8G", 8 * 1024**3),
         ("512M", 512 * 1024**2),
         ("1.5GiB", 3 * 1024**3 // 2),
-        ("64k", 65536),
+        ("4096k", 4 * 2**20),
+        ("512MiB", 512 * 2**20),
+        ("1.5 GB", 3 * 2**30 // 2),
     ],
 )
 def test_memory_sizes(text: str, expected: int) -> None:
-    assert cli_run.parse_memory_size(text) == expected
+    assert options.parse_memory_size(text) == expected
 
 
-@pytest.mark.parametrize("value", ["lots", "0", "-5G", "nanG", "8X"])
+@pytest.mark.parametrize("value", ["lots", "0", "-5G", "nanG", "8X", "8 parsecs", "1000", ""])
 def test_bad_memory_limit_is_bad_input(
     registry: Registry, captures_dir: Path, no_children: None, value: str
 ) -> None:
@@ -152,11 +158,11 @@ def test_cuda_check_passes_cpu_and_an_available_device(monkeypatch: pytest.Monke
     cpu = hp.DeviceMap.Params(device="cpu")
     gpu = hp.DeviceMap.Params(device="cuda")
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
-    cli_run.check_cuda_devices({"device_map": cpu, "ball_map": hp.BallMap.Params()})
+    bench_run.check_cuda_devices({"device_map": cpu, "ball_map": hp.BallMap.Params()})
     with pytest.raises(ParamError, match=r"device_map\.device=cuda: CUDA is not available"):
-        cli_run.check_cuda_devices({"device_map": gpu})
+        bench_run.check_cuda_devices({"device_map": gpu})
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    cli_run.check_cuda_devices({"device_map": gpu})
+    bench_run.check_cuda_devices({"device_map": gpu})
 
 
 def _fake_run_folder(root: Path, result: str) -> Path:

@@ -1,0 +1,204 @@
+"""Executors of a sweep: where and how many of its runs build at once.
+
+An executor is called as `run(tasks, captures_dir, options, workers, memory_limit_bytes)` and
+yields `(task, row)` as runs finish; closing the generator early (an interrupt) stops the runs
+not yet finished.
+
+    local: a thread pool of `workers` threads, each calling `run_plugin`. Each run already
+        spawns its own child process, so the threads only wait on pipes: this is a process pool
+        in effect, without pickling the harness's parent side.
+    ray: one `ray.remote(num_cpus=1)` task per run (Ray schedules them over the cluster) and
+        `ray.wait` to write each result as it finishes. Ray is the optional extra
+        `pip install 'repbench[ray]'`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Generator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from repbench.core.errors import InputError
+
+
+@dataclass(frozen=True)
+class Task:
+    """One run to do: its id, factors, the harness job and its run folder."""
+
+    run_id: str
+    factors: dict[str, Any]
+    job: Any
+    run_dir: Path
+
+
+# called as run(tasks, captures_dir, options, workers, memory_limit_bytes)
+Executor = Callable[..., Generator[tuple[Task, dict[str, Any]], None, None]]
+
+
+def local_executor(
+    tasks: list[Task], captures_dir: Path, options: Any, workers: int, memory_limit_bytes: int | None
+) -> Generator[tuple[Task, dict[str, Any]], None, None]:
+    """Run tasks on `workers` threads, each calling `run_plugin` (which spawns the real child).
+
+    Every run gets `memory_limit_bytes` (None: no limit).
+
+    Yields (task, row) as runs finish. Closing the generator early (an interrupt) cancels the
+    queued runs and kills the children this process spawned, so no build outlives the sweep.
+    """
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+
+    from repbench.bench.harness import run_plugin
+
+    started = time.time()
+    pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="repbench-sweep")
+    futures = {
+        pool.submit(
+            run_plugin, t.job, captures_dir, t.run_dir, options, memory_limit_bytes=memory_limit_bytes
+        ): t
+        for t in tasks
+    }
+    clean = False
+    try:
+        pending = set(futures)
+        while pending:
+            # a timeout keeps the main thread responsive to Ctrl-C
+            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for fut in done:
+                task = futures[fut]
+                try:
+                    row = fut.result()
+                except Exception as exc:  # run_plugin never raises for plugin faults; this is ours
+                    row = failed_row(task, f"sweep: {type(exc).__name__}: {exc}")
+                yield task, row
+        clean = True
+    finally:
+        if not clean:
+            for fut in futures:
+                fut.cancel()
+            kill_spawned_children(started)
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def kill_spawned_children(since: float) -> list[int]:
+    """Kill this process's multiprocessing-spawn children started after `since` (and theirs).
+
+    Only children whose command line is multiprocessing's `spawn_main` are touched (the
+    harness's build processes), never the resource tracker or anything else.
+
+    Returns:
+        The pids killed.
+    """
+    import psutil
+
+    killed: list[int] = []
+    for child in psutil.Process().children():
+        with contextlib.suppress(psutil.Error):
+            if child.create_time() + 1.0 < since or "spawn_main" not in " ".join(child.cmdline()):
+                continue
+            tree = [child, *child.children(recursive=True)]
+            for p in tree:
+                with contextlib.suppress(psutil.Error):
+                    p.kill()
+                    killed.append(p.pid)
+    return killed
+
+
+def _ray_task(
+    job: Any, captures_dir: str, run_dir: str, options: Any, memory_limit_bytes: int | None
+) -> dict[str, Any]:
+    """The body of one Ray task: the same `run_plugin` child as the local executor."""
+    from repbench.bench.harness import run_plugin
+
+    return run_plugin(job, Path(captures_dir), Path(run_dir), options, memory_limit_bytes=memory_limit_bytes)
+
+
+RAY_MISSING = "--executor ray needs Ray, an optional extra: pip install 'repbench[ray]'"
+
+
+def import_ray() -> Any:
+    """Import ray or raise InputError saying how to install it."""
+    try:
+        import ray
+    except ImportError:
+        raise InputError(RAY_MISSING) from None
+    return ray
+
+
+def make_ray_executor(address: str | None = None) -> Executor:
+    """An executor running each task as a Ray task with `num_cpus=1`.
+
+    Args:
+        address: "auto" or "HOST:PORT" of a running cluster; None starts a local Ray instance
+            with `num_cpus=workers` (and shuts it down afterwards).
+    """
+
+    def ray_executor(
+        tasks: list[Task], captures_dir: Path, options: Any, workers: int, memory_limit_bytes: int | None
+    ) -> Generator[tuple[Task, dict[str, Any]], None, None]:
+        ray = import_ray()
+        started = False
+        if not ray.is_initialized():
+            if address:
+                ray.init(address=address, include_dashboard=False, logging_level="WARNING")
+            else:
+                ray.init(num_cpus=max(1, workers), include_dashboard=False, logging_level="WARNING")
+            started = True
+        remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+        refs = {
+            remote.remote(
+                t.job,
+                str(Path(captures_dir).resolve()),
+                str(Path(t.run_dir).resolve()),
+                options,
+                memory_limit_bytes,
+            ): t
+            for t in tasks
+        }
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
+                for ref in done:
+                    task = refs.pop(ref)
+                    try:
+                        row = ray.get(ref)
+                    except Exception as exc:  # a lost worker or node: the run failed, the others go on
+                        row = failed_row(task, f"ray: {type(exc).__name__}: {exc}")
+                    yield task, row
+        finally:
+            for ref in refs:
+                with contextlib.suppress(Exception):
+                    ray.cancel(ref, force=True)
+            if started:
+                ray.shutdown()
+
+    return ray_executor
+
+
+def failed_row(task: Task, error: str) -> dict[str, Any]:
+    """The row of a run that ended without a harness row."""
+    return {
+        "name": task.job.name,
+        "params": task.job.params,
+        "status": "failed",
+        "stage": None,
+        "error": error,
+    }
+
+
+def executor_for(executor: str | Executor, address: str | None = None) -> Executor:
+    """The executor a sweep runs on: "local", "ray" (`address`: see `make_ray_executor`) or a callable.
+
+    Raises:
+        InputError: an unknown name, or "ray" without Ray installed (before any folder is made).
+    """
+    if not isinstance(executor, str):
+        return executor
+    if executor == "ray":
+        import_ray()
+        return make_ray_executor(address)
+    if executor == "local":
+        return local_executor
+    raise InputError(f"unknown executor {executor!r}; choose local or ray")
