@@ -16,27 +16,17 @@ import math
 import os
 import statistics
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.figures import pyplot, save_figure
+from repbench.bench.figures import QUALITY_PANELS, pyplot, save_figure, size_and_quality, style_size_axes
 from repbench.bench.paper import CLAIMS, MB, PAPER_NERF_TABLE_TIME_S, PAPER_ROWS, paper_caveats
 from repbench.bench.results import STATUS_OK, RunFolder
+from repbench.bench.tables import Cell, Link, markdown_table
 from repbench.core.atomic import write_text
 from repbench.core.metrics import format_metric
 
-
 # (header, cell function) columns; a cell function gets the row and returns text or a Link
-@dataclass(frozen=True)
-class Link:
-    """A table cell that links to a file of the run folder (Markdown link, HTML anchor)."""
-
-    text: str
-    href: str
-
-
-Cell = str | Link
 Column = tuple[str, Callable[[dict[str, Any]], Cell]]
 
 
@@ -203,18 +193,6 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     if failed:
         lines.append("")
         lines += [f"{r['name']} failed: {r.get('error')}" for r in failed]
-    return "\n".join(lines)
-
-
-def _md_cell(cell: Cell) -> str:
-    if isinstance(cell, Link):
-        return f"[{cell.text}]({cell.href.replace(' ', '%20')})".replace("|", "\\|")
-    return cell.replace("|", "\\|")
-
-
-def _markdown_table(header: list[str], body: Sequence[Sequence[Cell]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    lines += ["| " + " | ".join(_md_cell(c) for c in r) + " |" for r in body]
     return "\n".join(lines)
 
 
@@ -509,20 +487,12 @@ def _label_offset(
 
 def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
     """Size against quality: PSNR (renderers) and Chamfer-L1 (surfaces), Pareto front marked."""
-    panels = [
-        ("psnr", "PSNR, dB (higher is better)", True),
-        ("chamfer_l1", "Chamfer-L1, mm (lower is better)", False),
-    ]
     used = []
-    for key, label, hb in panels:
+    for key, label, scale, hb in QUALITY_PANELS:
         pts = [
-            (r["name"], r["size_bytes"] / MB, float(r[key]) * (1e3 if key == "chamfer_l1" else 1.0))
+            (r["name"], *xy)
             for r in rows
-            if r.get("status") == STATUS_OK
-            and isinstance(r.get("size_bytes"), int | float)
-            and r["size_bytes"] > 0
-            and isinstance(r.get(key), int | float)
-            and math.isfinite(r[key])
+            if r.get("status") == STATUS_OK and (xy := size_and_quality(r, key, scale)) is not None
         ]
         if pts:
             used.append((key, label, hb, pts))
@@ -545,12 +515,9 @@ def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
         if len(fp) > 1:
             ax.plot([p[0] for p in fp], [p[1] for p in fp], "--", color="#dd8452", label="Pareto front")
             ax.legend(fontsize=8, loc="lower right" if hb else "upper right")
-        ax.set_xscale("log")
+        style_size_axes(ax, label)
         # room around the points for their labels (the log axis pads in decades)
         ax.margins(x=0.2, y=0.18)
-        ax.set_xlabel("size on disk, MB (log)")
-        ax.set_ylabel(label)
-        ax.grid(alpha=0.3)
     return save_figure(fig, path)
 
 
@@ -681,9 +648,9 @@ def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
     out += [f"- **{k}**: {v}" for k, v in ctx["facts"]]
     out += ["", "## Results", ""]
     for title, table, note in result_tables(rows):
-        out += [f"### {title}", "", _markdown_table(*table), "", note, ""]
+        out += [f"### {title}", "", markdown_table(*table), "", note, ""]
     if ctx["per_view"] is not None:
-        out += ["### PSNR per held-out view (dB)", "", _markdown_table(*ctx["per_view"]), ""]
+        out += ["### PSNR per held-out view (dB)", "", markdown_table(*ctx["per_view"]), ""]
     failed = [r for r in rows if r.get("status") != STATUS_OK]
     if failed:
         out += ["Failed:", ""] + [f"- `{r['name']}`: {r.get('error')}" for r in failed] + [""]
@@ -693,7 +660,7 @@ def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
     out += [f"## {_paper_heading(ctx['caveats'])}", ""]
     if ctx["caveats"]:
         out += [f"**{caveat_text(ctx['caveats'])}**", ""]
-    out += [_markdown_table(*paper_comparison(rows, ctx["selected"])), ""]
+    out += [markdown_table(*paper_comparison(rows, ctx["selected"])), ""]
     out += [_claims_intro(ctx["caveats"]), ""]
     out += [f"- {line}" for line in _claims_lines(paper_claims(rows, ctx["selected"]))] + [""]
     out += ["## Figures", ""]

@@ -23,10 +23,11 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.figures import pyplot, save_figure
+from repbench.bench.figures import QUALITY_PANELS, pyplot, save_figure, size_and_quality, style_size_axes
 from repbench.bench.paper import PAPER_GRID, PAPER_PLUGIN, paper_psnr, paper_status
 from repbench.bench.results import csv_cell
 from repbench.bench.sweep_folder import SEED_FACTOR, SweepFolder, format_value, run_status
+from repbench.bench.tables import markdown_table
 from repbench.core.atomic import write_text
 from repbench.core.metrics import format_metric
 
@@ -215,15 +216,6 @@ def to_csv(records: Sequence[Mapping[str, Any]]) -> str:
     return buf.getvalue()
 
 
-def markdown_table(header: Sequence[str], body: Sequence[Sequence[str]]) -> str:
-    """A GitHub-flavoured Markdown table (pipes in cells escaped)."""
-
-    def line(cells: Sequence[str]) -> str:
-        return "| " + " | ".join(str(c).replace("|", "\\|").replace("\n", " ") for c in cells) + " |"
-
-    return "\n".join([line(header), line(["---"] * len(header)), *(line(r) for r in body)]) + "\n"
-
-
 def table1_markdown(records: Sequence[Mapping[str, Any]]) -> str:
     if not records:
         return "(no finished runs)\n"
@@ -236,7 +228,7 @@ def table1_markdown(records: Sequence[Mapping[str, Any]]) -> str:
         if rec.get("error"):
             cells[cols.index("error")] = str(rec["error"])[:80]
         body.append(cells)
-    return markdown_table(cols, body)
+    return markdown_table(cols, body) + "\n"
 
 
 def table2_markdown(groups: Sequence[Mapping[str, Any]], names: Sequence[str]) -> str:
@@ -264,7 +256,7 @@ def table2_markdown(groups: Sequence[Mapping[str, Any]], names: Sequence[str]) -
             cells.append(f"{_cell('psnr', pm)} (n={g['paper_psnr_n']})" if pm is not None else "-")
             cells.append(str(g.get("paper_failed")))
         body.append(cells)
-    return markdown_table(header, body)
+    return markdown_table(header, body) + "\n"
 
 
 def write_tables(root: str | Path, info: Mapping[str, Any] | None = None) -> dict[str, Path]:
@@ -422,56 +414,53 @@ def figure_heatmap(records: Sequence[Mapping[str, Any]], info: Mapping[str, Any]
 def figure_rate_distortion(curves: Mapping[str, Sequence[Mapping[str, Any]]], path: Path) -> Path | None:
     """Size against quality for every plugin's sweep: PSNR (renderers) and Chamfer-L1 (geometry).
 
+    The same panels and units as the run report's size-against-quality figure
+    (`figures.QUALITY_PANELS`: size in MB on a log axis, PSNR in dB, Chamfer-L1 in mm).
+
     Args:
         curves: {plugin: table1 records}; ok runs are drawn as lines (sorted by size),
             collapsed or diverged runs as crosses.
         path: the PNG to write.
     """
-    panels = (("psnr", "PSNR (dB), higher is better"), ("chamfer_l1", "Chamfer-L1 (m), lower is better"))
     if not any(
-        _num(r.get(k)) is not None and _num(r.get("size_bytes"))
+        size_and_quality(r, key, scale) is not None
         for recs in curves.values()
         for r in recs
-        for k, _ in panels
+        for key, _, scale, _ in QUALITY_PANELS
     ):
         return None
     plt = pyplot()
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
-    for ax, (key, label) in zip(axes, panels, strict=True):
+    fig, axes = plt.subplots(1, len(QUALITY_PANELS), figsize=(11, 4.2))
+    for ax, (key, label, scale, _) in zip(axes, QUALITY_PANELS, strict=True):
         drawn = False
         for plugin, recs in curves.items():
-            pts = [
-                (float(r["size_bytes"]), _num(r.get(key)), r["status"])
-                for r in recs
-                if _num(r.get("size_bytes")) and _num(r.get(key)) is not None and r["status"] != "failed"
-            ]
-            ok = sorted((x, y) for x, y, s in pts if s == "ok")
-            bad = [(x, y) for x, y, s in pts if s != "ok"]
-            if ok:
-                line = ax.plot([p[0] for p in ok], [p[1] for p in ok], "o-", label=plugin)[0]
-                drawn = True
-                color = line.get_color()
-            else:
-                color = None
-            if bad:
-                ax.plot(
-                    [p[0] for p in bad],
-                    [p[1] for p in bad],
-                    "x",
-                    color=color,
-                    label=f"{plugin} (collapsed)" if not ok else None,
-                )
-                drawn = True
-        ax.set_xscale("log")
-        ax.set_xlabel("size on disk (bytes)")
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.3)
+            drawn |= _draw_curve(ax, plugin, recs, key, scale)
+        style_size_axes(ax, label)
         if drawn:
             ax.legend(fontsize=8)
         else:
             ax.text(0.5, 0.5, "no plugin measured this", ha="center", va="center", transform=ax.transAxes)
     fig.suptitle("Rate-distortion: size against quality")
     return save_figure(fig, path)
+
+
+def _draw_curve(ax: Any, plugin: str, recs: Sequence[Mapping[str, Any]], key: str, scale: float) -> bool:
+    """One plugin's runs on a panel: ok runs as a line by size, the others (collapsed,
+    diverged) as crosses; failed runs are left out. Returns whether anything was drawn."""
+    pts = [
+        (*xy, r["status"])
+        for r in recs
+        if r["status"] != "failed" and (xy := size_and_quality(r, key, scale)) is not None
+    ]
+    ok = sorted((x, y) for x, y, s in pts if s == "ok")
+    bad = [(x, y) for x, y, s in pts if s != "ok"]
+    color = None
+    if ok:
+        color = ax.plot([p[0] for p in ok], [p[1] for p in ok], "o-", label=plugin)[0].get_color()
+    if bad:
+        label = f"{plugin} (collapsed)" if not ok else None
+        ax.plot([p[0] for p in bad], [p[1] for p in bad], "x", color=color, label=label)
+    return bool(pts)
 
 
 # ----------------------------------------------------------------------------- report
@@ -574,7 +563,7 @@ def write_rate_distortion(root: str | Path, folders: Mapping[str, Path]) -> dict
         "status",
     ]
     body = [[_factor_cell(r.get(h)) if h == "value" else _cell(h, r.get(h)) for h in header] for r in flat]
-    md = "# Rate-distortion\n\n" + (markdown_table(header, body) if flat else "(no finished runs)\n")
+    md = "# Rate-distortion\n\n" + (markdown_table(header, body) + "\n" if flat else "(no finished runs)\n")
     fig = figure_rate_distortion(curves, root / "rate_distortion.png")
     if fig is not None:
         paths["figure"] = fig

@@ -63,9 +63,17 @@ def test_the_tree_keeps_the_contract(tmp_path: Path) -> None:
         # an upward import: the contract (core) imports the CLI
         ("core/errors.py", "import repbench.cli.main  # noqa", "Layers: cli -> bench -> datasets -> core"),
         # the bench imports a plugin by name
-        ("bench/results.py", "import repbench.plugins.octree  # noqa", "The bench and the CLI know no plugin"),
+        (
+            "bench/results.py",
+            "import repbench.plugins.octree  # noqa",
+            "The bench and the CLI know no plugin",
+        ),
         # a plugin imports the bench
-        ("plugins/octree.py", "import repbench.bench.harness  # noqa", "Plugins import the contract (core) only"),
+        (
+            "plugins/octree.py",
+            "import repbench.bench.harness  # noqa",
+            "Plugins import the contract (core) only",
+        ),
         # the cycle that cli/main had: a command module importing main back
         ("cli/run.py", "import repbench.cli.main  # noqa", "No import cycles between the modules of a layer"),
         # the cycle that sweep_report had: the tables importing the sweep runner back
