@@ -33,7 +33,7 @@ import io
 import json
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -214,11 +214,18 @@ def decode_row(row: dict[str, Any]) -> dict[str, Any]:
 
 def rows_to_csv(rows: list[dict[str, Any]]) -> str:
     """CSV text of `COLUMNS` (inf written as "inf", missing as empty, params as JSON)."""
+    return records_csv(rows, COLUMNS)
+
+
+def records_csv(
+    records: Sequence[Mapping[str, Any]], columns: Sequence[str], text: Callable[[Any], str] = str
+) -> str:
+    """CSV text of `columns` of `records`, each cell through `csv_cell(value, text)`."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(COLUMNS)
-    for row in rows:
-        writer.writerow([csv_cell(row.get(col)) for col in COLUMNS])
+    writer.writerow(columns)
+    for rec in records:
+        writer.writerow([csv_cell(rec.get(col), text) for col in columns])
     return buf.getvalue()
 
 

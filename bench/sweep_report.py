@@ -15,8 +15,6 @@ Agg backend: a heatmap of mean PSNR (F-score for a map that renders nothing) ove
 
 from __future__ import annotations
 
-import csv
-import io
 import math
 import statistics
 from collections.abc import Mapping, Sequence
@@ -25,7 +23,7 @@ from typing import Any
 
 from repbench.bench.figures import QUALITY_PANELS, pyplot, save_figure, size_and_quality, style_size_axes
 from repbench.bench.paper import PAPER_GRID, PAPER_PLUGIN, paper_psnr, paper_status
-from repbench.bench.results import csv_cell
+from repbench.bench.results import records_csv
 from repbench.bench.sweep_folder import SEED_FACTOR, SweepFolder, format_value, run_status
 from repbench.bench.tables import markdown_table
 from repbench.core.atomic import write_text
@@ -57,6 +55,8 @@ MEAN_METRICS = (
     "iou",
     "query_rate",
 )
+# the columns of rate_distortion.csv/.md besides plugin, param, value and status
+RATE_DISTORTION_METRICS = ("size_bytes", "psnr", "chamfer_l1", "fscore", "iou", "query_rate", "build_s")
 # training-health columns: only for plugins that report a training health (see `has_health`)
 HEALTH_METRICS = ("final_loss",)
 HEALTH_STATUSES = ("collapsed", "diverged")
@@ -205,15 +205,7 @@ def _factor_cell(value: Any) -> str:
 
 def to_csv(records: Sequence[Mapping[str, Any]]) -> str:
     """CSV of records (the first record's keys as columns; missing empty, inf as "inf")."""
-    if not records:
-        return ""
-    cols = list(records[0].keys())
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(cols)
-    for rec in records:
-        w.writerow([csv_cell(rec.get(c), format_value) for c in cols])
-    return buf.getvalue()
+    return records_csv(records, list(records[0]), format_value) if records else ""
 
 
 def table1_markdown(records: Sequence[Mapping[str, Any]]) -> str:
@@ -531,37 +523,15 @@ def write_rate_distortion(root: str | Path, folders: Mapping[str, Path]) -> dict
         info = f.read_info()
         recs = table1(f.read_rows(), info)
         curves[plugin] = recs
+        factor = factor_names(info)[0] if factor_names(info) else ""
         for r in recs:
-            factor = factor_names(info)[0] if factor_names(info) else ""
             flat.append(
-                {
-                    "plugin": plugin,
-                    "param": factor,
-                    "value": r.get(factor),
-                    "size_bytes": r.get("size_bytes"),
-                    "psnr": r.get("psnr"),
-                    "chamfer_l1": r.get("chamfer_l1"),
-                    "fscore": r.get("fscore"),
-                    "iou": r.get("iou"),
-                    "query_rate": r.get("query_rate"),
-                    "build_s": r.get("build_s"),
-                    "status": r["status"],
-                }
+                {"plugin": plugin, "param": factor, "value": r.get(factor)}
+                | {k: r.get(k) for k in RATE_DISTORTION_METRICS}
+                | {"status": r["status"]}
             )
     paths = {"csv": write_text(root / "rate_distortion.csv", to_csv(flat))}
-    header = [
-        "plugin",
-        "param",
-        "value",
-        "size_bytes",
-        "psnr",
-        "chamfer_l1",
-        "fscore",
-        "iou",
-        "query_rate",
-        "build_s",
-        "status",
-    ]
+    header = ["plugin", "param", "value", *RATE_DISTORTION_METRICS, "status"]
     body = [[_factor_cell(r.get(h)) if h == "value" else _cell(h, r.get(h)) for h in header] for r in flat]
     md = "# Rate-distortion\n\n" + (markdown_table(header, body) + "\n" if flat else "(no finished runs)\n")
     fig = figure_rate_distortion(curves, root / "rate_distortion.png")

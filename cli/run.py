@@ -27,18 +27,7 @@ from repbench.bench.run import (
     select_plugins,
     write_report_or_reason,
 )
-from repbench.cli.options import (
-    EXIT_INTERRUPTED,
-    capture_options,
-    group_sets,
-    input_errors_exit_2,
-    json_option,
-    limit_options,
-    out_option,
-    profile_option,
-    resolve_captures,
-    set_option,
-)
+from repbench.cli import options as opts
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
 from repbench.core.atomic import _finite
@@ -46,16 +35,16 @@ from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
 
 
 @click.command("run")
-@capture_options
+@opts.capture_options
 @click.option(
     "--plugin", "plugins", multiple=True, help="Plugin to run (repeatable); default: all registered."
 )
-@set_option
-@profile_option("quick", "quick: the whole run in minutes on a 2-core CPU; paper: the paper's protocol.")
-@limit_options("plugin")
-@out_option("Run folder (default: runs/<timestamp>).")
-@json_option("Print the results as JSON on stdout.")
-@input_errors_exit_2
+@opts.set_option
+@opts.profile_option("quick", "quick: the whole run in minutes on a 2-core CPU; paper: the paper's protocol.")
+@opts.limit_options("plugin")
+@opts.out_option("Run folder (default: runs/<timestamp>).")
+@opts.json_option("Print the results as JSON on stdout.")
+@opts.input_errors_exit_2
 def run_cmd(
     captures: Path | None,
     obj: str | None,
@@ -70,14 +59,14 @@ def run_cmd(
     """Build and measure every registered representation on one capture set."""
     registry = _registry.load_registry()
     classes = select_plugins(registry, plugins)
-    overrides = group_sets(sets, list(classes), registry, "run")
+    overrides = opts.group_sets(sets, list(classes), registry, "run")
     params = {n: plugin_params(cls, profile, overrides[n]) for n, cls in classes.items()}
     check_cuda_devices(params)
     options = MeasureOptions.for_profile(profile, timeout)
     run_dir = out if out is not None else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
     check_can_create(run_dir)
     try:
-        captures_dir = resolve_captures(captures, obj)  # may render the default capture first
+        captures_dir = opts.resolve_captures(captures, obj)  # may render the default capture first
         rows = run_benchmark(
             classes,
             params,
@@ -91,7 +80,7 @@ def run_cmd(
     except KeyboardInterrupt:
         where = f": the finished rows are in {run_dir}" if (run_dir / "run.json").is_file() else ""
         click.echo(f"\ninterrupted{where}", err=True)
-        sys.exit(EXIT_INTERRUPTED)
+        sys.exit(opts.EXIT_INTERRUPTED)
     _print_results(run_dir, rows, as_json)
 
 
@@ -121,8 +110,8 @@ def results_json(run_dir: Path, rows: list[dict[str, Any]]) -> str:
 
 @click.command("report")
 @click.argument("run_dir", type=click.Path(path_type=Path))
-@json_option("Print the written paths as JSON on stdout.")
-@input_errors_exit_2
+@opts.json_option("Print the written paths as JSON on stdout.")
+@opts.input_errors_exit_2
 def report_cmd(run_dir: Path, as_json: bool) -> None:
     """Write report.md and a self-contained report.html for RUN_DIR."""
     from repbench.bench.report import write_report

@@ -32,18 +32,7 @@ from repbench.bench.sweep import (
 )
 from repbench.bench.sweep_folder import SweepFolder
 from repbench.bench.sweep_report import table1, table2, write_rate_distortion, write_sweep_report
-from repbench.cli.options import (
-    EXIT_INTERRUPTED,
-    capture_options,
-    group_sets,
-    input_errors_exit_2,
-    json_option,
-    limit_options,
-    out_option,
-    profile_option,
-    resolve_captures,
-    set_option,
-)
+from repbench.cli import options as opts
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
 from repbench.core.atomic import _finite
@@ -60,7 +49,7 @@ class SweepSettings:
     """What every sweep of one `repbench sweep` command shares (all but the grid and --out).
 
     Attributes:
-        captures, obj: `--captures` / `--object` (`resolve_captures`, once the grid is valid).
+        captures, obj: `--captures` / `--object` (`options.resolve_captures`, once the grid is valid).
         profile: the base params' profile.
         sets: the `--set` texts.
         timeout: seconds each run may take; None: the profile's default.
@@ -106,11 +95,11 @@ class SweepSettings:
     help="Run each plugin's preset grid over its resolution-like parameter (all plugins "
     "that declare one, or those named) and draw size against quality.",
 )
-@capture_options
-@profile_option(None, "Base params of every run (default quick; paper with --paper).")
-@set_option
-@limit_options("run")
-@out_option("Sweep folder (default sweeps/<plugin>-<settings hash>); the same folder resumes.")
+@opts.capture_options
+@opts.profile_option(None, "Base params of every run (default quick; paper with --paper).")
+@opts.set_option
+@opts.limit_options("run")
+@opts.out_option("Sweep folder (default sweeps/<plugin>-<settings hash>); the same folder resumes.")
 @click.option(
     "--executor",
     type=click.Choice(("local", "ray")),
@@ -121,8 +110,8 @@ class SweepSettings:
 @click.option("--workers", type=int, default=None, help="Runs at a time (default: the CPU cores).")
 @click.option("--address", default=None, help="Ray cluster: auto or HOST:PORT (default: start a local Ray).")
 @click.option("--retry-failed", is_flag=True, help="Run again the runs that failed before.")
-@json_option("Print the tables as JSON on stdout.")
-@input_errors_exit_2
+@opts.json_option("Print the tables as JSON on stdout.")
+@opts.input_errors_exit_2
 def sweep_cmd(
     plugins: tuple[str, ...],
     grids: tuple[str, ...],
@@ -147,7 +136,7 @@ def sweep_cmd(
         _rate_distortion(registry, plugins, out, settings)
         return
     spec = _one_spec(registry, plugins, grids, paper, settings)
-    folder = _run(spec, resolve_captures(settings.captures, settings.obj), out, settings, "")
+    folder = _run(spec, opts.resolve_captures(settings.captures, settings.obj), out, settings, "")
     _finish([folder], settings.as_json)
 
 
@@ -195,7 +184,7 @@ def _one_spec(
         if grids:
             raise InputError("--paper sets the grid; leave out --grid")
     grid = paper_grid_texts() if paper else parse_grid(grids)
-    fixed = group_sets(settings.sets, [name], registry, "sweep")[name]
+    fixed = opts.group_sets(settings.sets, [name], registry, "sweep")[name]
     return make_spec(rep_cls, grid, fixed, settings.profile)
 
 
@@ -222,7 +211,7 @@ def _run(spec: SweepSpec, captures_dir: Path, out: Path | None, settings: SweepS
             "run the same command again to finish them",
             err=True,
         )
-        sys.exit(EXIT_INTERRUPTED)
+        sys.exit(opts.EXIT_INTERRUPTED)
     write_sweep_report(result.folder)
     return result.folder
 
@@ -262,7 +251,7 @@ def _rate_distortion(
     specs = _rate_distortion_specs(registry, plugins, settings)
     root = out if out is not None else Path("sweeps") / f"rate-distortion-{settings.profile}"
     check_out_path(root)
-    captures_dir = resolve_captures(settings.captures, settings.obj)
+    captures_dir = opts.resolve_captures(settings.captures, settings.obj)
     folders = {n: _run(s, captures_dir, root / n, settings, n) for n, s in specs.items()}
     paths = write_rate_distortion(root, folders)
     if not settings.as_json:
@@ -287,7 +276,7 @@ def _rate_distortion_specs(
     ]
     if not names:
         raise InputError("no registered plugin declares a rate-distortion grid")
-    fixed = group_sets(settings.sets, names, registry, "sweep")
+    fixed = opts.group_sets(settings.sets, names, registry, "sweep")
     specs = {}
     for n in names:
         cls = registry.get(n)

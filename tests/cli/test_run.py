@@ -13,7 +13,6 @@ from click.testing import CliRunner
 from repbench.bench import harness
 from repbench.bench import run as bench_run
 from repbench.cli import options
-from repbench.cli import run as cli_run
 from repbench.cli.main import main
 from repbench.core import registry as core_registry
 from repbench.core.analytic import analytic_captures
@@ -236,7 +235,7 @@ def test_interrupted_before_the_run_folder_exits_130_and_leaves_nothing(
     def ctrl_c(captures: Any, obj: Any) -> Path:
         raise KeyboardInterrupt  # while the default capture is being rendered
 
-    monkeypatch.setattr(cli_run, "resolve_captures", ctrl_c)
+    monkeypatch.setattr(options, "resolve_captures", ctrl_c)
     res = _run(*FAST, "--out", str(tmp_path / "r"))
     assert res.exit_code == 130
     assert res.stderr.strip() == "interrupted"
