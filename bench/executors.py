@@ -8,7 +8,9 @@ not yet finished.
         spawns its own child process, so the threads only wait on pipes: this is a process pool
         in effect, without pickling the harness's parent side.
     ray: one `ray.remote(num_cpus=1)` task per run (Ray schedules them over the cluster) and
-        `ray.wait` to write each result as it finishes. Ray is the optional extra
+        `ray.wait` to write each result as it finishes. The plugin must be importable on every
+        node (installed, or a `source_file` on a shared filesystem) and the capture and output
+        folders must be on a filesystem the nodes share. Ray is the optional extra
         `pip install 'repbench[ray]'`.
 """
 

@@ -4,14 +4,14 @@ Layout (every file written atomically, so an interrupted run keeps what finished
 
     RUN_DIR/
         run.json              the run's options: captures, profile, plugins and params, baselines
-        environment.json      versions, CPU, GPU, commit, seeds (core.environment)
+        environment.json      versions, CPU, GPU, commit, seeds (bench.environment)
         results/<plugin>.json one row per plugin, written when its child process ends
         results.csv           all rows so far, rewritten after each plugin
         results.json          {"baselines": ..., "results": [rows]}, rewritten after each plugin
         maps/<plugin><suffix> the saved representations (the files `size_bytes` measures)
         renders/<plugin>/view_<k>.png     the first held-out views each renderer drew
         renders/ground_truth/view_<k>.png the same views' targets
-        figures/*.png, report.md, report.html   written by core.report
+        figures/*.png, report.md, report.html   written by bench.report
 
 run.json holds "interrupted": False from the start; an interrupted run (Ctrl-C) rewrites it
 with True (`RunFolder.mark_interrupted`), so the report can say the run is incomplete.

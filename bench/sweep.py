@@ -1,7 +1,7 @@
 """Parameter sweeps: a grid over one plugin's build parameters, resumable, on one capture set.
 
 A sweep expands `--grid name=v1,v2,...` factors into their product, runs every point with
-`core.harness.run_plugin` (each in its own child process with a time limit) and writes each
+`bench.harness.run_plugin` (each in its own child process with a time limit) and writes each
 run's row as soon as it finishes. Running the same sweep again into the same folder skips the
 runs already there, so an interrupt (Ctrl-C, a killed worker, a lost machine) loses nothing
 that finished. One sweep runs in a folder at a time: it holds the folder's lock
@@ -13,11 +13,11 @@ Folder layout (every file written atomically)::
 
     OUT/
         sweep.json           plugin, config key, factors, fixed params, captures, baselines,
-                             memory_limit_bytes (the last sweep's; None: the harness default)
+                             memory_limit_bytes (the last sweep's; None: no limit)
         .sweep.lock          the lock file of the running sweep
         runs/<run_id>.json   one row per finished run (the harness row plus run_id, factors)
         runs/<run_id>/       that run's run folder: maps/, renders/
-        table1.csv/.md       one row per run (core.sweep_report)
+        table1.csv/.md       one row per run (bench.sweep_report)
         table2.csv/.md       means per non-seed factor combination over ok runs
         heatmap.png          PSNR mean per pair of factors; report.md links it all
 
