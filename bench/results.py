@@ -4,14 +4,14 @@ Layout (every file written atomically, so an interrupted run keeps what finished
 
     RUN_DIR/
         run.json              the run's options: captures, profile, plugins and params, baselines
-        environment.json      versions, CPU, GPU, commit, seeds (core.environment)
+        environment.json      versions, CPU, GPU, commit, seeds (bench.environment)
         results/<plugin>.json one row per plugin, written when its child process ends
         results.csv           all rows so far, rewritten after each plugin
         results.json          {"baselines": ..., "results": [rows]}, rewritten after each plugin
         maps/<plugin><suffix> the saved representations (the files `size_bytes` measures)
         renders/<plugin>/view_<k>.png     the first held-out views each renderer drew
         renders/ground_truth/view_<k>.png the same views' targets
-        figures/*.png, report.md, report.html   written by core.report
+        figures/*.png, report.md, report.html   written by bench.report
 
 run.json holds "interrupted": False from the start; an interrupted run (Ctrl-C) rewrites it
 with True (`RunFolder.mark_interrupted`), so the report can say the run is incomplete.
@@ -33,12 +33,13 @@ import io
 import json
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 from repbench.core.atomic import write_json, write_text
-from repbench.core.errors import InputError
+from repbench.core.errors import CaptureError, InputError
+from repbench.datasets.safe_read import read_json
 
 # the columns of results.csv, in order; rows may hold more keys (results.json keeps them all)
 COLUMNS = (
@@ -160,10 +161,12 @@ class RunFolder:
 
     # reading -----------------------------------------------------------------
     def read_run_info(self) -> dict[str, Any]:
-        return _read_json_or_empty(self.root / "run.json")
+        """run.json, or {} when absent (a run folder made by an older or another tool)."""
+        return read_json_object(self.root / "run.json", "a run file", missing_ok=True)
 
     def read_environment(self) -> dict[str, Any]:
-        return _read_json_or_empty(self.root / "environment.json")
+        """environment.json, or {} when absent."""
+        return read_json_object(self.root / "environment.json", "an environment file", missing_ok=True)
 
     def read_rows(self, order: list[str] | None = None) -> list[dict[str, Any]]:
         """Every finished row, in `order` (default: the run's plugin order, then by name)."""
@@ -171,15 +174,7 @@ class RunFolder:
             return []
         rows = {}
         for path in sorted(self.results_dir.glob("*.json")):
-            try:
-                doc = json.loads(path.read_text())
-            except (OSError, ValueError) as exc:
-                raise InputError(f"{path}: not a result file ({exc})") from None
-            if not isinstance(doc, dict):
-                raise InputError(
-                    f"{path}: not a result file (expected a JSON object, got {type(doc).__name__})"
-                )
-            rows[path.stem] = decode_row(doc)
+            rows[path.stem] = decode_row(read_json_object(path, "a result file"))
         if order is None:
             order = [p["name"] for p in self.read_run_info().get("plugins", [])]
         ranked = [n for n in order if n in rows] + sorted(n for n in rows if n not in order)
@@ -219,11 +214,18 @@ def decode_row(row: dict[str, Any]) -> dict[str, Any]:
 
 def rows_to_csv(rows: list[dict[str, Any]]) -> str:
     """CSV text of `COLUMNS` (inf written as "inf", missing as empty, params as JSON)."""
+    return records_csv(rows, COLUMNS)
+
+
+def records_csv(
+    records: Sequence[Mapping[str, Any]], columns: Sequence[str], text: Callable[[Any], str] = str
+) -> str:
+    """CSV text of `columns` of `records`, each cell through `csv_cell(value, text)`."""
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(COLUMNS)
-    for row in rows:
-        writer.writerow([csv_cell(row.get(col)) for col in COLUMNS])
+    writer.writerow(columns)
+    for rec in records:
+        writer.writerow([csv_cell(rec.get(col), text) for col in columns])
     return buf.getvalue()
 
 
@@ -239,13 +241,24 @@ def csv_cell(value: Any, text: Callable[[Any], str] = str) -> str:
     return text(value)
 
 
-def _read_json_or_empty(path: Path) -> dict[str, Any]:
-    if not path.is_file():
+def read_json_object(path: Path, what: str, *, missing_ok: bool = False) -> dict[str, Any]:
+    """The JSON object in `path`, read with the bounded capture reader (`safe_read.read_json`).
+
+    Args:
+        path: the file.
+        what: what the file should be, for the message ("a result file").
+        missing_ok: return {} when there is no such file instead of failing.
+
+    Raises:
+        InputError: "<path>: not <what> (<why>)": unreadable, too large, not UTF-8, not JSON,
+            or JSON that is not an object.
+    """
+    if missing_ok and not path.is_file():
         return {}
     try:
-        doc = json.loads(path.read_text())
-    except ValueError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
+        doc = read_json(path)
+    except CaptureError as exc:
+        raise InputError(f"{path}: not {what} ({str(exc).removeprefix(f'{path}: ')})") from None
     if not isinstance(doc, dict):
-        raise InputError(f"{path}: expected a JSON object")
+        raise InputError(f"{path}: not {what} (expected a JSON object, got {type(doc).__name__})")
     return doc
