@@ -64,8 +64,10 @@ def test_run_keeps_good_rows_and_says_why_bad_ones_failed(
     captures_dir: Path, test_registry: Registry, tmp_path: Path
 ) -> None:
     out = tmp_path / "run"
+    # one limit for all four: long enough that ball_map finishes on a loaded 2-core machine
+    # (5 s was not), short enough that hang_map's wait stays cheap
     code, stdout, stderr = _run(
-        "--captures", str(captures_dir), "--timeout", "5", "--out", str(out), "--json"
+        "--captures", str(captures_dir), "--timeout", "15", "--out", str(out), "--json"
     )
     assert code == EXIT_PLUGIN_FAILED, stderr
     rows = {r["name"]: r for r in json.loads(stdout)["results"]}
@@ -87,7 +89,7 @@ def test_run_keeps_good_rows_and_says_why_bad_ones_failed(
 
     assert rows["crash_map"]["status"] == "failed"
     assert rows["crash_map"]["error"] == "crashed: killed by SIGSEGV during build"
-    assert rows["hang_map"]["error"] == "timeout: killed after 5 s (during build)"
+    assert rows["hang_map"]["error"] == "timeout: killed after 15 s (during build)"
     assert not psutil.pid_exists(rows["hang_map"]["child_pid"])
     assert rows["raise_map"]["error"] == "build: RuntimeError: deliberate failure in build"
     assert "Traceback" in rows["raise_map"]["traceback"]
