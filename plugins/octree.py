@@ -61,6 +61,7 @@ from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
 from repbench.plugins._bt import OT_MAGIC, validate_bt, validate_ot
+from repbench.plugins._distance import GridDistance, cached_field
 from repbench.plugins._grid import grid_raycast, scene_length, surface_mask
 
 UNKNOWN = 0.5
@@ -495,6 +496,38 @@ class Octree(Representation):
             "free_cells": int((self._state == 0).sum()),
             "resolution_m": self.tree.getResolution(),
         }
+
+    # ------------------------------------------------------------------ distance
+    #: unsigned: OctoMap leaves the inside of a solid unknown, like the unobserved outside, so
+    #: the map cannot tell inside from outside
+    distance_signed: ClassVar[bool] = False
+
+    def distance(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Unsigned distance to the nearest occupied leaf cell, metres.
+
+        The occupied cells hold the depth endpoints, so the surface runs through them: the
+        answer is the distance to the nearest occupied cell centre (at the finest resolution),
+        from a Euclidean distance transform over the indexed cells (`_distance.GridDistance`,
+        computed once, on the first distance query after a build or load), trilinear between
+        centres; beyond that grid, a KD-tree of the occupied surface cells' centres (exact).
+
+        Args:
+            points: (N, 3) world points, metres.
+
+        Returns:
+            (N,) float32 metres, >= 0.
+
+        Raises:
+            InputError: `points` not (N, 3) or not finite; or no leaf is occupied.
+        """
+        pts = check_points(points)
+        res = float(self.tree.getResolution())
+        field = cached_field(
+            self,
+            (self._state, self._k0, res),
+            lambda: GridDistance(self._state == 1, self._k0 * res, res, signed=False, what="octree"),
+        )
+        return field(pts)
 
 
 def _color_tree_type() -> type:

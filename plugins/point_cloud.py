@@ -399,6 +399,31 @@ class PointCloud(Representation):
         idx = rng.choice(len(self.points), size=n, replace=n > len(self.points))
         return self.points[idx].astype(np.float32)
 
+    # --------------------------------------------------------------------- distance
+    #: a cloud of surface samples has no inside
+    distance_signed: ClassVar[bool] = False
+
+    def distance(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Unsigned distance to the nearest stored point, metres (the SciPy KD-tree of `query`).
+
+        The points sample the surface every `spacing` metres or so, so between samples the
+        answer exceeds the distance to the surface by up to about half the spacing.
+
+        Args:
+            points: (N, 3) world points, metres.
+
+        Returns:
+            (N,) float32 metres, >= 0.
+
+        Raises:
+            InputError: `points` not (N, 3) or not finite; or the cloud is empty.
+        """
+        pts = check_points(points)
+        if len(self.points) == 0:
+            raise InputError("point_cloud: the cloud is empty; there is no surface to measure a distance to")
+        d, _ = self._kdtree().query(pts, k=1, workers=-1)
+        return np.asarray(d, np.float32).reshape(len(pts))
+
 
 @hookimpl
 def repbench_register_representations(registry: Any) -> None:

@@ -33,6 +33,7 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins._distance import mesh_distance_reference
 from repbench.plugins._grid import scene_length
 from repbench.plugins._ply import (
     background_comment,
@@ -358,6 +359,49 @@ class PoissonMesh(Representation):
         v = self.vertices.astype(np.float64)[self.faces[tri]]
         pts = (1 - s)[:, None] * v[:, 0] + (s * (1 - r2))[:, None] * v[:, 1] + (s * r2)[:, None] * v[:, 2]
         return pts.astype(np.float32)
+
+    # --------------------------------------------------------------------- distance
+    #: unsigned: the trimmed mesh is open where no camera looked (not watertight), and Open3D's
+    #: `compute_signed_distance` takes the sign from ray parity, which such holes break
+    distance_signed: ClassVar[bool] = False
+
+    def distance(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Unsigned distance to the nearest point of the mesh, metres (Open3D
+        `RaycastingScene.compute_distance`, on the scene `query` and `render` use, float32).
+
+        `distance_reference` is the same in plain NumPy.
+
+        Args:
+            points: (N, 3) world points, metres.
+
+        Returns:
+            (N,) float32 metres, >= 0.
+
+        Raises:
+            InputError: `points` not (N, 3) or not finite; or the mesh has no triangle.
+        """
+        import open3d as o3d
+
+        pts = check_points(points)
+        if len(self.faces) == 0:
+            raise InputError(
+                "poisson_mesh: the mesh has no triangle; there is no surface to measure a distance to"
+            )
+        if len(pts) == 0:
+            return np.zeros(0, np.float32)
+        q = o3d.core.Tensor.from_numpy(np.ascontiguousarray(pts, np.float32))
+        d = self._raycasting_scene().compute_distance(q).numpy()
+        return np.ascontiguousarray(d, np.float32).reshape(len(pts))
+
+    def distance_reference(self, points: NDArray[np.floating]) -> NDArray[np.float64]:
+        """Closest-point distance to every triangle in NumPy (`_distance.mesh_distance_reference`),
+        on the float32 points the fast path sees (slow: a few hundred points)."""
+        pts = check_points(points).astype(np.float32).astype(np.float64)
+        if len(self.faces) == 0:
+            raise InputError(
+                "poisson_mesh: the mesh has no triangle; there is no surface to measure a distance to"
+            )
+        return mesh_distance_reference(self.vertices, self.faces, pts)
 
 
 @hookimpl

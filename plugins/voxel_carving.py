@@ -62,6 +62,7 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins._distance import GridDistance, cached_field
 from repbench.plugins._grid import grid_raycast, surface_mask
 from repbench.plugins._ply import PlyFile, background_comment, parse_background, ply_size, read_ply, write_ply
 
@@ -529,6 +530,38 @@ class VoxelCarving(Representation):
     def stats(self) -> dict[str, Any]:
         """Counts for benchmark extra_info."""
         return {"dims": list(self.occ.shape), "occupied": int(self.occ.sum()), "voxel_m": self.voxel}
+
+    # ------------------------------------------------------------------ distance
+    #: the carved hull is a solid: inside is known, so the distance is signed
+    distance_signed: ClassVar[bool] = True
+
+    def distance(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Signed distance to the carved hull's boundary, metres: positive outside, negative inside.
+
+        A Euclidean distance transform of the occupied voxels (`_distance.GridDistance`,
+        computed once, on the first distance query after a build or load): outside, the
+        distance to the nearest occupied voxel centre less half a voxel; inside, minus the
+        distance to the nearest free centre less half a voxel (beyond the grid is free, as
+        `query` says); trilinear between voxel centres. Beyond the grid: a KD-tree of the
+        surface voxels' centres (exact, positive). The visual hull contains the object, so
+        outside it underestimates the distance to the object (the safe side).
+
+        Args:
+            points: (N, 3) world points, metres.
+
+        Returns:
+            (N,) float32 metres.
+
+        Raises:
+            InputError: `points` not (N, 3) or not finite; or the grid is empty.
+        """
+        pts = check_points(points)
+        field = cached_field(
+            self,
+            (self.occ, self.origin, self.voxel),
+            lambda: GridDistance(self.occ, self.origin, self.voxel, signed=True, what="voxel_carving"),
+        )
+        return field(pts)
 
 
 def _one_row(ply: PlyFile, element: str, props: Sequence[str]) -> NDArray[np.float64]:
