@@ -10,6 +10,13 @@ visual-hull sampling with ray skipping (22 % of train rays meet the hull; the hu
 0.37 m of the 1.23 m near..far), 32 samples inside the hull, 512 rays per step run as chunks
 of 4096 samples, bf16 autocast where detected, all cores (2 threads: 1.7x one thread on an
 idle machine; one thread wins only when other jobs load the cores).
+
+No `distance` (the optional capability): the network is a density field, not a distance
+field. sigma has no metric meaning (it is not Lipschitz, so sphere tracing on it is unsound),
+and there is no surface to measure to without choosing a density threshold and extracting
+an iso-surface on a grid, which would measure that grid (the voxel map's answer) with an
+arbitrary threshold, not the NeRF. A NeRF trained with a distance head (NeuS, VolSDF) would
+have one; this paper's network has none.
 """
 
 from __future__ import annotations

@@ -1,0 +1,278 @@
+"""Distance queries of the explicit maps.
+
+The shared EDT field (`plugins/_distance.py`) against its own definition (KD-trees, no EDT)
+and against exact distances of voxelised analytic shapes; then each plugin against the exact
+distance of the analytic sphere or box it was built from.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from repbench.core.analytic import analytic_captures
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError
+from repbench.core.representation import Distance, capabilities, distance_is_signed
+from repbench.plugins import _distance
+from repbench.plugins._distance import (
+    GridDistance,
+    cached_field,
+    distance_reference,
+    mesh_distance_reference,
+)
+from repbench.plugins.octree import Octree
+from repbench.plugins.point_cloud import PointCloud
+from repbench.plugins.poisson_mesh import PoissonMesh
+from repbench.plugins.tiny_nerf.plugin import TinyNeRFMap
+from repbench.plugins.voxel_carving import VoxelCarving
+
+RADIUS = 0.5  # the conftest sphere
+HALF = 0.4  # the conftest box
+VOXEL = 0.05
+ORIGIN = np.array([-1.0, -1.0, -1.0])
+N = 40  # cells per side: the grid spans [-1, 1]^3
+
+
+def _centres(n: int = N, voxel: float = VOXEL, origin: np.ndarray = ORIGIN) -> np.ndarray:
+    """(n, n, n, 3) world centres of the test grid's cells."""
+    idx = np.stack(np.meshgrid(*[np.arange(n)] * 3, indexing="ij"), -1)
+    return origin + (idx + 0.5) * voxel
+
+
+def _solid_sphere() -> np.ndarray:
+    return np.linalg.norm(_centres(), axis=-1) <= 0.6
+
+
+def _sphere_shell() -> np.ndarray:
+    return np.abs(np.linalg.norm(_centres(), axis=-1) - 0.6) <= 0.8 * VOXEL
+
+
+def _box_sdf(p: np.ndarray, half: float) -> np.ndarray:
+    q = np.abs(p) - half
+    return np.linalg.norm(np.maximum(q, 0), axis=1) + np.minimum(q.max(1), 0)
+
+
+def _points(n: int = 4000, lo: float = -1.4, hi: float = 1.4, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform(lo, hi, (n, 3))
+
+
+def _seen_dirs(n: int = 400, seed: int = 3) -> np.ndarray:
+    """Unit directions of the upper cap (z > 0.2), which most cameras of the fixtures see."""
+    u = np.random.default_rng(seed).normal(size=(4 * n, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    return u[u[:, 2] > 0.2][:n]
+
+
+# ----------------------------------------------------------------------------- the EDT field
+@pytest.mark.parametrize(("signed", "grid"), [(True, _solid_sphere), (False, _sphere_shell)])
+def test_field_equals_its_definition_at_cell_centres(signed: bool, grid: object) -> None:
+    occ = grid()  # type: ignore[operator]
+    field = GridDistance(occ, ORIGIN, VOXEL, signed)
+    assert field.field is not None  # the EDT path, not the fallback
+    c = _centres().reshape(-1, 3)
+    ref = distance_reference(occ, ORIGIN, VOXEL, signed, c)
+    np.testing.assert_allclose(field(c), ref, atol=1e-6)
+
+
+@pytest.mark.parametrize(("signed", "grid"), [(True, _solid_sphere), (False, _sphere_shell)])
+def test_field_within_a_voxel_of_its_definition_between_centres(signed: bool, grid: object) -> None:
+    occ = grid()  # type: ignore[operator]
+    pts = _points()
+    err = GridDistance(occ, ORIGIN, VOXEL, signed)(pts) - distance_reference(occ, ORIGIN, VOXEL, signed, pts)
+    assert np.abs(err).max() < VOXEL
+    assert np.abs(err).mean() < 0.1 * VOXEL
+
+
+def test_field_beyond_the_grid_is_the_definition_exactly() -> None:
+    occ = _solid_sphere()
+    far = _points(500, 1.2, 6.0)  # every point outside the padded grid
+    got = GridDistance(occ, ORIGIN, VOXEL, True)(far)
+    np.testing.assert_allclose(got, distance_reference(occ, ORIGIN, VOXEL, True, far), rtol=1e-6)
+    # and close to the sphere's own distance (radius 0.6, voxelised)
+    assert np.abs(got - (np.linalg.norm(far, axis=1) - 0.6)).max() < VOXEL
+
+
+def test_large_grid_answers_from_the_trees(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(_distance, "MAX_EDT_CELLS", 8)
+    occ = _solid_sphere()
+    field = GridDistance(occ, ORIGIN, VOXEL, True)
+    assert field.field is None
+    pts = _points()
+    ref = distance_reference(occ, ORIGIN, VOXEL, True, pts)
+    np.testing.assert_allclose(field(pts), ref, rtol=1e-6, atol=1e-7)
+
+
+def test_signed_field_of_a_voxelised_sphere_is_within_a_voxel_of_the_exact_distance() -> None:
+    pts = _points()
+    got = GridDistance(_solid_sphere(), ORIGIN, VOXEL, True)(pts)
+    exact = np.linalg.norm(pts, axis=1) - 0.6
+    assert np.abs(got - exact).max() < VOXEL
+    assert np.sign(got[np.abs(exact) > VOXEL]).tolist() == np.sign(exact[np.abs(exact) > VOXEL]).tolist()
+
+
+def test_signed_field_of_a_box_is_exact_off_its_edges() -> None:
+    # a cube of 16 cells a side: its faces lie on cell boundaries, at +-0.4
+    occ = (np.abs(_centres()) < 0.4).all(-1)
+    pts = _points(4000, -0.8, 0.8)
+    got = GridDistance(occ, ORIGIN, VOXEL, True)(pts)
+    exact = _box_sdf(pts, 0.4)
+    # where one face is nearest by more than two voxels (off the box's edges outside, off its
+    # medial planes inside), the exact distance is linear along the grid: the EDT between
+    # centres is exact there and the interpolation, across the boundary too, adds nothing
+    gap = np.sort(np.abs(np.abs(pts) - 0.4), axis=1)
+    outside_slab = (exact > 0) & (np.sort(np.abs(pts), axis=1)[:, 1] < 0.4 - VOXEL)
+    one_face = (exact <= 0) & (gap[:, 1] - gap[:, 0] > 2 * VOXEL)
+    face = (outside_slab | one_face) & (np.abs(exact) < 0.3)
+    assert face.sum() > 500
+    np.testing.assert_allclose(got[face], exact[face], atol=1e-5)
+
+
+def test_unsigned_field_of_a_shell_is_within_a_voxel_of_the_exact_distance() -> None:
+    pts = _points()
+    got = GridDistance(_sphere_shell(), ORIGIN, VOXEL, False)(pts)
+    exact = np.abs(np.linalg.norm(pts, axis=1) - 0.6)
+    assert (got >= 0).all()
+    assert np.abs(got - exact).max() < VOXEL
+
+
+def test_an_empty_grid_has_no_distance() -> None:
+    with pytest.raises(InputError, match="no occupied cell"):
+        GridDistance(np.zeros((4, 4, 4), bool), ORIGIN, VOXEL, True, what="my_map")
+
+
+def test_cached_field_is_kept_until_the_grid_is_replaced() -> None:
+    class Owner:
+        pass
+
+    owner, made = Owner(), []
+
+    def make(occ: np.ndarray) -> GridDistance:
+        made.append(occ)
+        return GridDistance(occ, ORIGIN, VOXEL, True)
+
+    a, b = _solid_sphere(), _solid_sphere()
+    first = cached_field(owner, (a, ORIGIN, VOXEL), lambda: make(a))
+    assert cached_field(owner, (a, ORIGIN, VOXEL), lambda: make(a)) is first
+    assert cached_field(owner, (b, ORIGIN, VOXEL), lambda: make(b)) is not first  # a new array
+    assert cached_field(owner, (b, ORIGIN, 2 * VOXEL), lambda: make(b)) is not first
+    assert len(made) == 3
+
+
+def test_mesh_reference_is_the_exact_distance_to_a_box() -> None:
+    import trimesh
+
+    box = trimesh.creation.box(extents=[0.8, 0.8, 0.8])
+    pts = _points(300, -1.0, 1.0)
+    got = mesh_distance_reference(box.vertices, box.faces, pts)
+    np.testing.assert_allclose(got, np.abs(_box_sdf(pts, 0.4)), atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- the plugins
+@pytest.fixture(scope="module")
+def sphere() -> CaptureSet:
+    return analytic_captures("sphere", size=RADIUS, views=12, width=32, height=32)
+
+
+@pytest.fixture(scope="module")
+def box() -> CaptureSet:
+    return analytic_captures("box", size=HALF, views=16, width=32, height=32)
+
+
+def _built(cls: type, captures: CaptureSet) -> object:
+    rep = cls(cls.profile_params("smoke"))
+    rep.build(captures)
+    return rep
+
+
+def test_signedness_is_stated_per_plugin() -> None:
+    assert distance_is_signed(VoxelCarving)
+    for cls in (PointCloud, PoissonMesh, Octree):
+        assert not distance_is_signed(cls), cls.name
+    for cls in (VoxelCarving, PointCloud, PoissonMesh, Octree):
+        assert "distance" in capabilities(cls), cls.name
+    assert "distance" not in capabilities(TinyNeRFMap)  # no sound method (see its docstring)
+
+
+def test_voxel_carving_distance_on_a_voxelised_sphere() -> None:
+    rep = VoxelCarving()
+    rep.occ, rep.origin, rep.voxel = _solid_sphere(), ORIGIN.copy(), VOXEL
+    pts = np.concatenate([_points(), _points(300, 2.0, 5.0)])  # in and far beyond the grid
+    exact = np.linalg.norm(pts, axis=1) - 0.6
+    assert isinstance(rep, Distance)
+    assert np.abs(rep.distance(pts) - exact).max() < VOXEL
+    # a new grid (what build and load assign) is a new field, not the cached one
+    rep.occ = np.linalg.norm(_centres(), axis=-1) <= 0.3
+    assert np.abs(rep.distance(pts) - (np.linalg.norm(pts, axis=1) - 0.3)).max() < VOXEL
+
+
+def test_voxel_carving_distance_on_the_box_it_carved(box: CaptureSet) -> None:
+    rep = _built(VoxelCarving, box)
+    assert isinstance(rep, VoxelCarving)
+    rng = np.random.default_rng(1)
+    p = rng.uniform(-HALF, HALF, (2000, 3))
+    face = rng.integers(0, 3, len(p))
+    p[np.arange(len(p)), face] = HALF * np.sign(rng.uniform(-1, 1, len(p)))
+    n = np.zeros_like(p)
+    n[np.arange(len(p)), face] = np.sign(p[np.arange(len(p)), face])
+    for off in (-0.1, -0.03, 0.0, 0.03, 0.1, 0.3):
+        q = p + off * n
+        err = rep.distance(q) - _box_sdf(q, HALF)
+        assert np.abs(err).mean() < rep.voxel, (off, np.abs(err).mean())
+    assert rep.distance(np.zeros((1, 3)))[0] < -HALF + rep.voxel  # inside: negative, about -0.4
+
+
+def test_octree_distance_on_the_sphere_it_fused(sphere: CaptureSet) -> None:
+    rep = _built(Octree, sphere)
+    assert isinstance(rep, Octree)
+    leaf = rep.tree.getResolution()
+    dirs = _seen_dirs()
+    for r in (0.3, 0.45, 0.5, 0.55, 0.7, 1.0, 2.0):
+        err = rep.distance(dirs * r) - abs(r - RADIUS)
+        assert np.abs(err).mean() < 0.5 * leaf, (r, np.abs(err).mean())
+        assert np.abs(err).max() < leaf, (r, np.abs(err).max())
+    # the centre of every occupied cell is on the map's surface
+    occ, origin = rep._occupied()
+    cells = origin + (np.argwhere(occ) + 0.5) * leaf
+    np.testing.assert_allclose(rep.distance(cells), 0.0, atol=1e-6)
+
+
+def test_point_cloud_distance_is_the_nearest_point(sphere: CaptureSet) -> None:
+    rep = _built(PointCloud, sphere)
+    assert isinstance(rep, PointCloud)
+    pts = _points(300)
+    brute = np.array([np.linalg.norm(rep.points.astype(np.float64) - q, axis=1).min() for q in pts])
+    np.testing.assert_array_equal(rep.distance(pts), brute.astype(np.float32))
+
+
+def test_point_cloud_distance_on_the_sphere(sphere: CaptureSet) -> None:
+    rep = _built(PointCloud, sphere)
+    assert isinstance(rep, PointCloud)
+    cam = sphere.cameras[0]
+    # a 32x32 view's pixel is about 5 cm wide at the sphere: no view samples it more densely
+    pixel = float(np.linalg.norm(cam.origin)) / cam.fx
+    dirs = _seen_dirs()
+    assert np.abs(rep.distance(dirs * RADIUS)).mean() < 0.5 * pixel
+    for r in (0.3, 0.45, 0.55, 0.7, 1.0, 2.0):
+        err = rep.distance(dirs * r) - abs(r - RADIUS)
+        assert np.abs(err).mean() < rep.spacing, (r, np.abs(err).mean())
+
+
+def test_poisson_distance_matches_its_reference_and_the_sphere(sphere: CaptureSet) -> None:
+    rep = _built(PoissonMesh, sphere)
+    assert isinstance(rep, PoissonMesh)
+    pts = _points(200)
+    np.testing.assert_allclose(rep.distance(pts), rep.distance_reference(pts), atol=2e-6)
+    # the finest Poisson cell: the cloud's extent (about the sphere's diameter) / 2^depth
+    cell = 2 * RADIUS / 2**rep.params.depth  # type: ignore[attr-defined]
+    dirs = _seen_dirs()
+    for r in (0.0, 0.3, 0.45, 0.5, 0.55, 0.7, 1.0, 2.0):
+        err = rep.distance(dirs * r) - abs(r - RADIUS)
+        assert np.abs(err).max() < cell, (r, np.abs(err).max())
+
+
+@pytest.mark.parametrize("cls", [PointCloud, PoissonMesh, Octree])
+def test_unsigned_maps_name_an_empty_map(cls: type) -> None:
+    rep = cls()
+    with pytest.raises(InputError, match="no surface to measure a distance to"):
+        rep.distance(np.zeros((2, 3)))
