@@ -95,6 +95,9 @@ class MeasureOptions:
         saved_renders: how many held-out views to save as PNG for the report's grid.
         fscore_fraction: F-score threshold as a fraction of the ground truth's bbox diagonal.
         seed: seed of the query points and subsets.
+        distance_points: points for the distance metrics of a `Distance` map (half uniform in
+            the bounds, half within 10 cm of the seen surface: `bench.distance`); None: as
+            many as `query_points`.
     """
 
     timeout_s: float | None = 900.0
@@ -104,6 +107,7 @@ class MeasureOptions:
     saved_renders: int = 3
     fscore_fraction: float = 0.01
     seed: int = 0
+    distance_points: int | None = None
 
 
 @dataclass
@@ -586,7 +590,7 @@ def measure(
 
     `out` is filled in place so that a failure late on keeps what was measured before it.
     """
-    from repbench.core.representation import HasSurface, Renderable
+    from repbench.core.representation import Distance, HasSurface, Renderable
     from repbench.datasets.formats import load_captures
 
     enter("load captures")
@@ -639,6 +643,11 @@ def measure(
     if isinstance(rep, HasSurface) and gt is not None:
         enter("surface")
         out.update(geometry_metrics(rep, gt, options))
+    if isinstance(rep, Distance) and gt is not None:
+        from repbench.bench.distance import distance_metrics
+
+        enter("distance")
+        out.update(distance_metrics(rep, captures, options))
 
 
 def _check_occupancy(occ: NDArray[Any], n: int) -> None:

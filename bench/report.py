@@ -168,6 +168,23 @@ GEOMETRY_COLUMNS: tuple[Column, ...] = (
     ("recall whole", _metric("recall_whole", 3)),
     ("IoU", _metric("iou", 3)),
 )
+
+
+def _signed(row: dict[str, Any]) -> Cell:
+    """Whether a row's distance is signed; "-" for a map without distance."""
+    if not isinstance(row.get("distance_signed"), bool):
+        return "-"
+    return "signed" if row["distance_signed"] else "unsigned"
+
+
+DISTANCE_COLUMNS: tuple[Column, ...] = (
+    ("distance", _signed),
+    ("distance MAE mm", _metric("distance_mae", 2, 1e-3)),
+    ("p95 mm", _metric("distance_p95", 2, 1e-3)),
+    ("MAE < 10 cm mm", _metric("distance_mae_near", 2, 1e-3)),
+    ("unsafe free < 5 cm", _metric("distance_unsafe_free", 4)),
+    ("distance Mpt/s", _metric("distance_rate", 3, MB)),
+)
 # the terminal's one table: the headline of each group
 TABLE_COLUMNS: tuple[Column, ...] = (
     *NAME_COLUMNS,
@@ -180,11 +197,18 @@ TABLE_COLUMNS: tuple[Column, ...] = (
     GEOMETRY_COLUMNS[5],
     GEOMETRY_COLUMNS[6],
     GEOMETRY_COLUMNS[9],
+    DISTANCE_COLUMNS[1],
 )
 GEOMETRY_NOTE = (
     "Chamfer-L1, F-score, precision and recall (surface: visible) compare with the ground-truth "
     "surface seen by at least one camera of the capture; the 'whole' columns compare with the "
     "whole simulator mesh, surfaces no camera saw included. IoU is on the ground-truth occupancy grid."
+)
+DISTANCE_NOTE = (
+    "Distance to the nearest surface against the exact distance to the simulator's mesh, at "
+    "points half uniform in the scene bounds and half within 10 cm of the seen surface; signed "
+    "maps by |d|. MAE < 10 cm: points truly within 10 cm. unsafe free: of the points truly "
+    "within 5 cm (a robot's radius), the fraction the map puts 5 cm or more away."
 )
 MEMORY_NOTE = (
     "peak RSS is the build's own high-water mark; over baseline is that peak less the child's "
@@ -266,6 +290,7 @@ def result_tables(rows: list[dict[str, Any]]) -> list[tuple[str, tuple[list[str]
         ("Cost", cells_of(rows, cost), MEMORY_NOTE),
         ("Held-out views", cells_of(rows, (NAME_COLUMNS[0], *IMAGE_COLUMNS)), PSNR_NOTE),
         ("Geometry", cells_of(rows, (NAME_COLUMNS[0], *GEOMETRY_COLUMNS)), GEOMETRY_NOTE),
+        ("Distance", cells_of(rows, (NAME_COLUMNS[0], *DISTANCE_COLUMNS)), DISTANCE_NOTE),
     ]
 
 
@@ -594,15 +619,17 @@ def _label_offset(
 
 
 def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
-    """Size against quality: PSNR (renderers) and Chamfer-L1 (surfaces), Pareto front marked."""
+    """Size against quality: PSNR (renderers), Chamfer-L1 (surfaces) and distance error (maps
+    with `distance`), Pareto front marked."""
     panels = [
         ("psnr", "PSNR, dB (higher is better)", True),
         ("chamfer_l1", "Chamfer-L1, mm (lower is better)", False),
+        ("distance_mae", "distance MAE, mm (lower is better)", False),
     ]
     used = []
     for key, label, hb in panels:
         pts = [
-            (r["name"], r["size_bytes"] / MB, float(r[key]) * (1e3 if key == "chamfer_l1" else 1.0))
+            (r["name"], r["size_bytes"] / MB, float(r[key]) * (1.0 if key == "psnr" else 1e3))
             for r in rows
             if r.get("status") == STATUS_OK
             and isinstance(r.get("size_bytes"), int | float)

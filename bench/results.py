@@ -20,7 +20,9 @@ Rows are flat dicts (see `COLUMNS`). Image metrics: "psnr" is the mean of per-vi
 (spread "psnr_std"), "psnr_pooled" the PSNR of the pooled MSE. Geometry: the headline keys
 compare with the surface the cameras saw ("geometry_reference": "visible") or the whole
 surface ("whole") when the capture does not say what was seen; the "*_whole" keys always
-compare with the whole surface. "peak_rss_bytes" is the build's own high-water mark, measured
+compare with the whole surface. Distance (`bench.distance`, maps with `distance` only):
+"distance_mae", "distance_p95", "distance_mae_near" (metres), "distance_unsafe_free" (a
+fraction), "distance_rate" (points/s). "peak_rss_bytes" is the build's own high-water mark, measured
 as "rss_method" says, beside "baseline_rss_bytes" (RSS just before the build). JSON has no infinity: an infinite value (the PSNR of a
 perfect image) is written as null and its key listed in the row's "infinite" list, from which
 `read_rows` restores `math.inf`.
@@ -80,6 +82,13 @@ COLUMNS = (
     "recall_whole",
     "fscore_threshold",
     "iou",
+    "distance_signed",
+    "distance_mae",
+    "distance_p95",
+    "distance_mae_near",
+    "distance_unsafe_free",
+    "distance_rate",
+    "distance_points",
     "map_file",
     "params",
 )
