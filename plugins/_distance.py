@@ -31,12 +31,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from repbench.core.errors import InputError
+
+T = TypeVar("T")
 
 #: the EDT field is built for grids of at most this many cells (with the one-cell pad);
 #: scipy's EDT holds an int32 feature transform (12 bytes a cell) and float64 distances
@@ -231,19 +233,19 @@ class GridDistance:
         return out
 
 
-def cached_field(owner: Any, sources: tuple[Any, ...], make: Callable[[], GridDistance]) -> GridDistance:
-    """`owner`'s distance field for its current grid: made on the first distance query and kept
-    until the grid is replaced.
+def cached_field(owner: Any, sources: tuple[Any, ...], make: Callable[[], T]) -> T:
+    """`owner`'s distance structure (an EDT field, a search index) for its current map: made
+    on the first distance query and kept until the map is replaced.
 
-    A build or load assigns new arrays, so the field is keyed on the identity of the arrays in
+    A build or load assigns new arrays, so the entry is keyed on the identity of the arrays in
     `sources` (and the equality of its scalars); the entry holds them, so an id cannot be reused.
     """
     entry = vars(owner).get("_distance_field")
     if entry is None or len(entry[0]) != len(sources) or not all(map(_same, entry[0], sources)):
         entry = (sources, make())
         vars(owner)["_distance_field"] = entry
-    field: GridDistance = entry[1]
-    return field
+    made: T = entry[1]
+    return made
 
 
 def _same(a: Any, b: Any) -> bool:

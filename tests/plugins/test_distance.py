@@ -93,14 +93,19 @@ def test_field_beyond_the_grid_is_the_definition_exactly() -> None:
     assert np.abs(got - (np.linalg.norm(far, axis=1) - 0.6)).max() < VOXEL
 
 
-def test_large_grid_answers_from_the_trees(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("signed", "grid"), [(True, _solid_sphere), (False, _sphere_shell)])
+def test_large_grid_answers_from_the_trees(
+    monkeypatch: pytest.MonkeyPatch, signed: bool, grid: object
+) -> None:
     monkeypatch.setattr(_distance, "MAX_EDT_CELLS", 8)
-    occ = _solid_sphere()
-    field = GridDistance(occ, ORIGIN, VOXEL, True)
+    occ = grid()  # type: ignore[operator]
+    field = GridDistance(occ, ORIGIN, VOXEL, signed)
     assert field.field is None
     pts = _points()
-    ref = distance_reference(occ, ORIGIN, VOXEL, True, pts)
+    ref = distance_reference(occ, ORIGIN, VOXEL, signed, pts)
     np.testing.assert_allclose(field(pts), ref, rtol=1e-6, atol=1e-7)
+    exact = np.linalg.norm(pts, axis=1) - 0.6
+    assert np.abs(field(pts) - (exact if signed else np.abs(exact))).max() < VOXEL
 
 
 def test_signed_field_of_a_voxelised_sphere_is_within_a_voxel_of_the_exact_distance() -> None:
@@ -242,7 +247,13 @@ def test_point_cloud_distance_is_the_nearest_point(sphere: CaptureSet) -> None:
     assert isinstance(rep, PointCloud)
     pts = _points(300)
     brute = np.array([np.linalg.norm(rep.points.astype(np.float64) - q, axis=1).min() for q in pts])
-    np.testing.assert_array_equal(rep.distance(pts), brute.astype(np.float32))
+    np.testing.assert_allclose(rep.distance_reference(pts), brute, rtol=0, atol=1e-12)
+    # the fast path (Open3D nanoflann) searches in float32: exact up to its rounding
+    np.testing.assert_allclose(rep.distance(pts), brute, rtol=0, atol=1e-6)
+    # a new cloud (what build and load assign) gets a new index, not the cached one
+    rep.points = rep.points[: len(rep.points) // 2].copy()
+    half = np.array([np.linalg.norm(rep.points.astype(np.float64) - q, axis=1).min() for q in pts])
+    np.testing.assert_allclose(rep.distance(pts), half, rtol=0, atol=1e-6)
 
 
 def test_point_cloud_distance_on_the_sphere(sphere: CaptureSet) -> None:
