@@ -1,5 +1,9 @@
 """bench/distance.py: query points, ground truth and metrics, checked against independent code
-(a sphere's and a box's analytic distance, hand-computed errors), and the harness's call."""
+(a sphere's and a box's analytic distance, hand-computed errors), and the harness's call.
+
+Named test_distance_metrics, not test_distance: tests/ has no packages, so pytest needs basenames
+unique across folders (tests/plugins/test_distance.py tests the plugins' distance methods).
+"""
 
 from __future__ import annotations
 
