@@ -36,6 +36,7 @@ def save_figure(fig: Any, path: Path) -> Path:
 QUALITY_PANELS: tuple[tuple[str, str, float, bool], ...] = (
     ("psnr", "PSNR, dB (higher is better)", 1.0, True),
     ("chamfer_l1", "Chamfer-L1, mm (lower is better)", 1e3, False),
+    ("distance_mae", "distance MAE, mm (lower is better)", 1e3, False),
 )
 SIZE_LABEL = "size on disk, MB (log)"
 

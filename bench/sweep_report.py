@@ -422,7 +422,7 @@ def figure_rate_distortion(curves: Mapping[str, Sequence[Mapping[str, Any]]], pa
     ):
         return None
     plt = pyplot()
-    fig, axes = plt.subplots(1, len(QUALITY_PANELS), figsize=(11, 4.2))
+    fig, axes = plt.subplots(1, len(QUALITY_PANELS), figsize=(5.5 * len(QUALITY_PANELS), 4.2))
     for ax, (key, label, scale, _) in zip(axes, QUALITY_PANELS, strict=True):
         drawn = False
         for plugin, recs in curves.items():
