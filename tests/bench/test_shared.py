@@ -47,16 +47,27 @@ def _panels(monkeypatch: pytest.MonkeyPatch, module: Any) -> list[dict[str, Any]
 def test_run_and_sweep_size_quality_figures_share_units(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    row = {"name": "m", "status": "ok", "size_bytes": 2_000_000, "psnr": 20.0, "chamfer_l1": 0.004}
+    row = {
+        "name": "m",
+        "status": "ok",
+        "size_bytes": 2_000_000,
+        "psnr": 20.0,
+        "chamfer_l1": 0.004,
+        "distance_mae": 0.005,
+    }
     pareto = _panels(monkeypatch, report)
     assert report.figure_pareto([row], tmp_path / "p.png") is not None
     curves = _panels(monkeypatch, sweep_report)
     assert sweep_report.figure_rate_distortion({"m": [row]}, tmp_path / "rd.png") is not None
     assert [(p["x"], p["y"]) for p in pareto] == [(p["x"], p["y"]) for p in curves]
-    assert [p["y"] for p in curves] == ["PSNR, dB (higher is better)", "Chamfer-L1, mm (lower is better)"]
-    # 2 MB across; 20 dB and 4 mm up, in both
+    assert [p["y"] for p in curves] == [
+        "PSNR, dB (higher is better)",
+        "Chamfer-L1, mm (lower is better)",
+        "distance MAE, mm (lower is better)",
+    ]
+    # 2 MB across; 20 dB, 4 mm and 5 mm up, in both
     for panels in (pareto, curves):
-        assert [(p["xs"], p["ys"]) for p in panels] == [([2.0], [20.0]), ([2.0], [4.0])]
+        assert [(p["xs"], p["ys"]) for p in panels] == [([2.0], [20.0]), ([2.0], [4.0]), ([2.0], [5.0])]
 
 
 @pytest.mark.parametrize("text", ["[1, 2]", '"text"', "{not json", ""])
