@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from repbench.core.captures import CaptureSet
-from repbench.plugins.point_cloud import PointCloud, unproject_views
+from repbench.plugins._cloud import cloud_from_views
+from repbench.plugins.point_cloud import PointCloud
 
 N_QUERY = 1_000_000
 
@@ -36,7 +37,7 @@ def test_build(benchmark: Any, default_captures: CaptureSet) -> None:
     benchmark.extra_info.update(
         size_bytes=rep.size(),
         points=len(rep.points),
-        raw_points=len(unproject_views(default_captures).points),
+        raw_points=len(cloud_from_views(default_captures).points),
         spacing_m=rep.spacing,
     )
 

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from repbench.core.captures import CaptureSet
-from repbench.plugins.point_cloud import unproject_views
+from repbench.plugins._cloud import cloud_from_views
 from repbench.plugins.poisson_mesh import PoissonMesh
 
 N_QUERY = 1_000_000
@@ -42,7 +42,7 @@ def test_build_default(benchmark: Any, default_captures: CaptureSet) -> None:
     benchmark.group = "poisson_mesh-build"
     rep = benchmark.pedantic(_build, args=(default_captures, PoissonMesh.Params()), rounds=3, iterations=1)
     _info(benchmark, rep)
-    benchmark.extra_info["raw_points"] = len(unproject_views(default_captures).points)
+    benchmark.extra_info["raw_points"] = len(cloud_from_views(default_captures).points)
     benchmark.extra_info["raw_points_per_s"] = (
         benchmark.extra_info["raw_points"] / benchmark.stats.stats.median
     )
@@ -54,7 +54,7 @@ def test_build_all_raw_points(benchmark: Any, default_captures: CaptureSet) -> N
     params = PoissonMesh.Params(voxel_fraction=0.0)
     rep = benchmark.pedantic(_build, args=(default_captures, params), rounds=1, iterations=1)
     _info(benchmark, rep)
-    benchmark.extra_info["raw_points"] = len(unproject_views(default_captures).points)
+    benchmark.extra_info["raw_points"] = len(cloud_from_views(default_captures).points)
     benchmark.extra_info["raw_points_per_s"] = (
         benchmark.extra_info["raw_points"] / benchmark.stats.stats.median
     )

@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 
 from repbench.core.captures import GroundTruth
 from repbench.core.errors import InputError
+from repbench.core.geometry import sample_surface
 
 # tessellation of the primitives: fine enough that the facets sit far below a pixel's footprint
 CYLINDER_SECTIONS = 96
@@ -297,7 +298,7 @@ def union_surface_samples(parts: list[Part], n: int, *, seed: int = 0) -> NDArra
         for i, (part, k) in enumerate(zip(parts, counts, strict=True)):
             if k == 0:
                 continue
-            pts, _ = _sample_surface(part.mesh, int(k), rng)
+            pts = sample_surface(part.mesh.vertices, part.mesh.faces, int(k), rng, f"part {i} ({part.kind})")
             if len(parts) > 1:
                 pts = pts[~parts_inside(parts, pts, skip=i)]
             kept.append(pts)
@@ -305,24 +306,13 @@ def union_surface_samples(parts: list[Part], n: int, *, seed: int = 0) -> NDArra
         if have >= n:
             break
     allp = np.concatenate(kept) if kept else np.zeros((0, 3))
-    if len(allp) < n:  # every surface is buried in others: keep the raw samples
-        allp = np.concatenate([allp, parts_mesh(parts).sample(n - len(allp))])
+    if len(allp) < n:  # every surface is buried in others: keep the raw samples (same stream)
+        whole = parts_mesh(parts)
+        allp = np.concatenate(
+            [allp, sample_surface(whole.vertices, whole.faces, n - len(allp), rng, "the body")]
+        )
     order = rng.permutation(len(allp))[:n]
     return allp[order].astype(np.float32)
-
-
-def _sample_surface(
-    mesh: Any, k: int, rng: np.random.Generator
-) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
-    """Area-weighted uniform samples on a mesh with our own generator (deterministic)."""
-    area = np.asarray(mesh.area_faces, np.float64)
-    face = rng.choice(len(area), size=k, p=area / area.sum())
-    tri = np.asarray(mesh.triangles, np.float64)[face]
-    u, v = rng.random(k), rng.random(k)
-    flip = u + v > 1
-    u[flip], v[flip] = 1 - u[flip], 1 - v[flip]
-    pts = tri[:, 0] + u[:, None] * (tri[:, 1] - tri[:, 0]) + v[:, None] * (tri[:, 2] - tri[:, 0])
-    return pts, face.astype(np.int64)
 
 
 def occupancy_grid(

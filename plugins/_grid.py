@@ -1,12 +1,71 @@
-"""Dense voxel-grid helpers shared by the voxel_carving and octree plugins.
+"""Dense voxel-grid kernels shared by the plugins: lookup, ray casting, rendering, surface samples.
 
-Kept apart from either plugin so that one failing to import cannot take the other down.
+Kept apart from any plugin so that one failing to import cannot take the others down. A grid
+is an (nx, ny, nz) array with cell (i, j, k) covering origin + [i, i+1) x [j, j+1) x [k, k+1)
+voxels; its world centre is origin + (index + 0.5) * voxel.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
+
+from repbench.core.camera import Camera
+from repbench.core.errors import InputError
+from repbench.core.geometry import array_namespace, slab_intervals
+
+
+def grid_for_bounds(
+    bounds: NDArray[np.float64], resolution: int
+) -> tuple[NDArray[np.float64], float, tuple[int, int, int]]:
+    """The dense grid over an AABB: `resolution` cubic voxels along its longest side.
+
+    Returns:
+        origin: (3,) lower corner, metres. voxel: edge length, metres. dims: voxels per axis
+        (round(extent / voxel), as Open3D's `create_dense`, at least 1).
+    """
+    lo, hi = np.asarray(bounds, np.float64)
+    extent = hi - lo
+    voxel = float(extent.max() / resolution)
+    dims = tuple(int(max(1, round(e / voxel))) for e in extent)
+    return lo.copy(), voxel, (dims[0], dims[1], dims[2])
+
+
+def voxel_centres(idx: NDArray[np.integer], origin: NDArray[np.float64], voxel: float) -> NDArray[np.float64]:
+    """(K, 3) world centres of grid cells `idx` (K, 3)."""
+    return origin + (idx + 0.5) * voxel
+
+
+def grid_lookup(grid: Any, coords: Any, outside: Any) -> Any:
+    """The value of the cell holding each point, `outside` beyond the grid.
+
+    Each caller turns its points into cell coordinates with its own convention (OctoMap's
+    key arithmetic, a TSDF's nearest grid point, a box split into R cells); this is the shared
+    floor, bounds check and gather. Out-of-grid indices are clipped before the gather and
+    masked after it, so the result keeps the points' shape (no boolean indexing: a torch
+    caller on a GPU does not synchronise).
+
+    Args:
+        grid: (nx, ny, nz) NumPy array or torch tensor.
+        coords: (..., 3) continuous cell coordinates (cell i covers [i, i+1)), or integer
+            indices; the same library as `grid` (and device).
+        outside: scalar for points outside the grid.
+
+    Returns:
+        (...,) values of `grid`'s dtype.
+    """
+    xp = array_namespace(grid)
+    k = xp.floor(coords)
+    inside = (k >= 0).all(-1)
+    parts = []
+    for axis, n in enumerate(grid.shape):
+        inside = inside & (k[..., axis] < n)
+        ka = xp.clip(k[..., axis], 0, n - 1)
+        parts.append(ka.astype(np.int64) if isinstance(ka, np.ndarray) else ka.long())
+    return xp.where(inside, grid[parts[0], parts[1], parts[2]], outside)
 
 
 def surface_mask(occ: NDArray[np.bool_]) -> NDArray[np.bool_]:
@@ -40,13 +99,10 @@ def grid_raycast(
     n = len(rays_o)
     dims = np.array(occ.shape, np.int64)
     lo = np.asarray(origin, np.float64)
-    hi = lo + dims * voxel
-    with np.errstate(divide="ignore", invalid="ignore"):
+    near, far = slab_intervals(rays_o, rays_d, lo, lo + dims * voxel)
+    tmin, tmax = near.max(1), far.min(1)
+    with np.errstate(divide="ignore"):
         inv = 1.0 / rays_d
-        t0 = (lo - rays_o) * inv
-        t1 = (hi - rays_o) * inv
-    tmin = np.nanmax(np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1)), axis=1)
-    tmax = np.nanmin(np.where(np.isnan(t1), np.inf, np.maximum(t0, t1)), axis=1)
     tenter = np.maximum(tmin, 0.0)
     ok = tmax > tenter
     hit = np.zeros(n, bool)
@@ -65,7 +121,7 @@ def grid_raycast(
         tnext = np.where(step != 0, (lo + (cell + (step > 0)) * voxel - o) * inva, np.inf)
         tdelta = np.where(step != 0, voxel * np.abs(inva), np.inf)
     tend = tmax[act]
-    last_axis = np.where(tmin[act] > 0, np.argmax(np.minimum(t0[act], t1[act]), axis=1), -1)
+    last_axis = np.where(tmin[act] > 0, np.argmax(near[act], axis=1), -1)
     flat_occ = occ.reshape(-1)
     rows = np.arange(len(act))
     while act.size:
@@ -89,6 +145,51 @@ def grid_raycast(
         tnext[rows, ax] += tdelta[rows, ax]
         last_axis = ax
     return hit, t_hit, cell_hit, axis_hit
+
+
+def render_grid(
+    occ: NDArray[np.bool_],
+    origin: NDArray[np.float64],
+    voxel: float,
+    camera: Camera,
+    background: NDArray[np.float32],
+    colour: Callable[[NDArray[np.int64], NDArray[np.int64]], NDArray[np.float32]],
+) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Ray-cast a grid from a camera: the first occupied cell's colour, depth at its entry face.
+
+    Args:
+        occ, origin, voxel: the grid. camera: the view. background: (3,) colour of misses.
+        colour: (cells (K, 3) int64 hit cells, axes (K,) face axis entered, -1 inside) ->
+            (K, 3) float32 colours in [0, 1].
+
+    Returns:
+        rgb (H, W, 3) float32; depth (H, W) float32 metres (`Camera.rays` scales directions
+        so t is depth), NaN where no cell is hit.
+    """
+    o, d = camera.rays()
+    hit, t, cell, axis = grid_raycast(occ, origin, voxel, o, d)
+    rgb = np.broadcast_to(background, (len(o), 3)).astype(np.float32)
+    if hit.any():
+        rgb[hit] = colour(cell[hit], axis[hit])
+    depth = np.where(hit, t, np.nan).astype(np.float32)
+    h, w = camera.height, camera.width
+    return rgb.reshape(h, w, 3), depth.reshape(h, w)
+
+
+def sample_surface_voxels(
+    occ: NDArray[np.bool_], origin: NDArray[np.float64], voxel: float, n: int, what: str, seed: int = 0
+) -> NDArray[np.float32]:
+    """`n` centres of surface voxels (`surface_mask`), drawn with `seed`, with replacement
+    only when there are fewer than `n`.
+
+    Raises:
+        InputError: no occupied voxel (`what` names the map).
+    """
+    idx = np.argwhere(surface_mask(occ))
+    if len(idx) == 0:
+        raise InputError(f"{what}; no surface to sample")
+    pick = np.random.default_rng(seed).choice(len(idx), size=n, replace=len(idx) < n)
+    return voxel_centres(idx[pick], origin, voxel).astype(np.float32)
 
 
 def scene_length(absolute: float, fraction: float, bounds: NDArray[np.float64]) -> float:

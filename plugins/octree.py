@@ -57,11 +57,18 @@ from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
+from repbench.core.geometry import DepthPoints, ray_box, unproject_views
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
 from repbench.plugins._bt import OT_MAGIC, validate_bt, validate_ot
-from repbench.plugins._grid import grid_raycast, scene_length, surface_mask
+from repbench.plugins._grid import (
+    grid_lookup,
+    render_grid,
+    sample_surface_voxels,
+    scene_length,
+    voxel_centres,
+)
 
 UNKNOWN = 0.5
 #: the default leaf as a fraction of the scene bounds' longest side: 1.02 cm on R2D2 (1.02 m),
@@ -74,6 +81,12 @@ _FACE_SHADE = np.array([0.75, 0.6, 0.45, 0.6], np.float32)  # x, y, z faces; las
 
 def _logodds(p: float) -> float:
     return float(np.float32(np.log(p / (1 - p))))
+
+
+def octomap_keys(points: NDArray[np.float64], resolution: float) -> NDArray[np.float64]:
+    """OctoMap's key arithmetic, floor(coord / resolution) as OctoMap computes it (times the
+    inverse), as float64 integers: the cell of a world point."""
+    return np.floor(points * (1.0 / resolution))
 
 
 def clipped_fusion(
@@ -95,55 +108,66 @@ def clipped_fusion(
     k0 = np.floor(lo / resolution).astype(np.int64)
     k1 = np.floor(hi / resolution).astype(np.int64) + 1
     dims = k1 - k0
-    ncell = int(np.prod(dims))
-    box_lo, box_hi = k0 * resolution, k1 * resolution
-    logit = np.zeros(ncell, np.float32)
-    known = np.zeros(ncell, bool)
+    logit = np.zeros(int(np.prod(dims)), np.float32)
+    known = np.zeros(len(logit), bool)
     lhit, lmiss = np.float32(_logodds(prob_hit)), np.float32(_logodds(prob_miss))
     cmin, cmax = np.float32(_logodds(clamping_min)), np.float32(_logodds(clamping_max))
-    views = list(range(captures.num_views))
-    for g in range(0, len(views), _GROUP):
-        # one lockstep traversal for a group of views amortises NumPy's per-call cost; the
-        # per-view sets (OctoMap updates a cell once per scan) are rows of a bool table
-        group = views[g : g + _GROUP]
-        origins, segs, hits, owner = [], [], [], []
-        for row, view in enumerate(group):
-            cam = captures.cameras[view]
-            pts, _ = cam.unproject(captures.depth[view])
-            seg = pts - cam.origin
-            length = np.linalg.norm(seg, axis=1)
-            hit_ok = np.ones(len(pts), bool)
-            if max_range > 0:
-                far = length > max_range
-                seg[far] *= (max_range / length[far])[:, None]
-                hit_ok = ~far
-            origins.append(np.broadcast_to(cam.origin, seg.shape))
-            segs.append(seg)
-            hits.append(hit_ok)
-            owner.append(np.full(len(pts), row, np.int64))
-        o_all, seg_all = np.concatenate(origins), np.concatenate(segs)
-        hit_all, own = np.concatenate(hits), np.concatenate(owner)
-        if len(o_all) == 0:
+    cloud = unproject_views(captures)
+    rows = cloud.view_slices(captures.num_views)
+    for g in range(0, captures.num_views, _GROUP):
+        # one lockstep traversal for a group of views amortises NumPy's per-call cost
+        sl = slice(rows[g].start, rows[min(g + _GROUP, captures.num_views) - 1].stop)
+        if sl.stop == sl.start:
             continue
-        free_rows, free_flat = _ray_cells(o_all, seg_all, own, box_lo, box_hi, resolution, k0, dims)
-        seen = np.zeros((len(group), ncell), bool)
-        seen[free_rows, free_flat] = True
-        kend = np.floor((o_all + seg_all)[hit_all] * (1.0 / resolution)).astype(np.int64) - k0
-        inside = ((kend >= 0) & (kend < dims)).all(1)
-        occ_flat = np.ravel_multi_index(kend[inside].T, dims)
-        occ_rows = own[hit_all][inside]
-        hit_tab = np.zeros((len(group), ncell), bool)
-        hit_tab[occ_rows, occ_flat] = True
-        for row in range(len(group)):
-            occ = np.flatnonzero(hit_tab[row])
-            fidx = np.flatnonzero(seen[row] & ~hit_tab[row])
+        free, hit = _group_cells(
+            cloud, sl, g, min(_GROUP, captures.num_views - g), resolution, k0, dims, max_range
+        )
+        for row in range(len(free)):
+            occ = np.flatnonzero(hit[row])
+            fidx = np.flatnonzero(free[row] & ~hit[row])
             logit[fidx] = np.clip(logit[fidx] + lmiss, cmin, cmax)
             logit[occ] = np.clip(logit[occ] + lhit, cmin, cmax)
             known[fidx] = True
             known[occ] = True
-    state = np.full(ncell, -1, np.int8)
+    state = np.full(len(logit), -1, np.int8)
     state[known] = (logit[known] >= 0).astype(np.int8)  # OctoMap: occupied iff log-odds >= logit(0.5)
     return k0, state.reshape(tuple(dims))
+
+
+def _group_cells(
+    cloud: DepthPoints,
+    sl: slice,
+    first_view: int,
+    views: int,
+    resolution: float,
+    k0: NDArray[np.int64],
+    dims: NDArray[np.int64],
+    max_range: float,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """The cells a group of views crosses (free) and ends in (hit), as (views, cells) bool tables.
+
+    OctoMap updates a cell once per scan, so the per-view sets are rows of a table. Rays
+    longer than `max_range` (> 0) are cut there and their endpoint is not a hit.
+    """
+    o_all = cloud.origins[sl]
+    seg = cloud.points[sl] - o_all
+    own = cloud.views[sl] - first_view
+    hit_ok = np.ones(len(seg), bool)
+    if max_range > 0:
+        length = np.linalg.norm(seg, axis=1)
+        far = length > max_range
+        seg[far] *= (max_range / length[far])[:, None]
+        hit_ok = ~far
+    ncell = int(np.prod(dims))
+    box = np.array([k0, k0 + dims], np.float64) * resolution
+    free_rows, free_flat = _ray_cells(o_all, seg, own, box[0], box[1], resolution, k0, dims)
+    free = np.zeros((views, ncell), bool)
+    free[free_rows, free_flat] = True
+    kend = octomap_keys((o_all + seg)[hit_ok], resolution).astype(np.int64) - k0
+    inside = ((kend >= 0) & (kend < dims)).all(1)
+    hit = np.zeros((views, ncell), bool)
+    hit[own[hit_ok][inside], np.ravel_multi_index(kend[inside].T, dims)] = True
+    return free, hit
 
 
 def _ray_cells(
@@ -168,12 +192,7 @@ def _ray_cells(
     endpoint; the endpoint's cell is included (the caller removes endpoint cells, as OctoMap
     does).
     """
-    with np.errstate(divide="ignore", invalid="ignore"):
-        inv = 1.0 / seg
-        t0 = (box_lo - o) * inv
-        t1 = (box_hi - o) * inv
-    tn = np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1)).max(1)
-    tf = np.where(np.isnan(t1), np.inf, np.maximum(t0, t1)).min(1)
+    tn, tf = ray_box(o, seg, box_lo, box_hi)
     s_in, s_out = np.maximum(tn, 0.0), np.minimum(tf, 1.0)
     ok = s_out > s_in
     if not ok.any():
@@ -302,12 +321,7 @@ class Octree(Representation):
         tree = octomap.ColorOcTree(res)
         self._configure(tree)
         if p.free_space == "full":
-            for view, cam in enumerate(train.cameras):
-                pts, _ = cam.unproject(train.depth[view])
-                if len(pts):
-                    tree.insertPointCloud(
-                        pts, cam.origin, p.max_range if p.max_range > 0 else -1.0, True, False
-                    )
+            _insert_full(tree, train, p.max_range)
         else:
             k0, state = clipped_fusion(
                 train, res, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
@@ -316,7 +330,7 @@ class Octree(Representation):
                 idx = np.argwhere(state == value)
                 if len(idx):
                     tree.updateNodes((idx + k0 + 0.5) * res, bool(value), True)
-        _colour_endpoints(tree, train, res)
+        _colour_endpoints(tree, unproject_views(train), res)
         tree.updateInnerOccupancy()  # also sets inner nodes' colours to their children's mean
         tree.writeBinary()  # discarded: it converts to max likelihood and prunes in place
         self._file = bytes(tree.write())  # the full .ot stream, colour included
@@ -420,14 +434,8 @@ class Octree(Representation):
             if not hasattr(self.tree, "getLabels"):  # the binding has it for OcTree only
                 return self.query_reference(pts)
             return lut[np.asarray(self.tree.getLabels(pts), np.int64)]
-        res = self.tree.getResolution()
-        k = np.floor(pts * (1.0 / res)) - self._k0
-        dims = np.array(self._state.shape)
-        inside = ((k >= 0) & (k < dims)).all(1)
-        out = np.full(len(pts), UNKNOWN, np.float32)
-        ki = k[inside].astype(np.int64)
-        out[inside] = lut[self._state[ki[:, 0], ki[:, 1], ki[:, 2]]]
-        return out
+        k = octomap_keys(pts, self.tree.getResolution()) - self._k0
+        return lut[grid_lookup(self._state, k, -1)]
 
     def query_reference(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
         """The same answer from one `tree.search` per point (slow; the fast path's reference)."""
@@ -453,25 +461,24 @@ class Octree(Representation):
         """
         occ, origin = self._occupied()
         res = self.tree.getResolution()
-        o, d = camera.rays()
-        hit, t, cell, axis = grid_raycast(occ, origin, res, o, d)
-        rgb = np.broadcast_to(self.background, (len(o), 3)).astype(np.float32)
-        rgb[hit] = _FACE_SHADE[axis[hit]][:, None]
-        if isinstance(self.tree, _color_tree_type()):
-            for i in np.flatnonzero(hit):
-                key = (int(cell[i, 0]), int(cell[i, 1]), int(cell[i, 2]))
-                colour = self._leaf_colour(key, origin, res)
-                if colour is not None:
-                    rgb[i] = colour
-        depth = np.where(hit, t, np.nan).astype(np.float32)
-        return rgb.reshape(camera.height, camera.width, 3), depth.reshape(camera.height, camera.width)
+        coloured = isinstance(self.tree, _color_tree_type())
+
+        def colour(cells: NDArray[np.int64], axes: NDArray[np.int64]) -> NDArray[np.float32]:
+            rgb = np.repeat(_FACE_SHADE[axes][:, None], 3, axis=1)
+            for i in range(len(cells) if coloured else 0):
+                leaf = self._leaf_colour((int(cells[i, 0]), int(cells[i, 1]), int(cells[i, 2])), origin, res)
+                if leaf is not None:
+                    rgb[i] = leaf
+            return rgb
+
+        return render_grid(occ, origin, res, camera, self.background, colour)
 
     def _leaf_colour(
         self, cell: tuple[int, int, int], origin: NDArray[np.float64], res: float
     ) -> NDArray[np.float32] | None:
         """The colour (3,) in [0, 1] of the leaf holding a grid cell, None when it has none."""
         if cell not in self._colour_cache:
-            node = self.tree.search(origin + (np.array(cell) + 0.5) * res)
+            node = self.tree.search(voxel_centres(np.array(cell), origin, res))
             value = None
             if node is not None and node.isColorSet():
                 value = np.array(node.getColor(), np.float32) / 255.0
@@ -481,11 +488,7 @@ class Octree(Representation):
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """`n` centres of occupied cells next to a non-occupied one, sampled with a fixed seed."""
         occ, origin = self._occupied()
-        idx = np.argwhere(surface_mask(occ))
-        if len(idx) == 0:
-            raise InputError("octree: no occupied leaf; no surface to sample")
-        pick = np.random.default_rng(0).choice(len(idx), size=n, replace=len(idx) < n)
-        return (origin + (idx[pick] + 0.5) * self.tree.getResolution()).astype(np.float32)
+        return sample_surface_voxels(occ, origin, self.tree.getResolution(), n, "octree: no occupied leaf")
 
     def stats(self) -> dict[str, Any]:
         """Counts for benchmark extra_info."""
@@ -503,21 +506,27 @@ def _color_tree_type() -> type:
     return octomap.ColorOcTree
 
 
-def _colour_endpoints(tree: Any, captures: CaptureSet, res: float) -> None:
+def _insert_full(tree: Any, captures: CaptureSet, max_range: float) -> None:
+    """The reference fusion: OctoMap's `insertPointCloud` of every view from its camera centre."""
+    cloud = unproject_views(captures)
+    for view, rows in enumerate(cloud.view_slices(captures.num_views)):
+        if rows.stop > rows.start:
+            pts = cloud.points[rows]
+            tree.insertPointCloud(
+                pts, captures.cameras[view].origin, max_range if max_range > 0 else -1.0, True, False
+            )
+
+
+def _colour_endpoints(tree: Any, cloud: DepthPoints, res: float) -> None:
     """Give every occupied leaf the mean colour of the depth endpoints that fell in it.
 
     Args:
         tree: an `octomap.ColorOcTree` after the occupancy updates, before pruning.
-        captures: the train views. res: leaf edge, metres.
+        cloud: the train views' depth points. res: leaf edge, metres.
     """
-    keys, cols = [], []
-    for view, cam in enumerate(captures.cameras):
-        pts, valid = cam.unproject(captures.depth[view])
-        keys.append(np.floor(pts * (1.0 / res)).astype(np.int64))  # OctoMap's key arithmetic
-        cols.append(captures.rgb[view][valid].astype(np.float64))
-    k, c = np.concatenate(keys), np.concatenate(cols)
-    if len(k) == 0:
+    if len(cloud.points) == 0:
         return
+    k, c = octomap_keys(cloud.points, res).astype(np.int64), cloud.colors.astype(np.float64)
     uniq, inv = np.unique(k, axis=0, return_inverse=True)
     inv = inv.reshape(-1)
     count = np.bincount(inv, minlength=len(uniq))

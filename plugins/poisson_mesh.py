@@ -1,6 +1,6 @@
 """Poisson surface mesh: screened Poisson reconstruction of the ray-cast point cloud.
 
-The cloud is the point_cloud plugin's (`build_cloud`: unproject every train view, voxel
+The cloud is the one point_cloud builds too (`_cloud.build_cloud`: unproject every train view, voxel
 down-sample, statistical outlier removal). Normals are estimated with Open3D
 (`estimate_normals`, hybrid radius / k-NN search) and oriented towards the cameras that saw
 each point: every raw sample carries the unit direction to its camera, down-sampling averages
@@ -30,9 +30,11 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
+from repbench.core.geometry import sample_surface
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins._cloud import SEED, VOXEL_FRACTION, CloudData, build_cloud, median_spacing
 from repbench.plugins._grid import scene_length
 from repbench.plugins._ply import (
     background_comment,
@@ -44,7 +46,7 @@ from repbench.plugins._ply import (
     vertex_array,
     write_ply,
 )
-from repbench.plugins.point_cloud import SEED, VOXEL_FRACTION, CloudData, build_cloud, median_spacing
+from repbench.plugins._raycast import raycasting_scene, render_mesh
 
 #: normals are fitted to the neighbours within this many point spacings (at most NORMAL_MAX_NN)
 NORMAL_RADIUS_FACTOR = 3.0
@@ -126,14 +128,6 @@ def trim(
     remap = np.cumsum(keep) - 1
     faces = faces[keep[faces].all(1)]
     return keep, remap[faces]
-
-
-def triangle_areas(vertices: NDArray[np.floating], faces: NDArray[np.integer]) -> NDArray[np.float64]:
-    """(F,) float64 triangle areas in square metres."""
-    v = vertices.astype(np.float64)
-    e1 = v[faces[:, 1]] - v[faces[:, 0]]
-    e2 = v[faces[:, 2]] - v[faces[:, 0]]
-    return 0.5 * np.linalg.norm(np.cross(e1, e2), axis=1)
 
 
 def parity_occupancy(
@@ -276,15 +270,8 @@ class PoissonMesh(Representation):
 
     # --------------------------------------------------------------------- queries
     def _raycasting_scene(self) -> Any:
-        import open3d as o3d
-
         if self._scene is None:
-            scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(
-                o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.vertices)),
-                o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.faces.astype(np.uint32))),
-            )
-            self._scene = scene
+            self._scene = raycasting_scene(self.vertices, self.faces)
         return self._scene
 
     def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -322,42 +309,16 @@ class PoissonMesh(Representation):
 
         Rays use `Camera.rays()` directions (scaled so t is depth), so `t_hit` is the depth.
         """
-        import open3d as o3d
-
-        h, w = camera.height, camera.width
-        rgb = np.broadcast_to(self.background, (h * w, 3)).copy()
-        depth = np.full(h * w, np.nan, np.float32)
-        if len(self.faces):
-            o, d = camera.rays()
-            rays = o3d.core.Tensor.from_numpy(np.concatenate([o, d], 1).astype(np.float32))
-            ans = self._raycasting_scene().cast_rays(rays)
-            t = ans["t_hit"].numpy()
-            hit = np.isfinite(t)
-            prim = ans["primitive_ids"].numpy()[hit].astype(np.int64)
-            uv = ans["primitive_uvs"].numpy()[hit].astype(np.float32)
-            tri = self.faces[prim]
-            cols = self.colors.astype(np.float32) / 255.0
-            bary = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)[:, :, None]
-            rgb[hit] = np.clip((cols[tri] * bary).sum(1), 0, 1)
-            depth[hit] = t[hit]
-        return rgb.reshape(h, w, 3).astype(np.float32), depth.reshape(h, w)
+        scene = self._raycasting_scene() if len(self.faces) else None
+        return render_mesh(scene, self.faces, self.colors, camera, self.background)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
-        """`n` points on the mesh, area-weighted, seed 0 (uniform barycentric sampling).
+        """`n` points on the mesh, area-weighted, seed SEED (`core.geometry.sample_surface`).
 
         Raises:
             InputError: the mesh has no area.
         """
-        areas = triangle_areas(self.vertices, self.faces) if len(self.faces) else np.zeros(0)
-        if areas.sum() <= 0:
-            raise InputError("the mesh has no triangles with area: no surface points to sample")
-        rng = np.random.default_rng(SEED)
-        tri = rng.choice(len(areas), size=n, p=areas / areas.sum())
-        r1, r2 = rng.random(n), rng.random(n)
-        s = np.sqrt(r1)
-        v = self.vertices.astype(np.float64)[self.faces[tri]]
-        pts = (1 - s)[:, None] * v[:, 0] + (s * (1 - r2))[:, None] * v[:, 1] + (s * r2)[:, None] * v[:, 2]
-        return pts.astype(np.float32)
+        return sample_surface(self.vertices, self.faces, n, SEED, "the mesh").astype(np.float32)
 
 
 @hookimpl

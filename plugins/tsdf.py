@@ -38,9 +38,12 @@ from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
+from repbench.core.geometry import sample_surface
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins._grid import grid_lookup, scene_length
+from repbench.plugins._raycast import raycasting_scene, render_mesh
 
 MAGIC = "repbench.tsdf"
 VERSION = 1
@@ -437,9 +440,7 @@ class Tsdf(Representation):
     def voxel_for(self, captures: CaptureSet) -> float:
         """The voxel edge in metres: `voxel_size`, or `voxel_fraction` of the bounds' longest side."""
         p = self._p()
-        if p.voxel_size > 0:
-            return p.voxel_size
-        return float(p.voxel_fraction * (captures.bounds[1] - captures.bounds[0]).max())
+        return scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
 
     def build(self, captures: CaptureSet) -> None:
         """Integrate every train view's depth and colour, extract the mesh, index the grid.
@@ -571,13 +572,9 @@ class Tsdf(Representation):
         """
         pts = check_points(points)
         ix = self._dense()
-        k = np.floor(pts / ix.voxel + 0.5).astype(np.int64) - ix.origin_index
-        inside = ((k >= 0) & (k < np.array(ix.state.shape))).all(1)
+        k = np.floor(pts / ix.voxel + 0.5) - ix.origin_index  # the nearest grid point
         lut = np.array([0.0, 1.0, UNKNOWN], np.float32)  # state -1 indexes the last entry
-        out = np.full(len(pts), UNKNOWN, np.float32)
-        ki = k[inside]
-        out[inside] = lut[ix.state[ki[:, 0], ki[:, 1], ki[:, 2]]]
-        return out
+        return lut[grid_lookup(ix.state, k, -1)]
 
     def distance(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
         """Signed distance to the nearest surface, metres: positive outside, negative inside.
@@ -619,15 +616,8 @@ class Tsdf(Representation):
 
     # ------------------------------------------------------------------------ capabilities
     def _raycasting_scene(self) -> Any:
-        import open3d as o3d
-
         if self._scene is None:
-            scene = o3d.t.geometry.RaycastingScene()
-            scene.add_triangles(
-                o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.mesh.vertices)),
-                o3d.core.Tensor.from_numpy(np.ascontiguousarray(self.mesh.faces.astype(np.uint32))),
-            )
-            self._scene = scene
+            self._scene = raycasting_scene(self.mesh.vertices, self.mesh.faces)
         return self._scene
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
@@ -639,41 +629,18 @@ class Tsdf(Representation):
         a loaded map renders without rebuilding a hash map. Depth is along the optical axis
         (`Camera.rays` scales directions so t is depth); the background where nothing is hit.
         """
-        h, w = camera.height, camera.width
-        rgb = np.broadcast_to(self.background, (h * w, 3)).astype(np.float32)
-        depth = np.full(h * w, np.nan, np.float32)
-        if len(self.mesh.faces):
-            import open3d as o3d
-
-            o, d = camera.rays()
-            rays = o3d.core.Tensor.from_numpy(np.concatenate([o, d], 1).astype(np.float32))
-            ans = self._raycasting_scene().cast_rays(rays)
-            t = ans["t_hit"].numpy()
-            hit = np.isfinite(t)
-            tri = self.mesh.faces[ans["primitive_ids"].numpy()[hit].astype(np.int64)]
-            uv = ans["primitive_uvs"].numpy()[hit].astype(np.float32)
-            bary = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)[:, :, None]
-            cols = self.mesh.colors.astype(np.float32) / 255.0
-            rgb[hit] = np.clip((cols[tri] * bary).sum(1), 0, 1)
-            depth[hit] = t[hit]
-        return rgb.reshape(h, w, 3), depth.reshape(h, w)
+        scene = self._raycasting_scene() if len(self.mesh.faces) else None
+        return render_mesh(scene, self.mesh.faces, self.mesh.colors, camera, self.background)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
-        """`n` area-weighted samples of the extracted mesh, seed 0.
+        """`n` area-weighted samples of the extracted mesh, seed 0 (`core.geometry.sample_surface`).
 
         Raises:
             InputError: the mesh has no area.
         """
-        v = self.mesh.vertices.astype(np.float64)[self.mesh.faces]
-        areas = 0.5 * np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1)
-        if len(areas) == 0 or areas.sum() <= 0:
-            raise InputError("tsdf: the extracted mesh has no area: no surface points to sample")
-        rng = np.random.default_rng(SEED)
-        tri = rng.choice(len(areas), size=n, p=areas / areas.sum())
-        s, r2 = np.sqrt(rng.random(n)), rng.random(n)
-        t = v[tri]
-        pts = (1 - s)[:, None] * t[:, 0] + (s * (1 - r2))[:, None] * t[:, 1] + (s * r2)[:, None] * t[:, 2]
-        return pts.astype(np.float32)
+        return sample_surface(
+            self.mesh.vertices, self.mesh.faces, n, SEED, "tsdf: the extracted mesh"
+        ).astype(np.float32)
 
     def stats(self) -> dict[str, Any]:
         """Counts for benchmark extra_info."""

@@ -62,10 +62,17 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
-from repbench.plugins._grid import grid_raycast, surface_mask
+from repbench.plugins._carving import carve_fast, carve_reference, pixel_hits
+from repbench.plugins._grid import (
+    grid_for_bounds,
+    grid_lookup,
+    render_grid,
+    sample_surface_voxels,
+    surface_mask,
+    voxel_centres,
+)
 from repbench.plugins._ply import PlyFile, background_comment, parse_background, ply_size, read_ply, write_ply
 
-_CORNERS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], np.int64)  # (8, 3) box corners
 _MAGIC = "repbench voxel_carving 2"
 #: a loaded grid has at most this many voxels per axis and in all (a dense bool grid of
 #: MAX_CELLS is 128 MiB): a small file cannot ask for a huge allocation
@@ -74,210 +81,7 @@ MAX_CELLS = 1 << 27
 _VERTEX = np.dtype([("x", "<u2"), ("y", "<u2"), ("z", "<u2"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
 
 
-# ---------------------------------------------------------------------------------------- grid
-def grid_for_bounds(
-    bounds: NDArray[np.float64], resolution: int
-) -> tuple[NDArray[np.float64], float, tuple[int, int, int]]:
-    """The dense grid over an AABB: `resolution` voxels along its longest side.
-
-    Returns:
-        origin: (3,) lower corner, metres. voxel: edge length, metres. dims: voxels per axis
-        (round(extent / voxel), as Open3D's `create_dense`, at least 1).
-    """
-    lo, hi = np.asarray(bounds, np.float64)
-    extent = hi - lo
-    voxel = float(extent.max() / resolution)
-    dims = tuple(int(max(1, round(e / voxel))) for e in extent)
-    return lo.copy(), voxel, (dims[0], dims[1], dims[2])
-
-
-def projection_matrix(cam: Camera) -> NDArray[np.float64]:
-    """(3, 4) world-to-pixel matrix: [u*z, v*z, z] = P @ [x, y, z, 1], z = depth in front."""
-    w2c = np.linalg.inv(cam.c2w)
-    k = np.array([[cam.fx, 0.0, -cam.cx], [0.0, -cam.fy, -cam.cy], [0.0, 0.0, -1.0]])
-    return k @ w2c[:3, :]
-
-
-def _centres(idx: NDArray[np.int64], origin: NDArray[np.float64], voxel: float) -> NDArray[np.float64]:
-    return origin + (idx + 0.5) * voxel
-
-
-def carve_reference(
-    masks: NDArray[np.bool_],
-    cams: list[Camera],
-    origin: NDArray[np.float64],
-    voxel: float,
-    dims: tuple[int, int, int],
-    keep_outside_image: bool = False,
-) -> NDArray[np.bool_]:
-    """Plain centre-rule carving: project every surviving voxel centre into each view.
-
-    Returns:
-        (nx, ny, nz) bool occupancy.
-    """
-    idx = np.stack(np.meshgrid(*[np.arange(d) for d in dims], indexing="ij"), -1).reshape(-1, 3)
-    for mask, cam in zip(masks, cams, strict=True):
-        keep = _in_silhouette(mask, projection_matrix(cam), _centres(idx, origin, voxel), keep_outside_image)
-        idx = idx[keep]
-    occ = np.zeros(dims, bool)
-    occ[idx[:, 0], idx[:, 1], idx[:, 2]] = True
-    return occ
-
-
-def _in_silhouette(
-    mask: NDArray[np.bool_], proj: NDArray[np.float64], pts: NDArray[np.float64], keep_outside: bool
-) -> NDArray[np.bool_]:
-    h, w = mask.shape
-    hom = pts @ proj[:, :3].T + proj[:, 3]
-    z = hom[:, 2]
-    front = z > 1e-12
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = np.floor(hom[:, 0] / z)
-        v = np.floor(hom[:, 1] / z)
-    inside = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    out = np.full(len(pts), keep_outside)
-    out[inside] = mask[v[inside].astype(np.int64), u[inside].astype(np.int64)]
-    return out
-
-
-def carve_fast(
-    masks: NDArray[np.bool_],
-    cams: list[Camera],
-    origin: NDArray[np.float64],
-    voxel: float,
-    dims: tuple[int, int, int],
-    keep_outside_image: bool = False,
-) -> NDArray[np.bool_]:
-    """Hierarchical centre-rule carving, identical in result to `carve_reference`.
-
-    Args:
-        masks: (V, H, W) bool silhouettes. cams: V cameras. origin, voxel, dims: the grid.
-        keep_outside_image: centres projecting outside an image (or behind the camera) count
-            as silhouette (True) or not (False, Open3D's default).
-
-    Returns:
-        (nx, ny, nz) bool occupancy.
-    """
-    nv, h, w = masks.shape
-    sat = np.zeros((nv, h + 1, w + 1), np.int32)
-    sat[:, 1:, 1:] = masks.astype(np.int32).cumsum(1).cumsum(2)
-    proj = np.stack([projection_matrix(c) for c in cams])  # (V, 3, 4)
-    dims_a = np.array(dims, np.int64)
-    size = 1
-    while size * 16 < dims_a.max():
-        size *= 2
-    nb = -(-dims_a // size)
-    blocks = np.stack(np.meshgrid(*[np.arange(n) for n in nb], indexing="ij"), -1).reshape(-1, 3) * size
-    pair_block = np.repeat(np.arange(len(blocks)), nv)
-    pair_view = np.tile(np.arange(nv), len(blocks))
-    carved_levels: list[tuple[int, NDArray[np.int64]]] = []
-    by_rank = _diverse_order(np.stack([c.origin for c in cams]))
-    rank = np.empty(nv, np.int64)
-    rank[by_rank] = np.arange(nv)
-    outside_val = 1 if keep_outside_image else 0
-    while True:
-        # view by view (most diverse first), dropping the pairs of blocks already carved: a
-        # block outside the hull is usually carved by the first few views
-        carved = np.zeros(len(blocks), bool)
-        all_out = np.zeros(len(pair_block), bool)
-        all_in = np.zeros(len(pair_block), bool)
-        order = np.argsort(rank[pair_view], kind="stable")
-        starts = np.searchsorted(rank[pair_view][order], np.arange(nv + 1))
-        centres = _centres(blocks, origin, voxel)
-        span = (np.minimum(blocks + size, dims_a) - 1 - blocks).astype(np.float64) * voxel
-        for r in range(nv):
-            sel = order[starts[r] : starts[r + 1]]
-            sel = sel[~carved[pair_block[sel]]]
-            if sel.size == 0:
-                continue
-            view = int(by_rank[r])
-            pb = pair_block[sel]
-            if size == 1:
-                out = ~_in_silhouette(masks[view], proj[view], centres[pb], keep_outside_image)
-                inn = ~out
-            else:
-                out, inn = _block_test(sat[view], proj[view], centres[pb], span[pb], outside_val)
-            all_out[sel], all_in[sel] = out, inn
-            carved[pb[out]] = True
-        carved_levels.append((size, blocks[carved]))
-        mixed = ~all_out & ~all_in & ~carved[pair_block]
-        if size == 1 or not mixed.any():
-            break
-        ublock, inv = np.unique(pair_block[mixed], return_inverse=True)
-        half = size // 2
-        kids = (blocks[ublock][:, None, :] + _CORNERS[None] * half).reshape(-1, 3)
-        kid_ok = np.asarray((kids < dims_a).all(1), bool)
-        kid_id = np.cumsum(kid_ok) - 1
-        pb = (inv[:, None] * 8 + np.arange(8)).reshape(-1)
-        pv = np.repeat(pair_view[mixed], 8)
-        keep = kid_ok[pb]
-        pair_block, pair_view = kid_id[pb[keep]], pv[keep]
-        blocks = kids[kid_ok]
-        size = half
-    occ = np.ones(dims, bool)
-    for lsize, cb in carved_levels:
-        # mark carved blocks on that level's coarse grid, then expand it to voxels
-        coarse = np.zeros(tuple(-(-dims_a // lsize)), bool)
-        cb = cb // lsize
-        coarse[cb[:, 0], cb[:, 1], cb[:, 2]] = True
-        if lsize > 1:
-            coarse = coarse.repeat(lsize, 0).repeat(lsize, 1).repeat(lsize, 2)
-        occ &= ~coarse[: dims[0], : dims[1], : dims[2]]
-    return occ
-
-
-def _diverse_order(points: NDArray[np.float64]) -> NDArray[np.int64]:
-    """Greedy farthest-point order of the camera centres: early views see the object from far apart."""
-    order = [0]
-    dist = np.linalg.norm(points - points[0], axis=1)
-    for _ in range(len(points) - 1):
-        nxt = int(np.argmax(dist))
-        order.append(nxt)
-        dist = np.minimum(dist, np.linalg.norm(points - points[nxt], axis=1))
-    return np.array(order, np.int64)
-
-
-def _block_test(
-    sat: NDArray[np.int32],
-    proj: NDArray[np.float64],
-    c0: NDArray[np.float64],
-    span: NDArray[np.float64],
-    outside_val: int,
-) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
-    """Per block, in one view: (no centre in the silhouette, every centre in it).
-
-    A block's voxel centres fill the box [c0, c0 + span]; its 8 projected corners bound the
-    projection of every centre inside (all in front of the camera), so the pixel rectangle
-    around them, widened by a hair, is a conservative footprint, counted with the view's
-    summed-area table `sat` ((H+1, W+1)). Pixels outside the image count as `outside_val`.
-    """
-    hp, wp = sat.shape
-    h, w = hp - 1, wp - 1
-    m = len(c0)
-    pts = (c0[:, None, :] + span[:, None, :] * _CORNERS[None]).reshape(-1, 3)
-    hom = (pts @ proj[:, :3].T + proj[:, 3]).reshape(m, 8, 3)
-    z = hom[..., 2]
-    front = (z > 1e-12).all(1)
-    zs = np.where(z > 1e-12, z, 1.0)
-    u = hom[..., 0] / zs
-    v = hom[..., 1] / zs
-    eps = 1e-7
-    j0 = np.clip(np.floor(u.min(1) - eps), -1, w).astype(np.int64)
-    j1 = np.clip(np.floor(u.max(1) + eps), -1, w).astype(np.int64)
-    i0 = np.clip(np.floor(v.min(1) - eps), -1, h).astype(np.int64)
-    i1 = np.clip(np.floor(v.max(1) + eps), -1, h).astype(np.int64)
-    cj0, cj1 = np.clip(j0, 0, w - 1), np.clip(j1, 0, w - 1)
-    ci0, ci1 = np.clip(i0, 0, h - 1), np.clip(i1, 0, h - 1)
-    nonempty = (j1 >= 0) & (j0 <= w - 1) & (i1 >= 0) & (i0 <= h - 1)
-    count = (sat[ci1 + 1, cj1 + 1] - sat[ci0, cj1 + 1] - sat[ci1 + 1, cj0] + sat[ci0, cj0]).astype(np.int64)
-    count *= nonempty
-    area = (j1 - j0 + 1) * (i1 - i0 + 1)
-    in_area = (cj1 - cj0 + 1) * (ci1 - ci0 + 1) * nonempty
-    eff = count + outside_val * (area - in_area)
-    # a block reaching behind the camera is never settled here; its voxels are tested one by one
-    return front & (eff == 0), front & (eff == area)
-
-
+# ---------------------------------------------------------------------------------------- carving
 def open3d_carve(
     masks: NDArray[np.bool_],
     cams: list[Camera],
@@ -321,43 +125,44 @@ def colour_voxels(
     occ: NDArray[np.bool_], origin: NDArray[np.float64], voxel: float, captures: CaptureSet
 ) -> NDArray[np.uint8]:
     """(K, 3) uint8 colours of the occupied voxels in `np.nonzero(occ)` order (see module doc)."""
-    idx = np.argwhere(occ)
     surf = surface_mask(occ)[occ]
-    sidx = idx[surf]
-    pts = _centres(sidx, origin, voxel)
-    acc = np.zeros((len(pts), 3))
-    cnt = np.zeros(len(pts))
-    acc_any = np.zeros((len(pts), 3))
-    cnt_any = np.zeros(len(pts))
+    seen, seen_any = _surface_colour_sums(
+        voxel_centres(np.argwhere(occ)[surf], origin, voxel), voxel, captures
+    )
+    with np.errstate(invalid="ignore", divide="ignore"):
+        colour = np.where(
+            seen[1][:, None] > 0, seen[0] / seen[1][:, None], seen_any[0] / seen_any[1][:, None]
+        )
+    colour = np.where(np.isfinite(colour), colour, np.nan)
+    mean = np.nanmean(colour, axis=0) if np.isfinite(colour).any() else np.full(3, 128.0)
+    colour = np.where(np.isfinite(colour), colour, mean)
+    out = np.empty((len(surf), 3))
+    out[:] = mean
+    out[surf] = colour
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
+_Sums = tuple[NDArray[np.float64], NDArray[np.float64]]
+
+
+def _surface_colour_sums(pts: NDArray[np.float64], voxel: float, captures: CaptureSet) -> tuple[_Sums, _Sums]:
+    """Colour sums and counts of surface voxel centres `pts` (K, 3) over the views: (where
+    visible, where merely in silhouette); visible = not behind the depth by a voxel diagonal."""
+    acc, cnt = np.zeros((len(pts), 3)), np.zeros(len(pts))
+    acc_any, cnt_any = np.zeros((len(pts), 3)), np.zeros(len(pts))
     tol = voxel * np.sqrt(3.0)
-    h, w = captures.image_size
     for i, cam in enumerate(captures.cameras):
-        hom = pts @ projection_matrix(cam)[:, :3].T + projection_matrix(cam)[:, 3]
-        z = hom[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = np.floor(hom[:, 0] / z)
-            v = np.floor(hom[:, 1] / z)
-        ins = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        sel = np.flatnonzero(ins)
-        ui, vi = u[sel].astype(np.int64), v[sel].astype(np.int64)
+        inside, vi, ui, z = pixel_hits(cam, pts)
+        sel = np.flatnonzero(inside)
         m = captures.mask[i, vi, ui]
         sel, ui, vi = sel[m], ui[m], vi[m]
         col = captures.rgb[i, vi, ui].astype(np.float64)
         acc_any[sel] += col
         cnt_any[sel] += 1
-        dep = captures.depth[i, vi, ui]
-        vis = ~(z[sel] > np.nan_to_num(dep, nan=np.inf) + tol)
+        vis = ~(z[sel] > np.nan_to_num(captures.depth[i, vi, ui], nan=np.inf) + tol)
         acc[sel[vis]] += col[vis]
         cnt[sel[vis]] += 1
-    with np.errstate(invalid="ignore", divide="ignore"):
-        colour = np.where(cnt[:, None] > 0, acc / cnt[:, None], acc_any / cnt_any[:, None])
-    colour = np.where(np.isfinite(colour), colour, np.nan)
-    mean = np.nanmean(colour, axis=0) if np.isfinite(colour).any() else np.full(3, 128.0)
-    colour = np.where(np.isfinite(colour), colour, mean)
-    out = np.empty((len(idx), 3))
-    out[:] = mean
-    out[surf] = colour
-    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+    return (acc, cnt), (acc_any, cnt_any)
 
 
 # ---------------------------------------------------------------------------------------- plugin
@@ -491,13 +296,7 @@ class VoxelCarving(Representation):
     def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
         """1.0 where the containing voxel is occupied, else 0.0 (also outside the grid)."""
         pts = check_points(points)
-        idx = np.floor((pts - self.origin) / self.voxel)
-        dims = np.array(self.occ.shape)
-        inside = ((idx >= 0) & (idx < dims)).all(1)
-        out = np.zeros(len(pts), np.float32)
-        ii = idx[inside].astype(np.int64)
-        out[inside] = self.occ[ii[:, 0], ii[:, 1], ii[:, 2]]
-        return out
+        return grid_lookup(self.occ, (pts - self.origin) / self.voxel, False).astype(np.float32)
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Ray-cast the voxels (3D-DDA): colour of the first occupied voxel, depth at its entry face.
@@ -507,24 +306,17 @@ class VoxelCarving(Representation):
         """
         if self._flat is None:
             self._flat = np.flatnonzero(self.occ)
-        o, d = camera.rays()
-        hit, t, cell, _ = grid_raycast(self.occ, self.origin, self.voxel, o, d)
-        rgb = np.broadcast_to(self.background, (len(o), 3)).astype(np.float32)
-        if hit.any():
-            ci = np.searchsorted(self._flat, np.ravel_multi_index(cell[hit].T, self.occ.shape))
-            rgb[hit] = self.colours[ci].astype(np.float32) / 255.0
-        depth = np.where(hit, t, np.nan).astype(np.float32)
-        h, w = camera.height, camera.width
-        return rgb.reshape(h, w, 3), depth.reshape(h, w)
+        flat = self._flat
+
+        def colour(cells: NDArray[np.int64], _axes: NDArray[np.int64]) -> NDArray[np.float32]:
+            ci = np.searchsorted(flat, np.ravel_multi_index(cells.T, self.occ.shape))
+            return self.colours[ci].astype(np.float32) / 255.0
+
+        return render_grid(self.occ, self.origin, self.voxel, camera, self.background, colour)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """`n` centres of surface voxels, sampled with a fixed seed (with replacement if fewer)."""
-        idx = np.argwhere(surface_mask(self.occ))
-        if len(idx) == 0:
-            raise InputError("voxel_carving: the grid is empty; no surface to sample")
-        rng = np.random.default_rng(0)
-        pick = rng.choice(len(idx), size=n, replace=len(idx) < n)
-        return _centres(idx[pick], self.origin, self.voxel).astype(np.float32)
+        return sample_surface_voxels(self.occ, self.origin, self.voxel, n, "voxel_carving: the grid is empty")
 
     def stats(self) -> dict[str, Any]:
         """Counts for benchmark extra_info."""

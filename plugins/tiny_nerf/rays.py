@@ -22,6 +22,9 @@ from numpy.typing import NDArray
 
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
+from repbench.core.geometry import ray_box
+from repbench.plugins._carving import carve_points, dilate_masks
+from repbench.plugins._grid import grid_lookup
 
 
 def camera_rays(camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
@@ -44,22 +47,8 @@ def carve_visual_hull(captures: CaptureSet, resolution: int, dilate: int = 1) ->
     r = resolution
     axes = [lo[k] + (np.arange(r) + 0.5) * (hi[k] - lo[k]) / r for k in range(3)]
     centres = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    keep = np.ones(len(centres), bool)
-    for i, cam in enumerate(captures.cameras):
-        m = captures.mask[i]
-        md = m.copy()  # 1-pixel dilation of the object mask (4-neighbourhood)
-        md[1:] |= m[:-1]
-        md[:-1] |= m[1:]
-        md[:, 1:] |= m[:, :-1]
-        md[:, :-1] |= m[:, 1:]
-        uv, z = cam.project(centres[keep])
-        u = np.floor(uv[:, 0]).astype(np.int64)
-        v = np.floor(uv[:, 1]).astype(np.int64)
-        inside = (z > 0) & (u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)
-        on_obj = np.ones(len(u), bool)
-        on_obj[inside] = md[v[inside], u[inside]]
-        idx = np.flatnonzero(keep)
-        keep[idx[~on_obj]] = False
+    # outside a view's image nothing is known, so such a voxel is kept
+    keep = carve_points(dilate_masks(captures.mask, 1), captures.cameras, centres, keep_outside=True)
     grid = keep.reshape(r, r, r)
     for _ in range(dilate):
         g = grid.copy()
@@ -69,28 +58,14 @@ def carve_visual_hull(captures: CaptureSet, resolution: int, dilate: int = 1) ->
     return grid
 
 
-def grid_lookup(grid: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """Whether world points `pts` (..., 3) fall in an occupied cell of `grid` (R, R, R) bool.
+def hull_lookup(grid: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """Whether world points `pts` (..., 3) fall in an occupied cell of `grid` (R, R, R) bool,
+    the box [lo, hi] split into R cells per axis (`_grid.grid_lookup`).
 
     Points outside the bounds are unoccupied.
     """
     r = torch.tensor(grid.shape, device=pts.device)
-    idx = torch.floor((pts - lo) / (hi - lo) * r).long()
-    inside = ((idx >= 0) & (idx < r)).all(-1)
-    idx = torch.minimum(idx.clamp_min(0), r - 1)
-    return grid[idx[..., 0], idx[..., 1], idx[..., 2]] & inside
-
-
-def ray_aabb(
-    o: torch.Tensor, d: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """Entry and exit t of rays (N, 3) with the box [lo, hi]; t_exit < t_entry on a miss."""
-    inv = 1.0 / torch.where(d.abs() < 1e-12, torch.full_like(d, 1e-12), d)
-    t0 = (lo - o) * inv
-    t1 = (hi - o) * inv
-    tmin = torch.minimum(t0, t1).amax(-1)
-    tmax = torch.maximum(t0, t1).amin(-1)
-    return tmin, tmax
+    return grid_lookup(grid, (pts - lo) / (hi - lo) * r, False)
 
 
 @torch.no_grad()
@@ -119,12 +94,12 @@ def hull_intervals(
     hit = torch.zeros(n, dtype=torch.bool, device=o.device)
     for s in range(0, n, chunk):
         oc, dc = o[s : s + chunk], d[s : s + chunk]
-        a, b = ray_aabb(oc, dc, lo, hi)
+        a, b = ray_box(oc, dc, lo, hi)
         a = a.clamp(min=near)
         b = b.clamp(max=far)
         u = (torch.arange(probes, device=o.device, dtype=torch.float32) + 0.5) / probes
         t = a[:, None] + (b - a)[:, None] * u  # (C, P)
-        occ = grid_lookup(grid, lo, hi, oc[:, None] + dc[:, None] * t[..., None])
+        occ = hull_lookup(grid, lo, hi, oc[:, None] + dc[:, None] * t[..., None])
         occ &= (b > a)[:, None]
         any_ = occ.any(-1)
         first = torch.argmax(occ.int(), -1)

@@ -30,6 +30,7 @@ import torch
 from repbench.core import progress
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
+from repbench.plugins._carving import dilate_masks
 from repbench.plugins.tiny_nerf import rays as R
 from repbench.plugins.tiny_nerf.model import TinyNeRF
 from repbench.plugins.tiny_nerf.volrend import composite
@@ -84,7 +85,7 @@ class Scene:
         """(...,) bool: inside the hull (all True without a grid)."""
         if self.grid is None:
             return torch.ones(pts.shape[:-1], dtype=torch.bool, device=pts.device)
-        return R.grid_lookup(self.grid, self.lo, self.hi, pts)
+        return R.hull_lookup(self.grid, self.lo, self.hi, pts)
 
 
 @dataclass
@@ -219,19 +220,6 @@ def _train_pixels(captures: CaptureSet, dev: torch.device) -> tuple[torch.Tensor
     return cat(os_), cat(ds), cat(cs)
 
 
-def _dilate(mask: np.ndarray, px: int) -> np.ndarray:
-    """(N, H, W) bool masks grown by `px` pixels (4-neighbourhood steps)."""
-    m = mask.copy()
-    for _ in range(px):
-        g = m.copy()
-        g[:, 1:] |= m[:, :-1]
-        g[:, :-1] |= m[:, 1:]
-        g[:, :, 1:] |= m[:, :, :-1]
-        g[:, :, :-1] |= m[:, :, 1:]
-        m = g
-    return m
-
-
 def _lr_factor(step: int, cfg: TrainConfig) -> float:
     """Linear warm-up from 10 % over `warmup_steps`, then exponential decay to `lr_final`."""
     warm = min(1.0, 0.1 + 0.9 * step / cfg.warmup_steps) if cfg.warmup_steps > 0 else 1.0
@@ -265,7 +253,7 @@ def _fast_batches(
             yield o_all[idx], d_all[idx], t, dt, c_all[idx]
     # a ray through a pixel far from its view's mask cannot meet the hull (that view carved
     # it), so only pixels within 2 px of the mask are probed: a 4x cheaper setup
-    near_mask = torch.from_numpy(_dilate(captures.mask, 2).reshape(-1)).to(dev)
+    near_mask = torch.from_numpy(dilate_masks(captures.mask, 2).reshape(-1)).to(dev)
     cand = torch.nonzero(near_mask).squeeze(1)
     o_all, d_all, c_all = o_all[cand], d_all[cand], c_all[cand]
     t0, t1, hit = R.hull_intervals(o_all, d_all, scene.near, scene.far, scene.grid, scene.lo, scene.hi)

@@ -12,7 +12,8 @@ from scipy.spatial import cKDTree
 from repbench.core.analytic import analytic_captures, analytic_ground_truth
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
-from repbench.plugins.point_cloud import PointCloud, unproject_views
+from repbench.plugins._cloud import cloud_from_views
+from repbench.plugins.point_cloud import PointCloud
 
 VOXEL = 0.05
 RADIUS = 0.5  # the sphere's radius in metres
@@ -66,7 +67,7 @@ def test_voxel_size_zero_keeps_every_depth_pixel(sphere: CaptureSet) -> None:
     rep.build(sphere)
     train = sphere.train_set()
     assert len(rep.points) == int(np.isfinite(train.depth).sum())
-    assert len(unproject_views(sphere).points) == len(rep.points)
+    assert len(cloud_from_views(sphere).points) == len(rep.points)
     # the raw cloud is exact: analytic depth, float32 storage
     assert np.abs(np.linalg.norm(rep.points, axis=1) - RADIUS).max() < 1e-5
 

@@ -12,7 +12,7 @@ from scipy.spatial import cKDTree
 from repbench.core.analytic import analytic_captures, analytic_ground_truth
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
-from repbench.plugins.point_cloud import build_cloud
+from repbench.plugins._cloud import build_cloud
 from repbench.plugins.poisson_mesh import PoissonMesh, oriented_normals
 
 VOXEL = 0.05
