@@ -22,6 +22,9 @@ from repbench.plugins._grid import voxel_centres
 
 #: a point counts as in front of a camera when its depth exceeds this (metres)
 FRONT_EPS = 1e-12
+Masks = NDArray[np.bool_]
+Vec = NDArray[np.float64]
+Dims = tuple[int, int, int]
 _CORNERS = np.array([[(c >> a) & 1 for a in range(3)] for c in range(8)], np.int64)  # (8, 3) box corners
 
 
@@ -86,31 +89,21 @@ def carve_points(
 
 
 def carve_reference(
-    masks: NDArray[np.bool_],
-    cams: Sequence[Camera],
-    origin: NDArray[np.float64],
-    voxel: float,
-    dims: tuple[int, int, int],
-    keep_outside_image: bool = False,
-) -> NDArray[np.bool_]:
+    masks: Masks, cams: Sequence[Camera], origin: Vec, voxel: float, dims: Dims, keep_outside: bool = False
+) -> Masks:
     """Plain carving of a dense grid: `carve_points` on every voxel centre.
 
     Returns:
         (nx, ny, nz) bool occupancy.
     """
     idx = np.stack(np.meshgrid(*[np.arange(d) for d in dims], indexing="ij"), -1).reshape(-1, 3)
-    keep = carve_points(masks, cams, voxel_centres(idx, origin, voxel), keep_outside_image)
+    keep = carve_points(masks, cams, voxel_centres(idx, origin, voxel), keep_outside)
     return keep.reshape(dims)
 
 
 def carve_fast(
-    masks: NDArray[np.bool_],
-    cams: Sequence[Camera],
-    origin: NDArray[np.float64],
-    voxel: float,
-    dims: tuple[int, int, int],
-    keep_outside_image: bool = False,
-) -> NDArray[np.bool_]:
+    masks: Masks, cams: Sequence[Camera], origin: Vec, voxel: float, dims: Dims, keep_outside: bool = False
+) -> Masks:
     """Hierarchical carving, identical in result to `carve_reference`.
 
     Blocks of voxels are projected as boxes; with a per-view summed-area table of the mask a
@@ -120,7 +113,7 @@ def carve_fast(
 
     Args:
         masks: (V, H, W) bool silhouettes. cams: V cameras. origin, voxel, dims: the grid.
-        keep_outside_image: centres projecting outside an image (or behind the camera) count
+        keep_outside: centres projecting outside an image (or behind the camera) count
             as silhouette (True) or not (False, Open3D's default).
 
     Returns:
@@ -129,7 +122,7 @@ def carve_fast(
     level = _Level.top(masks, cams, dims)
     carved_levels: list[tuple[int, NDArray[np.int64]]] = []
     while True:
-        carved, mixed = level.test(masks, cams, origin, voxel, keep_outside_image)
+        carved, mixed = level.test(masks, cams, origin, voxel, keep_outside)
         carved_levels.append((level.size, level.blocks[carved]))
         if level.size == 1 or not mixed.any():
             break

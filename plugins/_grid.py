@@ -120,10 +120,24 @@ def grid_raycast(
     with np.errstate(invalid="ignore"):
         tnext = np.where(step != 0, (lo + (cell + (step > 0)) * voxel - o) * inva, np.inf)
         tdelta = np.where(step != 0, voxel * np.abs(inva), np.inf)
-    tend = tmax[act]
     last_axis = np.where(tmin[act] > 0, np.argmax(near[act], axis=1), -1)
+    _march(occ, (act, tc, cell, tnext, tdelta, tmax[act], step, last_axis), (hit, t_hit, cell_hit, axis_hit))
+    return hit, t_hit, cell_hit, axis_hit
+
+
+def _march(occ: NDArray[np.bool_], state: tuple[NDArray[Any], ...], out: tuple[NDArray[Any], ...]) -> None:
+    """Step every active ray to its next cell until it hits an occupied one or leaves.
+
+    Args:
+        occ: the grid. state: per active ray (act index, t of the current cell's entry, cell,
+            t of the next boundary per axis, t per cell per axis, t of the grid exit, step
+            sign per axis, axis last crossed). out: (hit, t, cell, axis) arrays over all rays,
+            written at each hit.
+    """
+    act, tc, cell, tnext, tdelta, tend, step, last_axis = state
+    hit, t_hit, cell_hit, axis_hit = out
+    dims = np.array(occ.shape, np.int64)
     flat_occ = occ.reshape(-1)
-    rows = np.arange(len(act))
     while act.size:
         inside = (cell >= 0).all(1) & (cell < dims).all(1) & (tc <= tend)
         flat = np.where(inside, (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2], 0)
@@ -135,8 +149,8 @@ def grid_raycast(
             cell_hit[gi] = cell[is_hit]
             axis_hit[gi] = last_axis[is_hit]
         keep = inside & ~is_hit
-        act, o, d, tc, cell, tnext, tdelta, tend, step, last_axis = (
-            x[keep] for x in (act, o, d, tc, cell, tnext, tdelta, tend, step, last_axis)
+        act, tc, cell, tnext, tdelta, tend, step, last_axis = (
+            x[keep] for x in (act, tc, cell, tnext, tdelta, tend, step, last_axis)
         )
         rows = np.arange(len(act))
         ax = np.argmin(tnext, axis=1)
@@ -144,7 +158,6 @@ def grid_raycast(
         cell[rows, ax] += step[rows, ax]
         tnext[rows, ax] += tdelta[rows, ax]
         last_axis = ax
-    return hit, t_hit, cell_hit, axis_hit
 
 
 def render_grid(

@@ -27,26 +27,26 @@ def raycasting_scene(vertices: NDArray[np.floating], faces: NDArray[np.integer])
     return scene
 
 
+#: a rendered view: rgb (H, W, 3) float32 in [0, 1], depth (H, W) float32 metres
+RgbDepth = tuple[NDArray[np.float32], NDArray[np.float32]]
+
+
 def render_mesh(
-    scene: Any,
-    faces: NDArray[np.integer],
-    colors: NDArray[np.uint8],
-    camera: Camera,
-    background: NDArray[np.float32],
-) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    scene: Any, faces: NDArray[np.integer], colors: NDArray[np.uint8], camera: Camera, bg: Any
+) -> RgbDepth:
     """Ray-cast every pixel of `camera` into the mesh of `scene`.
 
     Args:
         scene: `raycasting_scene(vertices, faces)`, or None for a mesh without faces.
         faces: (F, 3) the scene's triangles. colors: (V, 3) uint8 vertex colours.
-        camera: the view. background: (3,) float32 colour of pixels that hit nothing.
+        camera: the view. bg: (3,) float32 colour of pixels that hit nothing.
 
     Returns:
         rgb (H, W, 3) float32 in [0, 1]; depth (H, W) float32 metres along the optical axis
         (`Camera.rays` scales directions so Open3D's `t_hit` is the depth), NaN on a miss.
     """
     h, w = camera.height, camera.width
-    rgb = np.broadcast_to(background, (h * w, 3)).astype(np.float32)
+    rgb = np.broadcast_to(bg, (h * w, 3)).astype(np.float32)
     depth = np.full(h * w, np.nan, np.float32)
     if scene is not None and len(faces):
         import open3d as o3d

@@ -198,9 +198,21 @@ def _ray_cells(
     if not ok.any():
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     o, seg, s_in, s_out, owner = o[ok], seg[ok], s_in[ok], s_out[ok], owner[ok]
-    # 3D-DDA in lockstep over all rays, one cell per ray per iteration, on 1-D arrays per axis
-    # (elementwise ops only). A finished ray is frozen on its last cell, whose repeats are
-    # harmless (the caller builds sets); finished rays are dropped every few iterations.
+    return _dda_walk(_dda_start(o, seg, s_in, res, k0), s_out, owner, dims)
+
+
+_Axes = list[NDArray[Any]]
+
+
+def _dda_start(
+    o: NDArray[np.float64],
+    seg: NDArray[np.float64],
+    s_in: NDArray[np.float64],
+    res: float,
+    k0: NDArray[np.int64],
+) -> tuple[_Axes, _Axes, _Axes, _Axes]:
+    """Amanatides-Woo set-up at parameter `s_in` of each segment, per axis (1-D arrays):
+    grid cell, step sign, parameter of the next cell boundary, parameter per cell."""
     kstart = np.floor((o + seg * s_in[:, None]) * (1.0 / res)).astype(np.int64) - k0
     c = [kstart[:, a].copy() for a in range(3)]
     st = [np.sign(seg[:, a]).astype(np.int64) for a in range(3)]
@@ -211,6 +223,19 @@ def _ray_cells(
             nxt = ((c[a] + k0[a] + (st[a] > 0)) * res - o[:, a]) * inv
             tn.append(np.where(st[a] != 0, nxt, np.inf))
             td.append(np.where(st[a] != 0, res * np.abs(inv), np.inf))
+    return c, st, tn, td
+
+
+def _dda_walk(
+    start: tuple[_Axes, _Axes, _Axes, _Axes], s_out: NDArray[np.float64], owner: NDArray[np.int64], dims: Any
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """3D-DDA in lockstep over all rays until each passes `s_out`: (owner, flat index) per cell.
+
+    One cell per ray per iteration, on 1-D arrays per axis (elementwise ops only). A finished
+    ray is frozen on its last cell, whose repeats are harmless (the caller builds sets);
+    finished rays are dropped every few iterations.
+    """
+    c, st, tn, td = start
     out_flat, out_own = [], []
     it = 0
     while len(owner):

@@ -173,25 +173,30 @@ class TinyNeRFMap(Representation):
             self.scene = _scene(lo, hi, near, far, train.background, grid, dev)
             self.model = TinyNeRF(p.num_freqs, 1.0 / self.scene.half).to(dev)
             self.cameras = list(train.cameras)
-            cfg = T.TrainConfig(
-                mode=p.mode,
-                lr=p.lr,
-                seed=p.seed,
-                iterations=p.iterations,
-                rays_per_batch=p.rays_per_batch,
-                samples_per_ray=p.samples_per_ray,
-                bf16=self.bf16,
-                log_every=p.log_every,
-                max_seconds=max_seconds,
-                warmup_steps=p.warmup_steps if p.mode == "fast" else 0,
-                lr_final=p.lr_final if p.mode == "fast" else 1.0,
-                grad_clip=p.grad_clip if p.mode == "fast" else 0.0,
-                chunk_points=p.chunk_points if p.mode == "fast" else 1 << 62,
-            )
-            self.history = T.train(self.model, train, self.scene, cfg, callback)
+            self.history = T.train(self.model, train, self.scene, self._train_config(max_seconds), callback)
             self._check_health(train)
         finally:
             torch.set_num_threads(old_threads)
+
+    def _train_config(self, max_seconds: float | None) -> T.TrainConfig:
+        """The trainer's settings from the params; the fast-mode levers are off in reference mode."""
+        p = self.p
+        fast = p.mode == "fast"
+        return T.TrainConfig(
+            mode=p.mode,
+            lr=p.lr,
+            seed=p.seed,
+            iterations=p.iterations,
+            rays_per_batch=p.rays_per_batch,
+            samples_per_ray=p.samples_per_ray,
+            bf16=self.bf16,
+            log_every=p.log_every,
+            max_seconds=max_seconds,
+            warmup_steps=p.warmup_steps if fast else 0,
+            lr_final=p.lr_final if fast else 1.0,
+            grad_clip=p.grad_clip if fast else 0.0,
+            chunk_points=p.chunk_points if fast else 1 << 62,
+        )
 
     def _check_health(self, train: CaptureSet) -> None:
         """Classify the run on up to two train views (build never sees the test split)."""

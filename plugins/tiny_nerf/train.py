@@ -115,6 +115,18 @@ class History:
     def from_dict(cls, d: dict[str, Any]) -> History:
         return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
 
+    def log(self, step: int, seconds: float, loss: float) -> None:
+        """Append one entry; its PSNR is the loss's (NaN for a non-finite loss)."""
+        self.step.append(step)
+        self.seconds.append(seconds)
+        self.loss.append(loss)
+        self.psnr.append(loss_psnr(loss) if math.isfinite(loss) else math.nan)
+
+
+def loss_psnr(loss: float) -> float:
+    """PSNR in dB of a photometric MSE loss (data range 1), floored at 1e-12."""
+    return -10 * math.log10(max(loss, 1e-12))
+
 
 @dataclass
 class TrainConfig:
@@ -297,55 +309,58 @@ def train(
     try:
         for step in range(1, cfg.iterations + 1):
             t_start = time.perf_counter()
-            for g in opt.param_groups:
-                g["lr"] = cfg.lr * _lr_factor(step, cfg)
-            o, d, t, dt, target = next(batches)
-            opt.zero_grad(set_to_none=True)
-            # forward/backward in chunks of ~chunk_points samples, gradients accumulated:
-            # the same step as one big batch, but the activations stay in cache
-            n = o.shape[0]
-            per = max(1, cfg.chunk_points // t.shape[1])
-            loss_sum = torch.zeros(())
-            for s in range(0, n, per):
-                sl = slice(s, s + per)
-                colour, _, _ = render_batch(model, scene, o[sl], d[sl], t[sl], dt[sl], cfg.bf16)
-                part = torch.sum((colour - target[sl]) ** 2) / (3 * n)
-                part.backward()
-                loss_sum += part.detach()
-            loss = loss_sum
-            if cfg.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
-            opt.step()
-            lv = float(loss.detach())
+            lv = _step(model, scene, opt, batches, step, cfg)
             train_s += time.perf_counter() - t_start
             if not math.isfinite(lv):
-                hist.step.append(step)
-                hist.seconds.append(train_s)
-                hist.loss.append(lv)
-                hist.psnr.append(math.nan)
+                hist.log(step, train_s, lv)
                 hist.status = "diverged"
                 break
             bar.update(1)
             if train_s - last_report >= PROGRESS_SECONDS or step == cfg.iterations:
                 # the harness forwards this to the parent's progress line (a no-op otherwise)
-                progress.report(step, cfg.iterations, loss=lv, psnr=-10 * math.log10(max(lv, 1e-12)))
+                progress.report(step, cfg.iterations, loss=lv, psnr=loss_psnr(lv))
                 last_report = train_s
             if step % cfg.log_every == 0 or step == cfg.iterations:
-                p = -10 * math.log10(max(lv, 1e-12))
-                hist.step.append(step)
-                hist.seconds.append(train_s)
-                hist.loss.append(lv)
-                hist.psnr.append(p)
-                bar.set_postfix(loss=f"{lv:.4f}", psnr=f"{p:.2f}")
+                hist.log(step, train_s, lv)
+                bar.set_postfix(loss=f"{lv:.4f}", psnr=f"{hist.psnr[-1]:.2f}")
                 if callback is not None and callback(step, train_s, model):
                     break
             if cfg.max_seconds is not None and train_s >= cfg.max_seconds:
                 if not hist.step or hist.step[-1] != step:  # the history ends at the last step
-                    hist.step.append(step)
-                    hist.seconds.append(train_s)
-                    hist.loss.append(lv)
-                    hist.psnr.append(-10 * math.log10(max(lv, 1e-12)))
+                    hist.log(step, train_s, lv)
                 break
     finally:
         bar.close()
     return hist
+
+
+def _step(
+    model: TinyNeRF,
+    scene: Scene,
+    opt: torch.optim.Optimizer,
+    batches: Iterator[tuple[torch.Tensor, ...]],
+    step: int,
+    cfg: TrainConfig,
+) -> float:
+    """One optimiser step (learning rate, next batch, chunked forward/backward, clip, Adam); the loss.
+
+    Forward/backward run in chunks of ~chunk_points samples with the gradients accumulated:
+    the same step as one big batch, but the activations stay in cache.
+    """
+    for g in opt.param_groups:
+        g["lr"] = cfg.lr * _lr_factor(step, cfg)
+    o, d, t, dt, target = next(batches)
+    opt.zero_grad(set_to_none=True)
+    n = o.shape[0]
+    per = max(1, cfg.chunk_points // t.shape[1])
+    loss_sum = torch.zeros(())
+    for s in range(0, n, per):
+        sl = slice(s, s + per)
+        colour, _, _ = render_batch(model, scene, o[sl], d[sl], t[sl], dt[sl], cfg.bf16)
+        part = torch.sum((colour - target[sl]) ** 2) / (3 * n)
+        part.backward()
+        loss_sum += part.detach()
+    if cfg.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+    opt.step()
+    return float(loss_sum.detach())
