@@ -10,6 +10,7 @@ tracemalloc watching the peak.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
@@ -234,7 +235,10 @@ def test_json_fields_of_the_wrong_type_are_read_or_refused(
     shutil.copytree(valid, folder)
     doc = json.loads((folder / "transforms.json").read_text())
     for where, key, value, index in edits:
-        _set(doc, where, key, value, index)
+        # an edit into a container an earlier edit replaced (frames -> 3, a matrix -> "x") has
+        # nowhere to go: skip it, the earlier wrong value is still under test
+        with contextlib.suppress(TypeError, KeyError, IndexError, ZeroDivisionError):
+            _set(doc, where, key, value, index)
     (folder / "transforms.json").write_text(json.dumps(doc))
     tracemalloc.start()
     try:
