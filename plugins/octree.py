@@ -37,8 +37,9 @@ key arithmetic (floor(coord / resolution)). `query_reference` is the per-point `
 they agree (tested). If the known region is too large for a dense grid (full rays at fine
 resolution), queries fall back to the binding's vectorised `getLabels`.
 
-Rendering ray-casts the occupied cells (the voxel plugin's 3D-DDA) and takes each hit leaf's
-colour; leaves without one (a `.bt` file) are grey, shaded by the axis of the face hit.
+Rendering ray-casts the occupied cells (`_grid.render_grid`, the 3D-DDA voxel_carving uses
+too) and takes each hit leaf's colour; leaves without one (a `.bt` file) are grey, shaded by
+the axis of the face hit.
 """
 
 from __future__ import annotations

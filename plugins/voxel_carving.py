@@ -17,12 +17,12 @@ voxels on the analytic sphere and 1.22x on the default R2D2 capture (thin parts 
 the coarse 32x32 test fixture at 32^3, 1.45x (tested:
 plugin <= Open3D <= 1.6x plugin, and never a plugin voxel that Open3D carves).
 
-The fast carving (`carve_fast`) is hierarchical and exact for the centre rule: blocks of
-voxels are projected as boxes; with a per-view summed-area table of the mask a block whose
-footprint (the pixel rectangle around its projected centre box) has no object pixel is carved
-whole, one with only object pixels is settled for that view, and only mixed (block, view)
-pairs are split into 8 children. `carve_reference` is the plain per-voxel loop; they agree
-exactly (tested).
+The fast carving (`carve_fast`, in the shared `_carving` module, on `Camera.project`) is
+hierarchical and exact for the centre rule: blocks of voxels are projected as boxes; with a
+per-view summed-area table of the mask a block whose footprint (the pixel rectangle around its
+projected centre box) has no object pixel is carved whole, one with only object pixels is
+settled for that view, and only mixed (block, view) pairs are split into 8 children.
+`carve_reference` is the plain per-voxel loop; they agree exactly (tested).
 
 Colour: each surface voxel (occupied with a free or out-of-grid 6-neighbour) averages the
 pixels its centre projects to over the train views where it is *visible*: in the silhouette
