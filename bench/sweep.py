@@ -92,18 +92,6 @@ PAPER_PSNR: dict[tuple[int, float, int], float] = {
     for L, v in zip((6, 9, 10, 12), vals, strict=True)
 }
 
-# Preset grids over each plugin's resolution-like parameter, for `repbench sweep
-# --rate-distortion`. A Representation's class attribute `rate_distortion_grid` (same shape:
-# {param: [values]}) takes precedence, which is how third-party plugins join the figure.
-# tiny_nerf has no width parameter: its points trade training steps for quality at one size.
-RATE_DISTORTION_GRIDS: dict[str, dict[str, list[Any]]] = {
-    "voxel_carving": {"resolution": [32, 64, 128, 256]},
-    "octree": {"resolution_fraction": [0.04, 0.02, 0.01]},
-    "poisson_mesh": {"depth": [6, 7, 8, 9]},
-    "point_cloud": {"voxel_fraction": [0.02, 0.01, 0.005, 0.0]},
-    "tiny_nerf": {"iterations": [500, 1000, 2000, 4000]},
-}
-
 
 # ----------------------------------------------------------------------------- grid
 def parse_grid(texts: Sequence[str]) -> dict[str, list[str]]:
@@ -259,12 +247,10 @@ def make_spec(
 
 
 def rate_distortion_grid(rep_cls: type[Representation]) -> dict[str, list[Any]] | None:
-    """The preset rate-distortion grid of a plugin: its `rate_distortion_grid` attribute, else
-    `RATE_DISTORTION_GRIDS[name]`, else None."""
-    grid = getattr(rep_cls, "rate_distortion_grid", None)
-    if grid is None:
-        grid = RATE_DISTORTION_GRIDS.get(rep_cls.name)
-    return {k: list(v) for k, v in grid.items()} if grid else None
+    """The preset rate-distortion grid of a plugin, `{param: [values]}`, from its
+    `rate_distortion` class attribute (a `RateDistortion`); None when it declares none."""
+    preset = rep_cls.rate_distortion
+    return preset.grid() if preset is not None else None
 
 
 def paper_grid_texts() -> dict[str, list[str]]:

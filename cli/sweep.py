@@ -395,7 +395,7 @@ def _rate_distortion(
         cls = registry.get(n)
         preset = rate_distortion_grid(cls)
         if preset is None:
-            raise InputError(f"{n} declares no rate-distortion grid (class attribute rate_distortion_grid)")
+            raise InputError(f"{n} declares no rate-distortion preset (class attribute rate_distortion)")
         grid = {k: [format_value(v) for v in vs] for k, vs in preset.items()}
         try:
             specs[n] = make_spec(cls, grid, fixed[n], profile)

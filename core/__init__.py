@@ -1,4 +1,78 @@
-"""repbench core: the Representation contract, the plugin registry, captures, metrics, CLI.
+"""repbench's public API for plugin authors: the contract, the registry hook, the capture model.
 
-Nothing here does work at import time; heavy libraries are imported where they are used.
+A plugin needs this one import line::
+
+    from repbench.core import CaptureSet, Representation, RepParams, hookimpl, param, ...
+
+`repbench.core` is the bottom layer (cli -> bench -> datasets -> core; plugins -> core) and
+importing it is cheap: numpy and pluggy, no torch, Open3D, SciPy or matplotlib (a test keeps
+it so); heavy libraries are imported inside the functions that use them. The conformance
+suite needs pytest and stays a module of its own: `repbench.core.conformance`.
 """
+
+from __future__ import annotations
+
+from repbench.core import metrics, progress
+from repbench.core.analytic import analytic_captures
+from repbench.core.atomic import atomic_dir, atomic_path, write_bytes, write_json, write_text
+from repbench.core.camera import Camera, look_at
+from repbench.core.captures import CaptureSet, GroundTruth
+from repbench.core.errors import CaptureError, InputError, ParamError
+from repbench.core.hookspecs import hookimpl
+from repbench.core.params import ParamInfo, RepParams, param
+from repbench.core.registry import LoadError, Registry, load_registry
+from repbench.core.representation import (
+    CAPABILITIES,
+    PROFILES,
+    Distance,
+    HasQueryReference,
+    HasStats,
+    HasSurface,
+    Profiles,
+    RateDistortion,
+    Renderable,
+    Representation,
+    capabilities,
+    check_points,
+    contract_problems,
+    distance_is_signed,
+)
+
+__all__ = [
+    "CAPABILITIES",
+    "PROFILES",
+    "Camera",
+    "CaptureError",
+    "CaptureSet",
+    "Distance",
+    "GroundTruth",
+    "HasQueryReference",
+    "HasStats",
+    "HasSurface",
+    "InputError",
+    "LoadError",
+    "ParamError",
+    "ParamInfo",
+    "Profiles",
+    "RateDistortion",
+    "Registry",
+    "Renderable",
+    "RepParams",
+    "Representation",
+    "analytic_captures",
+    "atomic_dir",
+    "atomic_path",
+    "capabilities",
+    "check_points",
+    "contract_problems",
+    "distance_is_signed",
+    "hookimpl",
+    "load_registry",
+    "look_at",
+    "metrics",
+    "param",
+    "progress",
+    "write_bytes",
+    "write_json",
+    "write_text",
+]

@@ -7,7 +7,7 @@ A third-party author runs it on their own plugin::
 
     class TestMyMap(ConformanceSuite):
         representation = MyMap          # the class
-        profile = "smoke"               # Params from MyMap.profile_params("smoke")
+        profile = "smoke"               # Params from MyMap.profiles["smoke"]
 
 Each test builds on a tiny analytic capture (a sphere, 12 views of 32x32) made in memory.
 """
@@ -23,6 +23,7 @@ from typing import Any, ClassVar
 import numpy as np
 import pytest
 
+from repbench.core.camera import Camera, look_at
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.params import RepParams
@@ -31,10 +32,9 @@ from repbench.core.representation import (
     HasSurface,
     Renderable,
     Representation,
+    contract_problems,
     distance_is_signed,
 )
-
-_SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
 def tiny_captures() -> CaptureSet:
@@ -42,6 +42,26 @@ def tiny_captures() -> CaptureSet:
     from repbench.core.analytic import analytic_captures
 
     return analytic_captures("sphere", size=0.5, views=12, width=32, height=32)
+
+
+#: the background colour of `grey_captures`
+GREY = np.array([0.5, 0.25, 0.75], np.float32)
+
+
+def grey_captures() -> CaptureSet:
+    """`tiny_captures` with a non-white background (`GREY`) wherever the object is not."""
+    caps = tiny_captures()
+    rgb = caps.rgb.copy()
+    rgb[~caps.mask] = np.round(GREY * 255).astype(np.uint8)
+    return dataclasses.replace(caps, rgb=rgb, background=GREY.copy())
+
+
+def looking_away(captures: CaptureSet) -> Camera:
+    """The first test camera turned around: it sees nothing inside the capture's bounds."""
+    cam = captures.cameras[int(captures.test[0])]
+    centre = captures.bounds.mean(axis=0)
+    c2w = look_at(cam.origin, 2 * cam.origin - centre, np.array([0.0, 0.0, 1.0]))
+    return dataclasses.replace(cam, c2w=c2w)
 
 
 def query_points(captures: CaptureSet, n: int = 2000, seed: int = 0) -> np.ndarray:
@@ -99,16 +119,8 @@ class ConformanceSuite:
 
     # ------------------------------------------------------------------ metadata
     def test_metadata(self, rep_cls: type[Representation]) -> None:
-        assert _SNAKE.match(rep_cls.name), f"name {rep_cls.name!r} must be snake_case"
-        assert rep_cls.description and "\n" not in rep_cls.description, "description must be one line"
-        assert rep_cls.suffix.startswith("."), f"suffix {rep_cls.suffix!r} must start with '.'"
-        params_cls: type[RepParams] = rep_cls.Params
-        dc_params = getattr(params_cls, "__dataclass_params__", None)
-        assert dc_params is not None and dc_params.frozen, "Params must be a frozen dataclass"
-        for info in params_cls.describe():
-            assert info.doc, f"{rep_cls.name}.Params.{info.name} has no doc line"
-        for profile in ("smoke", "quick", "paper"):
-            assert isinstance(rep_cls.profile_params(profile), params_cls)
+        # the same checks, with the same messages, as `Registry.add`
+        assert contract_problems(rep_cls) == []
 
     def test_bad_params_name_the_field(self, rep_cls: type[Representation]) -> None:
         for name, value in bad_values(rep_cls.Params):
@@ -146,10 +158,21 @@ class ConformanceSuite:
         loaded = type(built).load(path)
         pts = query_points(captures)
         np.testing.assert_array_equal(loaded.query(pts), built.query(pts))
-        if isinstance(built, Renderable):
-            cam = captures.cameras[int(captures.test[0])]
-            np.testing.assert_array_equal(_nan0(loaded.render(cam)[0]), _nan0(built.render(cam)[0]))
         assert loaded.size() == built.size()
+
+    def test_render_after_load_is_identical(
+        self, built: Representation, captures: CaptureSet, tmp_path: Path
+    ) -> None:
+        if not isinstance(built, Renderable):
+            pytest.skip(f"{built.name} does not render")
+        loaded = type(built).load(built.save(tmp_path / f"map{built.suffix}"))
+        assert isinstance(loaded, Renderable)
+        cam = captures.cameras[int(captures.test[0])]
+        (rgb, depth), (rgb_l, depth_l) = built.render(cam), loaded.render(cam)
+        np.testing.assert_array_equal(_nan0(rgb_l), _nan0(rgb), err_msg="a loaded map renders other colours")
+        np.testing.assert_array_equal(
+            _nan0(depth_l), _nan0(depth), err_msg="a loaded map renders other depths"
+        )
 
     def test_load_rejects_garbage(self, rep_cls: type[Representation], tmp_path: Path) -> None:
         bad = tmp_path / f"garbage{rep_cls.suffix}"
@@ -172,6 +195,28 @@ class ConformanceSuite:
         assert depth.shape == (h, w) and depth.dtype == np.float32
         finite = depth[np.isfinite(depth)]
         assert (finite > 0).all(), "depth is metres in front of the camera, NaN where nothing is hit"
+
+    @pytest.fixture
+    def grey_built(self, rep_cls: type[Representation]) -> Representation:
+        """Built on `grey_captures`: a background that is not the usual white."""
+        rep = rep_cls(rep_cls.profile_params(self.profile))
+        rep.build(grey_captures())
+        return rep
+
+    def test_render_background_where_empty(
+        self, rep_cls: type[Representation], grey_built: Representation
+    ) -> None:
+        # a view that sees nothing of the map shows the capture's background and NaN depth
+        if not isinstance(grey_built, Renderable):
+            pytest.skip(f"{rep_cls.name} does not render")
+        _assert_empty_view(grey_built, "built")
+
+    def test_loaded_render_keeps_background(self, grey_built: Representation, tmp_path: Path) -> None:
+        # the background is part of the map: the file keeps it
+        if not isinstance(grey_built, Renderable):
+            pytest.skip(f"{grey_built.name} does not render")
+        loaded = type(grey_built).load(grey_built.save(tmp_path / f"map{grey_built.suffix}"))
+        _assert_empty_view(loaded, "loaded")
 
     def test_surface_points(self, built: Representation) -> None:
         if not isinstance(built, HasSurface):
@@ -216,3 +261,11 @@ class ConformanceSuite:
 
 def _nan0(a: np.ndarray) -> np.ndarray:
     return np.nan_to_num(a, nan=-1.0)
+
+
+def _assert_empty_view(rep: Representation, what: str) -> None:
+    """`rep`, built on `grey_captures`, renders `looking_away` as all background, depth NaN."""
+    assert isinstance(rep, Renderable)
+    rgb, depth = rep.render(looking_away(grey_captures()))
+    assert (rgb == GREY).all(), f"{what}: pixels where nothing is hit must be the capture's background"
+    assert np.isnan(depth).all(), f"{what}: depth must be NaN where nothing is hit"

@@ -14,8 +14,7 @@ import pluggy
 
 from repbench.core import hookspecs
 from repbench.core.errors import InputError
-from repbench.core.params import RepParams
-from repbench.core.representation import Representation
+from repbench.core.representation import Representation, contract_problems
 
 ENTRY_POINT_GROUP = "repbench"
 
@@ -43,20 +42,18 @@ class Registry:
     def add(self, cls: type[Representation]) -> None:
         """Register a representation class (called from the registrar hook).
 
+        The class is checked as the conformance suite's `test_metadata` checks it
+        (`contract_problems`: snake_case name, one-line description, suffix starting with ".",
+        a frozen documented `RepParams` dataclass, valid profiles and preset), with the same
+        messages, so a mistake shows in `repbench list` before anything is built.
+
         Raises:
-            TypeError: not a concrete `Representation` with name, description, suffix, Params.
+            TypeError: the class breaks the static contract; the message lists every problem.
             ValueError: the name is taken by another class.
         """
-        if not (isinstance(cls, type) and issubclass(cls, Representation)):
-            raise TypeError(f"{cls!r} is not a Representation subclass")
-        for attr in ("name", "description", "suffix"):
-            if not isinstance(getattr(cls, attr, None), str) or not getattr(cls, attr):
-                raise TypeError(f"{cls.__qualname__}.{attr} must be a non-empty str")
-        if not (isinstance(cls.Params, type) and issubclass(cls.Params, RepParams)):
-            raise TypeError(f"{cls.__qualname__}.Params must subclass RepParams")
-        if getattr(cls, "__abstractmethods__", None):
-            missing = ", ".join(sorted(cls.__abstractmethods__))
-            raise TypeError(f"{cls.__qualname__} does not implement {missing}")
+        problems = contract_problems(cls)
+        if problems:
+            raise TypeError("; ".join(problems))
         old = self.representations.get(cls.name)
         if old is not None and old is not cls:
             raise ValueError(

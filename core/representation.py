@@ -1,47 +1,121 @@
 """The `Representation` contract every plugin implements.
 
 A representation is built from a capture set's train split, saved in its own open format,
-loaded back without executing code, sized in bytes on disk, and queried for occupancy. Three
-optional capabilities are found with `isinstance` on the protocols below: `Renderable`
-(image metrics), `HasSurface` (geometric metrics) and `Distance` (distance metrics: the
-planner's "how far is the nearest obstacle?").
+loaded back without executing code, sized in bytes on disk, and queried for occupancy.
+`Representation` is generic over its parameters, so a plugin's `self.params` is typed:
+
+    @dataclass(frozen=True)
+    class MyMapParams(RepParams):
+        resolution: int = param(64, "Cells along the longest side.", ge=1)
+
+    class MyMap(Representation[MyMapParams]):
+        Params = MyMapParams                       # for `repbench list` and `--set`
+        profiles = {"smoke": {"resolution": 16}}   # overrides per profile
+        rate_distortion = RateDistortion("resolution", (16, 32, 64, 128))
+
+Optional capabilities are protocols, found with `isinstance`: `Renderable` (image metrics),
+`HasSurface` (geometric metrics), `Distance` (the planner's "how far is the nearest
+obstacle?"); `HasStats` and `HasQueryReference` serve benchmarks and tests. What the registry
+checks when a plugin is added (`contract_problems`) is what the conformance suite checks
+statically, with the same messages.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
+import re
 import tempfile
+import typing
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Protocol, Self, runtime_checkable
+from typing import Any, ClassVar, Generic, Protocol, Self, TypeVar, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
-from repbench.core.errors import InputError
+from repbench.core.errors import InputError, ParamError
 from repbench.core.params import RepParams
 
 PROFILES = ("smoke", "quick", "paper")
 
+#: a representation's parameters type
+P = TypeVar("P", bound=RepParams)
+#: parameter overrides per profile, `{"smoke": {"resolution": 32}}`
+Profiles = Mapping[str, Mapping[str, Any]]
 
-class Representation(ABC):
-    """Base class of every representation plugin.
+_SNAKE = re.compile(r"^[a-z][a-z0-9_]*$")
+_SUFFIX = re.compile(r"^\.[A-Za-z0-9][A-Za-z0-9._-]*$")
 
-    Subclasses set `name` (snake_case registry key), `description` (one line), `suffix`
-    (the saved file's extension, e.g. ".ply") and a nested frozen dataclass `Params`
-    (a `RepParams` subclass).
+
+@dataclass(frozen=True)
+class RateDistortion:
+    """A plugin's preset for `repbench sweep --rate-distortion`.
+
+    One resolution-like parameter and the values it takes, coarse to fine, so that size
+    against quality can be drawn for every plugin on one figure.
+
+    Attributes:
+        param: a field of the plugin's `Params`.
+        values: the field's values, each valid for `Params` (checked when the plugin is added).
+    """
+
+    param: str
+    values: tuple[Any, ...]
+
+    def __post_init__(self) -> None:
+        # a list is accepted and stored as a tuple: the preset is a frozen class attribute
+        object.__setattr__(self, "values", tuple(self.values))
+        if not self.param:
+            raise ValueError("RateDistortion.param must name a parameter")
+        if not self.values:
+            raise ValueError(f"RateDistortion({self.param!r}) has no values")
+
+    def grid(self) -> dict[str, list[Any]]:
+        """The preset as a sweep grid, `{param: [values]}`."""
+        return {self.param: list(self.values)}
+
+
+class Representation(ABC, Generic[P]):
+    """Base class of every representation plugin, generic over its parameters `P`.
+
+    Subclasses set, as class attributes:
+        name: snake_case registry key.
+        description: one line for `repbench list`.
+        suffix: the saved file's extension, e.g. ".ply".
+        Params: the frozen `RepParams` dataclass `P` (inferred from `Representation[P]` when
+            the class does not set it; `repbench list` and `--set` read it).
+        profiles: optional parameter overrides per profile (see `profile_params`).
+        rate_distortion: optional `RateDistortion` preset.
+        distance_signed: whether `distance` (the `Distance` protocol) is signed.
     """
 
     name: ClassVar[str]
     description: ClassVar[str]
     suffix: ClassVar[str]
     Params: ClassVar[type[RepParams]] = RepParams
+    #: {"smoke" | "quick" | "paper": {field: value}}; a profile not named uses the defaults
+    profiles: ClassVar[Profiles] = {}
+    #: the `repbench sweep --rate-distortion` preset; None: the plugin is not in that sweep
+    rate_distortion: ClassVar[RateDistortion | None] = None
+    #: `distance` is signed (positive outside, negative inside) rather than unsigned
+    distance_signed: ClassVar[bool] = False
 
-    def __init__(self, params: RepParams | None = None) -> None:
+    params: P
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        declared = params_argument(cls)
+        if declared is not None and "Params" not in cls.__dict__:
+            cls.Params = declared
+
+    def __init__(self, params: P | None = None) -> None:
         if params is None:
-            params = self.Params()
+            params = cast(P, self.Params())
         if not isinstance(params, self.Params):
             raise TypeError(
                 f"{type(self).__name__} takes {self.Params.__qualname__}, got {type(params).__name__}"
@@ -73,16 +147,25 @@ class Representation(ABC):
         """
 
     @classmethod
-    def profile_params(cls, profile: str) -> RepParams:
-        """Parameters for a named profile.
+    def profile_params(cls, profile: str) -> P:
+        """Parameters for a named profile: `Params(**profiles[profile])`.
 
         Profiles: "smoke" (seconds on a 32x32 fixture: the conformance suite), "quick" (the
         whole `repbench run` in minutes on a 2-core CPU) and "paper" (the paper's protocol).
-        The default is `Params()` for all three; override when the defaults are slow.
+        A profile the class's `profiles` does not name uses the defaults.
+
+        Raises:
+            InputError: an unknown profile name.
+            ParamError: the profile sets a field `Params` does not have, or a bad value.
         """
         if profile not in PROFILES:
             raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-        return cls.Params()
+        overrides = dict(cls.profiles.get(profile, {}))
+        fields = {f.name for f in dataclasses.fields(cls.Params)}
+        unknown = sorted(set(overrides) - fields)
+        if unknown:
+            raise ParamError(f"{cls.__qualname__}.profiles[{profile!r}]: unknown parameter {unknown[0]!r}")
+        return cast(P, cls.Params(**overrides))
 
     def build_info(self) -> dict[str, Any]:
         """JSON-ready facts about the last build that the harness records beside its own
@@ -101,9 +184,25 @@ class Representation(ABC):
             return self.save(Path(tmp) / f"{self.name}{self.suffix}").stat().st_size
 
 
+def params_argument(cls: type) -> type[RepParams] | None:
+    """The `P` of `class X(Representation[P])` written in `cls`'s own bases, or None."""
+    for base in cls.__dict__.get("__orig_bases__", ()):
+        origin = typing.get_origin(base)
+        if isinstance(origin, type) and issubclass(origin, Representation):
+            args = typing.get_args(base)
+            if args and isinstance(args[0], type) and issubclass(args[0], RepParams):
+                return args[0]
+    return None
+
+
 @runtime_checkable
 class Renderable(Protocol):
-    """A representation that renders images of unseen views."""
+    """A representation that renders images of unseen views (the image metrics).
+
+    Two rules the conformance suite checks: pixels where the map holds nothing show the
+    capture's background colour (keep `captures.background` from `build` and store it in the
+    file), and a loaded map renders exactly what the built one rendered.
+    """
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Render one view.
@@ -117,10 +216,10 @@ class Renderable(Protocol):
 
 @runtime_checkable
 class HasSurface(Protocol):
-    """A representation with a surface that points can be sampled from."""
+    """A representation with a surface that points can be sampled from (geometric metrics)."""
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
-        """(n, 3) float32 world points on the surface, metres."""
+        """(n, 3) float32 world points on the surface, metres; the same points on every call."""
         ...
 
 
@@ -130,8 +229,8 @@ class Distance(Protocol):
 
     The answer is unsigned (>= 0) unless the plugin states it is signed: then positive
     outside the object, negative inside, zero on the surface (a TSDF/ESDF's convention). A
-    plugin states which with the class attribute `distance_signed: ClassVar[bool]` (absent:
-    unsigned), so a harness can compare against the exact unsigned or signed distance.
+    plugin states which with the class attribute `distance_signed: ClassVar[bool]` (default
+    False), so a harness can compare against the exact unsigned or signed distance.
     """
 
     def distance(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -149,9 +248,33 @@ class Distance(Protocol):
         ...
 
 
+@runtime_checkable
+class HasStats(Protocol):
+    """A representation that reports counts of what it built (cells, leaves, blocks), which the
+    benchmarks record in pytest-benchmark's `extra_info`."""
+
+    def stats(self) -> dict[str, Any]:
+        """JSON-ready scalars (or short lists) describing the built map, e.g. {"leaves": 5210}."""
+        ...
+
+
+@runtime_checkable
+class HasQueryReference(Protocol):
+    """A representation whose fast `query` keeps a plain reference implementation beside it;
+    tests and benchmarks compare the two."""
+
+    def query_reference(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """What `query` answers, computed the plain way: (N, 3) world points to (N,) float32."""
+        ...
+
+
+#: the optional capabilities the harness measures, by the name `repbench list` shows
+CAPABILITIES: dict[str, type] = {"render": Renderable, "surface_points": HasSurface, "distance": Distance}
+
+
 def distance_is_signed(cls_or_obj: type[Representation] | Representation) -> bool:
-    """Whether a plugin's `distance` is signed (its `distance_signed` attribute; default False)."""
-    return bool(getattr(cls_or_obj, "distance_signed", False))
+    """Whether a plugin's `distance` is signed (its `distance_signed` class attribute)."""
+    return bool(cls_or_obj.distance_signed)
 
 
 def check_points(points: NDArray[np.floating], what: str = "points") -> NDArray[np.float64]:
@@ -171,5 +294,112 @@ def check_points(points: NDArray[np.floating], what: str = "points") -> NDArray[
 
 def capabilities(cls_or_obj: type[Representation] | Representation) -> list[str]:
     """The optional capabilities a representation offers: "render", "surface_points", "distance"."""
-    names = ("render", "surface_points", "distance")
-    return [name for name in names if callable(getattr(cls_or_obj, name, None))]
+    return [name for name, proto in CAPABILITIES.items() if isinstance(cls_or_obj, proto)]
+
+
+# ----------------------------------------------------------------------------- the static contract
+def contract_problems(cls: object) -> list[str]:
+    """What is wrong with a representation class before anything is built, one message each.
+
+    `Registry.add` refuses a class with problems, and the conformance suite's `test_metadata`
+    asserts there are none, so both say the same thing: name snake_case, description one line,
+    suffix a file extension, `Params` a frozen `RepParams` dataclass with a doc line per field
+    (and the `P` of `Representation[P]`), profiles and the rate-distortion preset valid for
+    `Params`, every abstract method implemented.
+    """
+    if not (isinstance(cls, type) and issubclass(cls, Representation)):
+        return [f"{cls!r} is not a Representation subclass"]
+    problems = _identity_problems(cls)
+    params_problems = _params_problems(cls)
+    problems += params_problems
+    if not params_problems:  # profiles and presets are checked against a sound Params
+        problems += _profile_problems(cls) + _preset_problems(cls)
+    missing = sorted(getattr(cls, "__abstractmethods__", ()))
+    if missing:
+        problems.append(f"{cls.__qualname__} does not implement {', '.join(missing)}")
+    return problems
+
+
+def _identity_problems(cls: type[Representation]) -> list[str]:
+    q, out = cls.__qualname__, []
+    name = getattr(cls, "name", None)
+    if not (isinstance(name, str) and _SNAKE.match(name)):
+        out.append(f"{q}.name {name!r} must be snake_case (e.g. 'my_map')")
+    description = getattr(cls, "description", None)
+    if not (isinstance(description, str) and description.strip() and "\n" not in description):
+        out.append(f"{q}.description must be one non-empty line")
+    suffix = getattr(cls, "suffix", None)
+    if not (isinstance(suffix, str) and _SUFFIX.match(suffix)):
+        out.append(f"{q}.suffix {suffix!r} must start with '.' (a file extension, e.g. '.ply')")
+    if not isinstance(cls.distance_signed, bool):
+        out.append(f"{q}.distance_signed must be a bool, got {cls.distance_signed!r}")
+    return out
+
+
+def _params_problems(cls: type[Representation]) -> list[str]:
+    q, params = cls.__qualname__, cls.Params
+    if not (isinstance(params, type) and issubclass(params, RepParams)):
+        return [f"{q}.Params must subclass RepParams"]
+    # a subclass without @dataclass inherits RepParams' (empty) fields and would drop its own
+    own = "__dataclass_fields__" in params.__dict__
+    if not (own and getattr(params, "__dataclass_params__").frozen):  # noqa: B009 (typeshed lacks it)
+        return [f"{q}.Params ({params.__qualname__}) must be a @dataclass(frozen=True)"]
+    declared = _declared_params(cls)
+    if declared is not None and declared is not params:
+        return [
+            f"{q}.Params is {params.__qualname__} but the class is Representation[{declared.__qualname__}]"
+        ]
+    return [
+        f"{q}.Params.{info.name} has no doc line (declare it with param(default, 'doc'))"
+        for info in params.describe()
+        if not info.doc
+    ]
+
+
+def _declared_params(cls: type[Representation]) -> type[RepParams] | None:
+    """The nearest `P` of `Representation[P]` along the class's bases."""
+    for klass in cls.__mro__:
+        declared = params_argument(klass)
+        if declared is not None:
+            return declared
+    return None
+
+
+def _profile_problems(cls: type[Representation]) -> list[str]:
+    q, out = cls.__qualname__, []
+    unknown = sorted(set(cls.profiles) - set(PROFILES))
+    if unknown:
+        out.append(f"{q}.profiles: unknown profile {unknown[0]!r}; choose from {', '.join(PROFILES)}")
+    for profile in PROFILES:
+        try:
+            made = cls.profile_params(profile)
+        except (InputError, TypeError) as exc:
+            out.append(f"{q}.profiles[{profile!r}]: {exc}")
+            continue
+        if not isinstance(made, cls.Params):
+            out.append(f"{q}.profile_params({profile!r}) must return {cls.Params.__qualname__}")
+    return out
+
+
+def _preset_problems(cls: type[Representation]) -> list[str]:
+    q, preset = cls.__qualname__, cls.rate_distortion
+    out = []
+    if "rate_distortion_grid" in dir(cls):
+        out.append(
+            f"{q}.rate_distortion_grid is not read: declare rate_distortion = RateDistortion(param, values)"
+        )
+    if preset is None:
+        return out
+    if not isinstance(preset, RateDistortion):
+        return [*out, f"{q}.rate_distortion must be a RateDistortion or None, got {preset!r}"]
+    if preset.param not in {f.name for f in dataclasses.fields(cls.Params)}:
+        return [
+            *out,
+            f"{q}.rate_distortion: {preset.param!r} is not a parameter of {cls.Params.__qualname__}",
+        ]
+    for value in preset.values:
+        try:
+            cls.Params(**{preset.param: value})
+        except ParamError as exc:
+            out.append(f"{q}.rate_distortion: {exc}")
+    return out

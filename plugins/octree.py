@@ -59,7 +59,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
-from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.plugins._bt import OT_MAGIC, validate_bt, validate_ot
 from repbench.plugins._grid import grid_raycast, scene_length, surface_mask
 
@@ -217,7 +217,38 @@ def _ray_cells(
     return np.concatenate(out_own), np.concatenate(out_flat)
 
 
-class Octree(Representation):
+@dataclass(frozen=True)
+class OctreeParams(RepParams):
+    """Build parameters of `Octree`."""
+
+    resolution: float = param(
+        0.0, "Leaf edge length in metres; 0: resolution_fraction of the bounds' longest side.", ge=0.0
+    )
+    resolution_fraction: float = param(
+        RESOLUTION_FRACTION,
+        "Leaf edge as a fraction of the scene bounds' longest side (when resolution is 0).",
+        gt=0.0,
+        le=1.0,
+    )
+    prob_hit: float = param(0.7, "Occupancy probability of a hit (endpoint) update.", gt=0.5, lt=1.0)
+    prob_miss: float = param(0.4, "Occupancy probability of a miss (free-space) update.", gt=0.0, lt=0.5)
+    clamping_min: float = param(
+        0.1192, "Lower clamping threshold of the occupancy probability.", gt=0.0, lt=0.5
+    )
+    clamping_max: float = param(
+        0.971, "Upper clamping threshold of the occupancy probability.", gt=0.5, lt=1.0
+    )
+    max_range: float = param(
+        0.0, "Longest ray inserted, metres (0: unlimited); longer rays only free space.", ge=0.0
+    )
+    free_space: str = param(
+        "clipped",
+        "clipped: rays from the bounds entry (NumPy fusion); full: insertPointCloud from the camera.",
+        choices=("clipped", "full"),
+    )
+
+
+class Octree(Representation[OctreeParams]):
     """An OctoMap OcTree fused from the depth views (see the module docstring)."""
 
     name: ClassVar[str] = "octree"
@@ -226,40 +257,18 @@ class Octree(Representation):
     )
     suffix: ClassVar[str] = ".ot"
 
-    @dataclass(frozen=True)
-    class Params(RepParams):
-        resolution: float = param(
-            0.0, "Leaf edge length in metres; 0: resolution_fraction of the bounds' longest side.", ge=0.0
-        )
-        resolution_fraction: float = param(
-            RESOLUTION_FRACTION,
-            "Leaf edge as a fraction of the scene bounds' longest side (when resolution is 0).",
-            gt=0.0,
-            le=1.0,
-        )
-        prob_hit: float = param(0.7, "Occupancy probability of a hit (endpoint) update.", gt=0.5, lt=1.0)
-        prob_miss: float = param(0.4, "Occupancy probability of a miss (free-space) update.", gt=0.0, lt=0.5)
-        clamping_min: float = param(
-            0.1192, "Lower clamping threshold of the occupancy probability.", gt=0.0, lt=0.5
-        )
-        clamping_max: float = param(
-            0.971, "Upper clamping threshold of the occupancy probability.", gt=0.5, lt=1.0
-        )
-        max_range: float = param(
-            0.0, "Longest ray inserted, metres (0: unlimited); longer rays only free space.", ge=0.0
-        )
-        free_space: str = param(
-            "clipped",
-            "clipped: rays from the bounds entry (NumPy fusion); full: insertPointCloud from the camera.",
-            choices=("clipped", "full"),
-        )
+    Params = OctreeParams
+    #: smoke: leaves of 4 % of the bounds (5 cm on the 1.25 m test fixtures); quick and paper:
+    #: the default 1 % (1.02 cm on R2D2, its former fixed 1 cm)
+    profiles: ClassVar[Profiles] = {"smoke": {"resolution_fraction": 0.04}}
+    #: `repbench sweep --rate-distortion`: the leaf edge as a fraction of the bounds
+    rate_distortion = RateDistortion("resolution_fraction", (0.04, 0.02, 0.01))
 
-    def __init__(self, params: RepParams | None = None) -> None:
+    def __init__(self, params: OctreeParams | None = None) -> None:
         super().__init__(params)
         import octomap
 
         p = self.params
-        assert isinstance(p, Octree.Params)
         # a placeholder until build or load sets the real leaf size
         self.tree: Any = octomap.ColorOcTree(p.resolution or 1.0)
         self._file = b""
@@ -269,17 +278,8 @@ class Octree(Representation):
         self._dense = True
         self.background = np.ones(3, np.float32)
 
-    @classmethod
-    def profile_params(cls, profile: str) -> RepParams:
-        """smoke: leaves of 4 % of the bounds (5 cm on the 1.25 m test fixtures); quick and
-        paper: the default 1 % (1.02 cm on R2D2, its former fixed 1 cm)."""
-        if profile not in PROFILES:
-            return super().profile_params(profile)
-        return cls.Params(resolution_fraction=0.04) if profile == "smoke" else cls.Params()
-
     def _configure(self, tree: Any) -> None:
         p = self.params
-        assert isinstance(p, Octree.Params)
         tree.setProbHit(p.prob_hit)
         tree.setProbMiss(p.prob_miss)
         tree.setClampingThresMin(p.clamping_min)
@@ -294,7 +294,6 @@ class Octree(Representation):
         import octomap
 
         p = self.params
-        assert isinstance(p, Octree.Params)
         train = captures.train_set()
         if not (np.isfinite(train.depth) & (train.depth > 0)).any():
             raise InputError("octree: no train view has a valid (finite, positive) depth pixel")

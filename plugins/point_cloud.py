@@ -28,7 +28,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
-from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.core.representation import RateDistortion, Representation, check_points
 from repbench.plugins._grid import scene_length
 from repbench.plugins._ply import (
     background_comment,
@@ -213,7 +213,25 @@ def splat_render(
 
 
 # ---------------------------------------------------------------------------------- plugin
-class PointCloud(Representation):
+@dataclass(frozen=True)
+class PointCloudParams(RepParams):
+    """Build parameters of `PointCloud`."""
+
+    voxel_size: float = param(
+        0.0, "Down-sampling voxel edge in metres; 0: voxel_fraction of the bounds' longest side.", ge=0.0
+    )
+    voxel_fraction: float = param(
+        VOXEL_FRACTION,
+        "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
+        "0 keeps every point.",
+        ge=0.0,
+        le=1.0,
+    )
+    nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
+    std_ratio: float = param(2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0)
+
+
+class PointCloud(Representation[PointCloudParams]):
     """Unprojected depth points with colours, voxel down-sampled and outlier-filtered.
 
     Query: occupancy falls linearly with the distance `d` to the nearest point,
@@ -228,25 +246,12 @@ class PointCloud(Representation):
     name: ClassVar[str] = "point_cloud"
     description: ClassVar[str] = "Ray-cast depth points with colours (binary PLY), voxel + outlier filtered"
     suffix: ClassVar[str] = ".ply"
+    Params = PointCloudParams
+    # no `profiles`: every profile uses the defaults (the build takes well under a second)
+    #: `repbench sweep --rate-distortion`: the down-sampling voxel, coarse to fine (0 keeps all)
+    rate_distortion = RateDistortion("voxel_fraction", (0.02, 0.01, 0.005, 0.0))
 
-    @dataclass(frozen=True)
-    class Params(RepParams):
-        voxel_size: float = param(
-            0.0, "Down-sampling voxel edge in metres; 0: voxel_fraction of the bounds' longest side.", ge=0.0
-        )
-        voxel_fraction: float = param(
-            VOXEL_FRACTION,
-            "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
-            "0 keeps every point.",
-            ge=0.0,
-            le=1.0,
-        )
-        nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
-        std_ratio: float = param(
-            2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0
-        )
-
-    def __init__(self, params: RepParams | None = None) -> None:
+    def __init__(self, params: PointCloudParams | None = None) -> None:
         super().__init__(params)
         self.points: NDArray[np.float32] = np.zeros((0, 3), np.float32)
         self.colors: NDArray[np.uint8] = np.zeros((0, 3), np.uint8)
@@ -255,17 +260,9 @@ class PointCloud(Representation):
         self._tree: Any = None
         self._near: tuple[NDArray[np.bool_], NDArray[np.float64], float] | None = None
 
-    @classmethod
-    def profile_params(cls, profile: str) -> RepParams:
-        """All profiles use the defaults: the build takes well under a second."""
-        if profile not in PROFILES:
-            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-        return cls.Params()
-
     def build(self, captures: CaptureSet) -> None:
         """Unproject every train view, down-sample, remove outliers (see module docstring)."""
         p = self.params
-        assert isinstance(p, PointCloud.Params)
         voxel = scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
         cloud = build_cloud(captures, voxel, p.nb_neighbors, p.std_ratio)
         self._set(cloud.points.astype(np.float32), np.round(cloud.colors * 255).astype(np.uint8))

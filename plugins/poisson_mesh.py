@@ -32,7 +32,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
-from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.plugins._grid import scene_length
 from repbench.plugins._ply import (
     background_comment,
@@ -167,7 +167,31 @@ def parity_occupancy(
     return out
 
 
-class PoissonMesh(Representation):
+@dataclass(frozen=True)
+class PoissonMeshParams(RepParams):
+    """Build parameters of `PoissonMesh`."""
+
+    depth: int = param(8, "Poisson octree depth (finest grid at most 2^depth per side).", ge=4, le=12)
+    trim_quantile: float = param(
+        0.02, "Drop vertices below this quantile of the Poisson density.", ge=0.0, lt=1.0
+    )
+    voxel_size: float = param(
+        0.0,
+        "Down-sampling voxel edge in metres before meshing; 0: voxel_fraction of the bounds' longest side.",
+        ge=0.0,
+    )
+    voxel_fraction: float = param(
+        VOXEL_FRACTION,
+        "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
+        "0 keeps every point.",
+        ge=0.0,
+        le=1.0,
+    )
+    nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
+    std_ratio: float = param(2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0)
+
+
+class PoissonMesh(Representation[PoissonMeshParams]):
     """Screened Poisson mesh of the filtered, camera-oriented ray-cast cloud, low density trimmed.
 
     Query: a point is inside when the majority of OCCUPANCY_RAYS (3) rays from it cross the
@@ -182,43 +206,19 @@ class PoissonMesh(Representation):
     description: ClassVar[str] = "Screened Poisson mesh of the ray-cast cloud, density trimmed (binary PLY)"
     suffix: ClassVar[str] = ".ply"
 
-    @dataclass(frozen=True)
-    class Params(RepParams):
-        depth: int = param(8, "Poisson octree depth (finest grid at most 2^depth per side).", ge=4, le=12)
-        trim_quantile: float = param(
-            0.02, "Drop vertices below this quantile of the Poisson density.", ge=0.0, lt=1.0
-        )
-        voxel_size: float = param(
-            0.0,
-            "Down-sampling voxel edge in metres before meshing; 0: voxel_fraction of the bounds' longest side.",
-            ge=0.0,
-        )
-        voxel_fraction: float = param(
-            VOXEL_FRACTION,
-            "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
-            "0 keeps every point.",
-            ge=0.0,
-            le=1.0,
-        )
-        nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
-        std_ratio: float = param(
-            2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0
-        )
+    Params = PoissonMeshParams
+    #: smoke: depth 6 (the 32x32 fixtures have few points); quick and paper: the defaults
+    profiles: ClassVar[Profiles] = {"smoke": {"depth": 6}}
+    #: `repbench sweep --rate-distortion`: the Poisson octree depth
+    rate_distortion = RateDistortion("depth", (6, 7, 8, 9))
 
-    def __init__(self, params: RepParams | None = None) -> None:
+    def __init__(self, params: PoissonMeshParams | None = None) -> None:
         super().__init__(params)
         self.vertices: NDArray[np.float32] = np.zeros((0, 3), np.float32)
         self.colors: NDArray[np.uint8] = np.zeros((0, 3), np.uint8)
         self.faces: NDArray[np.int32] = np.zeros((0, 3), np.int32)
         self.background: NDArray[np.float32] = np.ones(3, np.float32)
         self._scene: Any = None
-
-    @classmethod
-    def profile_params(cls, profile: str) -> RepParams:
-        """smoke: depth 6 (the 32x32 fixtures have few points); quick and paper: the defaults."""
-        if profile not in PROFILES:
-            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-        return cls.Params(depth=6) if profile == "smoke" else cls.Params()
 
     def build(self, captures: CaptureSet) -> None:
         """Cloud, oriented normals, Poisson, density trim (see the module docstring).
@@ -227,7 +227,6 @@ class PoissonMesh(Representation):
             InputError: no valid depth pixels, or too few points left to mesh.
         """
         p = self.params
-        assert isinstance(p, PoissonMesh.Params)
         voxel = scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
         cloud = build_cloud(captures, voxel, p.nb_neighbors, p.std_ratio)
         if len(cloud.points) < 4:

@@ -40,7 +40,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
-from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 
 MAGIC = "repbench.tsdf"
 VERSION = 1
@@ -368,7 +368,30 @@ def trilinear_reference(grid: NDArray[np.float32], f: NDArray[np.float64]) -> ND
 
 
 # ------------------------------------------------------------------------------- the plugin
-class Tsdf(Representation):
+@dataclass(frozen=True)
+class TsdfParams(RepParams):
+    """Build parameters of `Tsdf`."""
+
+    voxel_fraction: float = param(
+        1 / 128,
+        "Voxel edge as a fraction of the bounds' longest side (when voxel_size is 0).",
+        gt=0.0,
+        le=0.25,
+    )
+    voxel_size: float = param(0.0, "Voxel edge in metres; 0: voxel_fraction of the bounds.", ge=0.0, le=1.0)
+    trunc_voxels: float = param(
+        4.0, "Truncation distance (the band's half-width) in voxels.", ge=1.0, le=64.0
+    )
+    block_resolution: int = param(8, "Voxels per side of a hashed block.", ge=2, le=32)
+    depth_max: float = param(
+        0.0, "Depths beyond this (metres) are ignored; 0: the capture's far plus the band.", ge=0.0
+    )
+    weight_threshold: float = param(
+        1.0, "Voxels with less integration weight count as unobserved (and hold no mesh).", ge=0.0
+    )
+
+
+class Tsdf(Representation[TsdfParams]):
     """A TSDF (Open3D VoxelBlockGrid) with an ESDF beyond its band (see the module docstring).
 
     `distance` is signed (`distance_signed = True`): positive outside, negative inside.
@@ -381,31 +404,13 @@ class Tsdf(Representation):
     suffix: ClassVar[str] = ".npz"
     distance_signed: ClassVar[bool] = True
     #: `repbench sweep --rate-distortion`: voxel edge in metres, as the octree's leaf sizes
-    rate_distortion_grid: ClassVar[dict[str, list[Any]]] = {"voxel_size": [0.04, 0.02, 0.01, 0.005]}
+    rate_distortion = RateDistortion("voxel_size", (0.04, 0.02, 0.01, 0.005))
 
-    @dataclass(frozen=True)
-    class Params(RepParams):
-        voxel_fraction: float = param(
-            1 / 128,
-            "Voxel edge as a fraction of the bounds' longest side (when voxel_size is 0).",
-            gt=0.0,
-            le=0.25,
-        )
-        voxel_size: float = param(
-            0.0, "Voxel edge in metres; 0: voxel_fraction of the bounds.", ge=0.0, le=1.0
-        )
-        trunc_voxels: float = param(
-            4.0, "Truncation distance (the band's half-width) in voxels.", ge=1.0, le=64.0
-        )
-        block_resolution: int = param(8, "Voxels per side of a hashed block.", ge=2, le=32)
-        depth_max: float = param(
-            0.0, "Depths beyond this (metres) are ignored; 0: the capture's far plus the band.", ge=0.0
-        )
-        weight_threshold: float = param(
-            1.0, "Voxels with less integration weight count as unobserved (and hold no mesh).", ge=0.0
-        )
+    Params = TsdfParams
+    #: smoke: 1/24 of the bounds (the 32x32 fixtures); quick and paper: the defaults
+    profiles: ClassVar[Profiles] = {"smoke": {"voxel_fraction": 1 / 24}}
 
-    def __init__(self, params: RepParams | None = None) -> None:
+    def __init__(self, params: TsdfParams | None = None) -> None:
         super().__init__(params)
         self.voxel = 0.0
         self.bounds = np.zeros((2, 3), np.float64)
@@ -422,17 +427,8 @@ class Tsdf(Representation):
         self._scene: Any = None
         self._tree: Any = None
 
-    @classmethod
-    def profile_params(cls, profile: str) -> RepParams:
-        """smoke: 1/24 of the bounds (the 32x32 fixtures); quick and paper: the defaults."""
-        if profile not in PROFILES:
-            return super().profile_params(profile)
-        return cls.Params(voxel_fraction=1 / 24) if profile == "smoke" else cls.Params()
-
-    def _p(self) -> Tsdf.Params:
-        p = self.params
-        assert isinstance(p, Tsdf.Params)
-        return p
+    def _p(self) -> TsdfParams:
+        return self.params
 
     def voxel_for(self, captures: CaptureSet) -> float:
         """The voxel edge in metres: `voxel_size`, or `voxel_fraction` of the bounds' longest side."""

@@ -61,7 +61,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
-from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.plugins._grid import grid_raycast, surface_mask
 from repbench.plugins._ply import PlyFile, background_comment, parse_background, ply_size, read_ply, write_ply
 
@@ -361,7 +361,23 @@ def colour_voxels(
 
 
 # ---------------------------------------------------------------------------------------- plugin
-class VoxelCarving(Representation):
+@dataclass(frozen=True)
+class VoxelCarvingParams(RepParams):
+    """Build parameters of `VoxelCarving`."""
+
+    resolution: int = param(128, "Voxels along the longest side of the scene bounds.", ge=1, le=4096)
+    keep_outside_image: bool = param(
+        False,
+        "Keep voxels whose centre projects outside a view's image (Open3D's keep_voxels_outside_image).",
+    )
+    carver: str = param(
+        "fast",
+        "fast: hierarchical exact carving; reference: per-voxel loop (same result).",
+        choices=("fast", "reference"),
+    )
+
+
+class VoxelCarving(Representation[VoxelCarvingParams]):
     """A silhouette-carved dense voxel grid with per-voxel colour (see the module docstring)."""
 
     name: ClassVar[str] = "voxel_carving"
@@ -370,20 +386,13 @@ class VoxelCarving(Representation):
     )
     suffix: ClassVar[str] = ".ply"
 
-    @dataclass(frozen=True)
-    class Params(RepParams):
-        resolution: int = param(128, "Voxels along the longest side of the scene bounds.", ge=1, le=4096)
-        keep_outside_image: bool = param(
-            False,
-            "Keep voxels whose centre projects outside a view's image (Open3D's keep_voxels_outside_image).",
-        )
-        carver: str = param(
-            "fast",
-            "fast: hierarchical exact carving; reference: per-voxel loop (same result).",
-            choices=("fast", "reference"),
-        )
+    Params = VoxelCarvingParams
+    #: smoke: 32^3 on the tiny fixtures; quick and paper: 128 voxels on the longest side
+    profiles: ClassVar[Profiles] = {"smoke": {"resolution": 32}}
+    #: `repbench sweep --rate-distortion`: voxels along the longest side
+    rate_distortion = RateDistortion("resolution", (32, 64, 128, 256))
 
-    def __init__(self, params: RepParams | None = None) -> None:
+    def __init__(self, params: VoxelCarvingParams | None = None) -> None:
         super().__init__(params)
         self.origin = np.zeros(3)
         self.voxel = 1.0
@@ -392,13 +401,6 @@ class VoxelCarving(Representation):
         self.background = np.ones(3, np.float32)
         self._flat: NDArray[np.int64] | None = None
 
-    @classmethod
-    def profile_params(cls, profile: str) -> RepParams:
-        """smoke: 32^3 on the tiny fixtures; quick and paper: 128 voxels on the longest side."""
-        if profile not in PROFILES:
-            return super().profile_params(profile)
-        return cls.Params(resolution=32) if profile == "smoke" else cls.Params()
-
     def build(self, captures: CaptureSet) -> None:
         """Carve the grid over `captures.bounds` with every train silhouette, then colour it.
 
@@ -406,7 +408,6 @@ class VoxelCarving(Representation):
             InputError: no train view has a silhouette pixel.
         """
         p = self.params
-        assert isinstance(p, VoxelCarving.Params)
         train = captures.train_set()
         if not train.mask.any():
             raise InputError("voxel_carving: no train view has any silhouette (mask) pixel")

@@ -30,7 +30,7 @@ from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.params import RepParams, param
-from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.plugins.tiny_nerf import health
 from repbench.plugins.tiny_nerf import rays as R
 from repbench.plugins.tiny_nerf import train as T
@@ -43,7 +43,54 @@ MAX_IMAGE_SIDE = 4096
 RENDER_CHUNK_SAMPLES = 4096 * 32
 
 
-class TinyNeRFMap(Representation):
+@dataclass(frozen=True)
+class TinyNeRFParams(RepParams):
+    """Build parameters of `TinyNeRFMap`."""
+
+    mode: str = param(
+        "fast",
+        "Trainer: fast (hull sampling, bf16, small batches) or reference (paper).",
+        choices=("fast", "reference"),
+    )
+    num_freqs: int = param(9, "L, positional-encoding frequencies (input 3 + 6 L).", ge=1, le=32)
+    lr: float = param(5e-4, "Adam learning rate (peak, after warm-up).", gt=0)
+    seed: int = param(0, "Seed of the init, ray batches and sample jitter.", ge=0)
+    iterations: int = param(5000, "Training steps.", ge=1)
+    rays_per_batch: int = param(
+        512, "Rays per step (fast mode; reference uses one whole image).", ge=1, le=1 << 20
+    )
+    samples_per_ray: int = param(
+        32, "Samples per ray (reference: near..far; fast: inside the hull).", ge=1, le=1024
+    )
+    near: float = param(0.0, "Near distance in metres; 0 takes the capture set's.", ge=0)
+    far: float = param(0.0, "Far distance in metres; 0 takes the capture set's.", ge=0)
+    device: str = param(
+        "auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda")
+    )
+    precision: str = param(
+        "auto",
+        "auto (bf16 autocast where the hardware has bf16), fp32 or bf16.",
+        choices=("auto", "fp32", "bf16"),
+    )
+    threads: int = param(
+        1, "torch CPU threads during build; 0 keeps torch's setting (1 measured fastest).", ge=0
+    )
+    chunk_points: int = param(
+        4096, "Samples per forward/backward chunk (fast mode; gradients accumulate).", ge=1, le=1 << 22
+    )
+    hull: bool = param(True, "Fast mode: sample only inside the masks' visual hull, skip rays that miss it.")
+    hull_resolution: int = param(64, "Visual-hull grid cells per axis (fast mode).", ge=4, le=512)
+    warmup_steps: int = param(100, "Learning-rate warm-up steps (fast mode).", ge=0)
+    lr_final: float = param(0.1, "Learning-rate factor reached at the last step (fast mode).", gt=0, le=1)
+    grad_clip: float = param(1.0, "Gradient-norm clip, 0 = off (fast mode).", ge=0)
+    log_every: int = param(25, "Steps between history entries.", ge=1)
+
+    def validate(self) -> None:
+        if self.near > 0 and self.far > 0 and self.far <= self.near:
+            raise ParamError(f"TinyNeRFParams.far: must be > near ({self.near}), got {self.far}")
+
+
+class TinyNeRFMap(Representation[TinyNeRFParams]):
     """The paper's network (positional encoding, 6x256 + 64 ReLU MLP) fitted to the captures.
 
     `query` gives occupancy `1 - exp(-sigma * delta)` with delta = (far - near) /
@@ -58,53 +105,28 @@ class TinyNeRFMap(Representation):
     )
     suffix: ClassVar[str] = ".safetensors"
 
-    @dataclass(frozen=True)
-    class Params(RepParams):
-        mode: str = param(
-            "fast",
-            "Trainer: fast (hull sampling, bf16, small batches) or reference (paper).",
-            choices=("fast", "reference"),
-        )
-        num_freqs: int = param(9, "L, positional-encoding frequencies (input 3 + 6 L).", ge=1, le=32)
-        lr: float = param(5e-4, "Adam learning rate (peak, after warm-up).", gt=0)
-        seed: int = param(0, "Seed of the init, ray batches and sample jitter.", ge=0)
-        iterations: int = param(5000, "Training steps.", ge=1)
-        rays_per_batch: int = param(
-            512, "Rays per step (fast mode; reference uses one whole image).", ge=1, le=1 << 20
-        )
-        samples_per_ray: int = param(
-            32, "Samples per ray (reference: near..far; fast: inside the hull).", ge=1, le=1024
-        )
-        near: float = param(0.0, "Near distance in metres; 0 takes the capture set's.", ge=0)
-        far: float = param(0.0, "Far distance in metres; 0 takes the capture set's.", ge=0)
-        device: str = param(
-            "auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda")
-        )
-        precision: str = param(
-            "auto",
-            "auto (bf16 autocast where the hardware has bf16), fp32 or bf16.",
-            choices=("auto", "fp32", "bf16"),
-        )
-        threads: int = param(
-            1, "torch CPU threads during build; 0 keeps torch's setting (1 measured fastest).", ge=0
-        )
-        chunk_points: int = param(
-            4096, "Samples per forward/backward chunk (fast mode; gradients accumulate).", ge=1, le=1 << 22
-        )
-        hull: bool = param(
-            True, "Fast mode: sample only inside the masks' visual hull, skip rays that miss it."
-        )
-        hull_resolution: int = param(64, "Visual-hull grid cells per axis (fast mode).", ge=4, le=512)
-        warmup_steps: int = param(100, "Learning-rate warm-up steps (fast mode).", ge=0)
-        lr_final: float = param(0.1, "Learning-rate factor reached at the last step (fast mode).", gt=0, le=1)
-        grad_clip: float = param(1.0, "Gradient-norm clip, 0 = off (fast mode).", ge=0)
-        log_every: int = param(25, "Steps between history entries.", ge=1)
+    Params = TinyNeRFParams
+    #: smoke: 30 steps of 64 rays x 16 samples on a 24^3 hull (about 1.5 s on a 32x32 capture).
+    #: quick: 3000 fast steps; measured 6.6-7.3 steps/s on the 2-core EPYC (bf16, 2 threads),
+    #: so about 7-8 minutes on the default capture (longer when the CPU is shared).
+    #: paper: 5000 steps of the paper's settings (L = 9, lr 5e-4) in fast mode, about 12 min.
+    profiles: ClassVar[Profiles] = {
+        "smoke": {
+            "iterations": 30,
+            "rays_per_batch": 64,
+            "samples_per_ray": 16,
+            "hull_resolution": 24,
+            "warmup_steps": 5,
+            "log_every": 10,
+        },
+        "quick": {"iterations": 3000},
+        "paper": {"iterations": 5000},
+    }
+    #: `repbench sweep --rate-distortion`: the network has no width parameter, so its points
+    #: trade training steps for quality at one size
+    rate_distortion = RateDistortion("iterations", (500, 1000, 2000, 4000))
 
-        def validate(self) -> None:
-            if self.near > 0 and self.far > 0 and self.far <= self.near:
-                raise ParamError(f"TinyNeRFMap.Params.far: must be > near ({self.near}), got {self.far}")
-
-    def __init__(self, params: RepParams | None = None) -> None:
+    def __init__(self, params: TinyNeRFParams | None = None) -> None:
         super().__init__(params)
         self.model: TinyNeRF | None = None
         self.scene: T.Scene | None = None
@@ -112,34 +134,9 @@ class TinyNeRFMap(Representation):
         self.history = T.History()
         self.bf16 = False
 
-    @classmethod
-    def profile_params(cls, profile: str) -> RepParams:
-        """Named profiles.
-
-        smoke: 30 steps of 64 rays x 16 samples on a 24^3 hull (about 1.5 s on a 32x32 capture).
-        quick: 3000 fast steps; measured 6.6-7.3 steps/s on the 2-core EPYC (bf16, 2 threads),
-            so about 7-8 minutes on the default capture (longer when the CPU is shared).
-        paper: 5000 steps of the paper's settings (L = 9, lr 5e-4) in fast mode, about 12 min.
-        """
-        if profile not in PROFILES:
-            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-        if profile == "smoke":
-            return cls.Params(
-                iterations=30,
-                rays_per_batch=64,
-                samples_per_ray=16,
-                hull_resolution=24,
-                warmup_steps=5,
-                log_every=10,
-            )
-        if profile == "quick":
-            return cls.Params(iterations=3000)
-        return cls.Params(iterations=5000)
-
     # ------------------------------------------------------------------ build
     @property
-    def p(self) -> Params:
-        assert isinstance(self.params, TinyNeRFMap.Params)
+    def p(self) -> TinyNeRFParams:
         return self.params
 
     def build(

@@ -21,7 +21,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.params import RepParams, param
 from repbench.core.registry import Registry
-from repbench.core.representation import Representation, check_points
+from repbench.core.representation import RateDistortion, Representation, check_points
 
 LOG_ENV = "REPBENCH_SWEEP_TEST_LOG"
 OPTIONS = MeasureOptions(
@@ -39,7 +39,7 @@ class GridToy(Representation):
     name: ClassVar[str] = "grid_toy"
     description: ClassVar[str] = "test-only representation for sweeps"
     suffix: ClassVar[str] = ".json"
-    rate_distortion_grid: ClassVar[dict[str, list[Any]]] = {"b": [1, 3]}
+    rate_distortion = RateDistortion("b", (1, 3))
 
     @dataclass(frozen=True)
     class Params(RepParams):
