@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -153,10 +154,10 @@ def _check_type(owner: str, name: str, tp: Any, value: Any) -> None:
 def _check_bounds(owner: str, f: dataclasses.Field[Any], value: Any) -> None:
     m = f.metadata
     checks = (
-        ("ge", lambda v, b: v >= b, ">="),
-        ("gt", lambda v, b: v > b, ">"),
-        ("le", lambda v, b: v <= b, "<="),
-        ("lt", lambda v, b: v < b, "<"),
+        ("ge", operator.ge, ">="),
+        ("gt", operator.gt, ">"),
+        ("le", operator.le, "<="),
+        ("lt", operator.lt, "<"),
     )
     for key, ok, sym in checks:
         bound = m.get(key)

@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.metadata
 import traceback
 from dataclasses import dataclass, field
+from typing import Any
 
 import pluggy
 
@@ -34,12 +35,12 @@ class LoadError:
 class Registry:
     """Representation classes by name, plus the plugins that failed to load."""
 
-    representations: dict[str, type[Representation]] = field(default_factory=dict)
+    representations: dict[str, type[Representation[Any]]] = field(default_factory=dict)
     sources: dict[str, str] = field(default_factory=dict)
     errors: list[LoadError] = field(default_factory=list)
     _current_source: str = "(direct)"
 
-    def add(self, cls: type[Representation]) -> None:
+    def add(self, cls: type[Representation[Any]]) -> None:
         """Register a representation class (called from the registrar hook).
 
         The class is checked as the conformance suite's `test_metadata` checks it
@@ -63,7 +64,7 @@ class Registry:
         self.representations[cls.name] = cls
         self.sources[cls.name] = self._current_source
 
-    def get(self, name: str) -> type[Representation]:
+    def get(self, name: str) -> type[Representation[Any]]:
         """The class registered as `name`.
 
         Raises:

@@ -272,7 +272,7 @@ class HasQueryReference(Protocol):
 CAPABILITIES: dict[str, type] = {"render": Renderable, "surface_points": HasSurface, "distance": Distance}
 
 
-def distance_is_signed(cls_or_obj: type[Representation] | Representation) -> bool:
+def distance_is_signed(cls_or_obj: type[Representation[Any]] | Representation[Any]) -> bool:
     """Whether a plugin's `distance` is signed (its `distance_signed` class attribute)."""
     return bool(cls_or_obj.distance_signed)
 
@@ -292,7 +292,7 @@ def check_points(points: NDArray[np.floating], what: str = "points") -> NDArray[
     return arr
 
 
-def capabilities(cls_or_obj: type[Representation] | Representation) -> list[str]:
+def capabilities(cls_or_obj: type[Representation[Any]] | Representation[Any]) -> list[str]:
     """The optional capabilities a representation offers: "render", "surface_points", "distance"."""
     return [name for name, proto in CAPABILITIES.items() if isinstance(cls_or_obj, proto)]
 
@@ -320,7 +320,7 @@ def contract_problems(cls: object) -> list[str]:
     return problems
 
 
-def _identity_problems(cls: type[Representation]) -> list[str]:
+def _identity_problems(cls: type[Representation[Any]]) -> list[str]:
     q, out = cls.__qualname__, []
     name = getattr(cls, "name", None)
     if not (isinstance(name, str) and _SNAKE.match(name)):
@@ -336,7 +336,7 @@ def _identity_problems(cls: type[Representation]) -> list[str]:
     return out
 
 
-def _params_problems(cls: type[Representation]) -> list[str]:
+def _params_problems(cls: type[Representation[Any]]) -> list[str]:
     q, params = cls.__qualname__, cls.Params
     if not (isinstance(params, type) and issubclass(params, RepParams)):
         return [f"{q}.Params must subclass RepParams"]
@@ -356,7 +356,7 @@ def _params_problems(cls: type[Representation]) -> list[str]:
     ]
 
 
-def _declared_params(cls: type[Representation]) -> type[RepParams] | None:
+def _declared_params(cls: type[Representation[Any]]) -> type[RepParams] | None:
     """The nearest `P` of `Representation[P]` along the class's bases."""
     for klass in cls.__mro__:
         declared = params_argument(klass)
@@ -365,7 +365,7 @@ def _declared_params(cls: type[Representation]) -> type[RepParams] | None:
     return None
 
 
-def _profile_problems(cls: type[Representation]) -> list[str]:
+def _profile_problems(cls: type[Representation[Any]]) -> list[str]:
     q, out = cls.__qualname__, []
     unknown = sorted(set(cls.profiles) - set(PROFILES))
     if unknown:
@@ -381,7 +381,7 @@ def _profile_problems(cls: type[Representation]) -> list[str]:
     return out
 
 
-def _preset_problems(cls: type[Representation]) -> list[str]:
+def _preset_problems(cls: type[Representation[Any]]) -> list[str]:
     q, preset = cls.__qualname__, cls.rate_distortion
     out = []
     if "rate_distortion_grid" in dir(cls):

@@ -17,7 +17,7 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.registry import ENTRY_POINT_GROUP, Registry, load_registry
 
-THIRDPARTY = Path(__file__).parents[1] / "thirdparty" / "repbench_hull"
+THIRDPARTY = Path(__file__).parents[1] / "thirdparty" / "repbench_hull" / "src"
 
 
 @pytest.fixture
@@ -61,7 +61,8 @@ def test_third_party_plugin_is_registered_and_listed(fake_entry_points) -> None:
             "constraint": ">= 4",
         }
     ]
-    assert "render" not in hull["capabilities"] and "query" in hull["capabilities"]
+    assert {"query", "render", "surface_points"} <= set(hull["capabilities"])
+    assert "distance" not in hull["capabilities"]
 
 
 def test_broken_plugin_is_listed_with_its_error_and_others_load(fake_entry_points) -> None:
