@@ -119,8 +119,9 @@ class ConformanceSuite:
 
     # ------------------------------------------------------------------ metadata
     def test_metadata(self, rep_cls: type[Representation]) -> None:
-        # the same checks, with the same messages, as `Registry.add`
-        assert contract_problems(rep_cls) == []
+        # the same checks, with the same message, as `Registry.add`
+        problems = contract_problems(rep_cls)
+        assert not problems, "; ".join(problems)
 
     def test_bad_params_name_the_field(self, rep_cls: type[Representation]) -> None:
         for name, value in bad_values(rep_cls.Params):

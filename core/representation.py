@@ -164,7 +164,7 @@ class Representation(ABC, Generic[P]):
         fields = {f.name for f in dataclasses.fields(cls.Params)}
         unknown = sorted(set(overrides) - fields)
         if unknown:
-            raise ParamError(f"{cls.__qualname__}.profiles[{profile!r}]: unknown parameter {unknown[0]!r}")
+            raise ParamError(f"{_label(cls)}.profiles[{profile!r}]: unknown parameter {unknown[0]!r}")
         return cast(P, cls.Params(**overrides))
 
     def build_info(self) -> dict[str, Any]:
@@ -316,12 +316,17 @@ def contract_problems(cls: object) -> list[str]:
         problems += _profile_problems(cls) + _preset_problems(cls)
     missing = sorted(getattr(cls, "__abstractmethods__", ()))
     if missing:
-        problems.append(f"{cls.__qualname__} does not implement {', '.join(missing)}")
+        problems.append(f"{_label(cls)} does not implement {', '.join(missing)}")
     return problems
 
 
+def _label(cls: type) -> str:
+    """A class's qualified name without the `<locals>` of a class defined in a function."""
+    return cls.__qualname__.rpartition("<locals>.")[2]
+
+
 def _identity_problems(cls: type[Representation[Any]]) -> list[str]:
-    q, out = cls.__qualname__, []
+    q, out = _label(cls), []
     name = getattr(cls, "name", None)
     if not (isinstance(name, str) and _SNAKE.match(name)):
         out.append(f"{q}.name {name!r} must be snake_case (e.g. 'my_map')")
@@ -337,18 +342,16 @@ def _identity_problems(cls: type[Representation[Any]]) -> list[str]:
 
 
 def _params_problems(cls: type[Representation[Any]]) -> list[str]:
-    q, params = cls.__qualname__, cls.Params
+    q, params = _label(cls), cls.Params
     if not (isinstance(params, type) and issubclass(params, RepParams)):
         return [f"{q}.Params must subclass RepParams"]
     # a subclass without @dataclass inherits RepParams' (empty) fields and would drop its own
     own = "__dataclass_fields__" in params.__dict__
     if not (own and getattr(params, "__dataclass_params__").frozen):  # noqa: B009 (typeshed lacks it)
-        return [f"{q}.Params ({params.__qualname__}) must be a @dataclass(frozen=True)"]
+        return [f"{q}.Params ({_label(params)}) must be a @dataclass(frozen=True)"]
     declared = _declared_params(cls)
     if declared is not None and declared is not params:
-        return [
-            f"{q}.Params is {params.__qualname__} but the class is Representation[{declared.__qualname__}]"
-        ]
+        return [f"{q}.Params is {_label(params)} but the class is Representation[{_label(declared)}]"]
     return [
         f"{q}.Params.{info.name} has no doc line (declare it with param(default, 'doc'))"
         for info in params.describe()
@@ -366,7 +369,7 @@ def _declared_params(cls: type[Representation[Any]]) -> type[RepParams] | None:
 
 
 def _profile_problems(cls: type[Representation[Any]]) -> list[str]:
-    q, out = cls.__qualname__, []
+    q, out = _label(cls), []
     unknown = sorted(set(cls.profiles) - set(PROFILES))
     if unknown:
         out.append(f"{q}.profiles: unknown profile {unknown[0]!r}; choose from {', '.join(PROFILES)}")
@@ -377,12 +380,12 @@ def _profile_problems(cls: type[Representation[Any]]) -> list[str]:
             out.append(f"{q}.profiles[{profile!r}]: {exc}")
             continue
         if not isinstance(made, cls.Params):
-            out.append(f"{q}.profile_params({profile!r}) must return {cls.Params.__qualname__}")
+            out.append(f"{q}.profile_params({profile!r}) must return {_label(cls.Params)}")
     return out
 
 
 def _preset_problems(cls: type[Representation[Any]]) -> list[str]:
-    q, preset = cls.__qualname__, cls.rate_distortion
+    q, preset = _label(cls), cls.rate_distortion
     out = []
     if "rate_distortion_grid" in dir(cls):
         out.append(
@@ -395,7 +398,7 @@ def _preset_problems(cls: type[Representation[Any]]) -> list[str]:
     if preset.param not in {f.name for f in dataclasses.fields(cls.Params)}:
         return [
             *out,
-            f"{q}.rate_distortion: {preset.param!r} is not a parameter of {cls.Params.__qualname__}",
+            f"{q}.rate_distortion: {preset.param!r} is not a parameter of {_label(cls.Params)}",
         ]
     for value in preset.values:
         try:
