@@ -31,6 +31,22 @@ class LoadError:
     detail: str
 
 
+class EmptyPluginError(Exception):
+    """An entry point loaded but registered no representation (often the wrong module: a
+    source folder of the same name imported as an empty namespace package)."""
+
+
+def _where(module: object) -> str:
+    """Where an imported plugin module came from, for a load error's message."""
+    file = getattr(module, "__file__", None)
+    if file:
+        return f"imported from {file}"
+    paths = list(getattr(module, "__path__", []))
+    if paths:
+        return f"imported as a namespace package from {', '.join(map(str, paths))}: no module file"
+    return f"{module!r}"
+
+
 @dataclass
 class Registry:
     """Representation classes by name, plus the plugins that failed to load."""
@@ -38,6 +54,8 @@ class Registry:
     representations: dict[str, type[Representation[Any]]] = field(default_factory=dict)
     sources: dict[str, str] = field(default_factory=dict)
     errors: list[LoadError] = field(default_factory=list)
+    #: calls of `add` that succeeded, so a plugin that registers nothing can be told apart
+    _adds: int = 0
     _current_source: str = "(direct)"
 
     def add(self, cls: type[Representation[Any]]) -> None:
@@ -63,6 +81,7 @@ class Registry:
             )
         self.representations[cls.name] = cls
         self.sources[cls.name] = self._current_source
+        self._adds += 1
 
     def get(self, name: str) -> type[Representation[Any]]:
         """The class registered as `name`.
@@ -92,7 +111,8 @@ def load_registry(extra_plugins: list[object] | None = None, *, entry_points: bo
     """Load every plugin and collect its representations.
 
     Each entry point of the group `repbench` is imported and registered on its own: one that
-    fails (import error, misspelled hook, bad class) becomes a `LoadError` and the others load.
+    fails (import error, misspelled hook, bad class, or no representation registered at all)
+    becomes a `LoadError` and the others load.
 
     Args:
         extra_plugins: plugin objects (modules or instances with hook impls) to add directly,
@@ -117,7 +137,10 @@ def load_registry(extra_plugins: list[object] | None = None, *, entry_points: bo
             pm.register(plugin, name=name)
             pm.check_pending()
             registry._current_source = f"{name} ({dist})" if dist else name
+            before = registry._adds
             pm.hook.repbench_register_representations(registry=registry)
+            if entry is not None and registry._adds == before:
+                raise EmptyPluginError(f"{entry.value} registered no representation ({_where(plugin)})")
         except Exception as exc:
             registry.errors.append(
                 LoadError(

@@ -79,6 +79,21 @@ def test_broken_plugin_is_listed_with_its_error_and_others_load(fake_entry_point
     )
 
 
+def test_entry_point_that_registers_nothing_is_a_load_error(
+    fake_entry_points, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the trap of a source folder named like the package: imported as an empty namespace package
+    (tmp_path / "repbench_ghost").mkdir()
+    monkeypatch.syspath_prepend(str(tmp_path))
+    fake_entry_points("ghost", "repbench_ghost")
+    fake_entry_points("convex_hull", "repbench_hull")
+    registry = load_registry()
+    assert "convex_hull" in registry.names()
+    [err] = [e for e in registry.errors if e.entry_point == "ghost"]
+    assert err.error.startswith("EmptyPluginError: repbench_ghost registered no representation")
+    assert "namespace package" in err.error and str(tmp_path / "repbench_ghost") in err.error
+
+
 def test_misspelled_hook_is_rejected() -> None:
     typo = types.ModuleType("typo_plugin")
 
