@@ -10,12 +10,14 @@ tracemalloc watching the peak.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import random
 import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
 import tracemalloc
 from pathlib import Path
@@ -230,11 +232,14 @@ def _set(doc: dict[str, Any], where: str, key: str, value: Any, index: int) -> N
 def test_json_fields_of_the_wrong_type_are_read_or_refused(
     valid: Path, tmp_path: Path, edits: list[Any]
 ) -> None:
-    folder = tmp_path / f"j{random.getrandbits(48)}"
+    # mkdtemp, not a random name: hypothesis seeds `random`, so a replayed example reused it
+    folder = Path(tempfile.mkdtemp(dir=tmp_path)) / "capture"
     shutil.copytree(valid, folder)
     doc = json.loads((folder / "transforms.json").read_text())
     for where, key, value, index in edits:
-        _set(doc, where, key, value, index)
+        # an earlier edit may have replaced the container this one reaches into: skip it
+        with contextlib.suppress(TypeError, KeyError, IndexError, ZeroDivisionError):
+            _set(doc, where, key, value, index)
     (folder / "transforms.json").write_text(json.dumps(doc))
     tracemalloc.start()
     try:
