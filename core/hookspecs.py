@@ -2,11 +2,13 @@
 
 A plugin module (named by an entry point in the group `repbench`) defines:
 
-    from repbench.core.hookspecs import hookimpl
+    from repbench.core import Registry, hookimpl
 
     @hookimpl
-    def repbench_register_representations(registry):
+    def repbench_register_representations(registry: Registry) -> None:
         registry.add(MyRepresentation)
+
+An entry point whose module registers nothing is a load error (`repbench list` shows it).
 """
 
 from __future__ import annotations
