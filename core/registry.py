@@ -9,13 +9,13 @@ from __future__ import annotations
 import importlib.metadata
 import traceback
 from dataclasses import dataclass, field
+from typing import Any
 
 import pluggy
 
 from repbench.core import hookspecs
 from repbench.core.errors import InputError
-from repbench.core.params import RepParams
-from repbench.core.representation import Representation
+from repbench.core.representation import Representation, contract_problems
 
 ENTRY_POINT_GROUP = "repbench"
 
@@ -31,32 +31,48 @@ class LoadError:
     detail: str
 
 
+class EmptyPluginError(Exception):
+    """An entry point loaded but registered no representation (often the wrong module: a
+    source folder of the same name imported as an empty namespace package)."""
+
+
+def _where(module: object) -> str:
+    """Where an imported plugin module came from, for a load error's message."""
+    file = getattr(module, "__file__", None)
+    if file:
+        return f"imported from {file}"
+    paths = list(getattr(module, "__path__", []))
+    if paths:
+        return f"imported as a namespace package from {', '.join(map(str, paths))}: no module file"
+    return f"{module!r}"
+
+
 @dataclass
 class Registry:
     """Representation classes by name, plus the plugins that failed to load."""
 
-    representations: dict[str, type[Representation]] = field(default_factory=dict)
+    representations: dict[str, type[Representation[Any]]] = field(default_factory=dict)
     sources: dict[str, str] = field(default_factory=dict)
     errors: list[LoadError] = field(default_factory=list)
+    #: calls of `add` that succeeded, so a plugin that registers nothing can be told apart
+    _adds: int = 0
     _current_source: str = "(direct)"
 
-    def add(self, cls: type[Representation]) -> None:
+    def add(self, cls: type[Representation[Any]]) -> None:
         """Register a representation class (called from the registrar hook).
 
+        The class is checked as the conformance suite's `test_metadata` checks it
+        (`contract_problems`: snake_case name, one-line description, suffix starting with ".",
+        a frozen documented `RepParams` dataclass, valid profiles and preset), with the same
+        messages, so a mistake shows in `repbench list` before anything is built.
+
         Raises:
-            TypeError: not a concrete `Representation` with name, description, suffix, Params.
+            TypeError: the class breaks the static contract; the message lists every problem.
             ValueError: the name is taken by another class.
         """
-        if not (isinstance(cls, type) and issubclass(cls, Representation)):
-            raise TypeError(f"{cls!r} is not a Representation subclass")
-        for attr in ("name", "description", "suffix"):
-            if not isinstance(getattr(cls, attr, None), str) or not getattr(cls, attr):
-                raise TypeError(f"{cls.__qualname__}.{attr} must be a non-empty str")
-        if not (isinstance(cls.Params, type) and issubclass(cls.Params, RepParams)):
-            raise TypeError(f"{cls.__qualname__}.Params must subclass RepParams")
-        if getattr(cls, "__abstractmethods__", None):
-            missing = ", ".join(sorted(cls.__abstractmethods__))
-            raise TypeError(f"{cls.__qualname__} does not implement {missing}")
+        problems = contract_problems(cls)
+        if problems:
+            raise TypeError("; ".join(problems))
         old = self.representations.get(cls.name)
         if old is not None and old is not cls:
             raise ValueError(
@@ -65,8 +81,9 @@ class Registry:
             )
         self.representations[cls.name] = cls
         self.sources[cls.name] = self._current_source
+        self._adds += 1
 
-    def get(self, name: str) -> type[Representation]:
+    def get(self, name: str) -> type[Representation[Any]]:
         """The class registered as `name`.
 
         Raises:
@@ -94,7 +111,8 @@ def load_registry(extra_plugins: list[object] | None = None, *, entry_points: bo
     """Load every plugin and collect its representations.
 
     Each entry point of the group `repbench` is imported and registered on its own: one that
-    fails (import error, misspelled hook, bad class) becomes a `LoadError` and the others load.
+    fails (import error, misspelled hook, bad class, or no representation registered at all)
+    becomes a `LoadError` and the others load.
 
     Args:
         extra_plugins: plugin objects (modules or instances with hook impls) to add directly,
@@ -119,7 +137,10 @@ def load_registry(extra_plugins: list[object] | None = None, *, entry_points: bo
             pm.register(plugin, name=name)
             pm.check_pending()
             registry._current_source = f"{name} ({dist})" if dist else name
+            before = registry._adds
             pm.hook.repbench_register_representations(registry=registry)
+            if entry is not None and registry._adds == before:
+                raise EmptyPluginError(f"{entry.value} registered no representation ({_where(plugin)})")
         except Exception as exc:
             registry.errors.append(
                 LoadError(

@@ -17,7 +17,7 @@ from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
 from repbench.core.registry import ENTRY_POINT_GROUP, Registry, load_registry
 
-THIRDPARTY = Path(__file__).parents[1] / "thirdparty" / "repbench_hull"
+THIRDPARTY = Path(__file__).parents[1] / "thirdparty" / "repbench_hull" / "src"
 
 
 @pytest.fixture
@@ -61,7 +61,8 @@ def test_third_party_plugin_is_registered_and_listed(fake_entry_points) -> None:
             "constraint": ">= 4",
         }
     ]
-    assert "render" not in hull["capabilities"] and "query" in hull["capabilities"]
+    assert {"query", "render", "surface_points"} <= set(hull["capabilities"])
+    assert "distance" not in hull["capabilities"]
 
 
 def test_broken_plugin_is_listed_with_its_error_and_others_load(fake_entry_points) -> None:
@@ -76,6 +77,21 @@ def test_broken_plugin_is_listed_with_its_error_and_others_load(fake_entry_point
     assert (
         "plugins that failed to load:" in out.output and "broken (repbench_no_such_module_xyz)" in out.output
     )
+
+
+def test_entry_point_that_registers_nothing_is_a_load_error(
+    fake_entry_points, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # the trap of a source folder named like the package: imported as an empty namespace package
+    (tmp_path / "repbench_ghost").mkdir()
+    monkeypatch.syspath_prepend(str(tmp_path))
+    fake_entry_points("ghost", "repbench_ghost")
+    fake_entry_points("convex_hull", "repbench_hull")
+    registry = load_registry()
+    assert "convex_hull" in registry.names()
+    [err] = [e for e in registry.errors if e.entry_point == "ghost"]
+    assert err.error.startswith("EmptyPluginError: repbench_ghost registered no representation")
+    assert "namespace package" in err.error and str(tmp_path / "repbench_ghost") in err.error
 
 
 def test_misspelled_hook_is_rejected() -> None:

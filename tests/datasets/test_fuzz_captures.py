@@ -17,6 +17,7 @@ import random
 import shutil
 import subprocess
 import sys
+import tempfile
 import textwrap
 import tracemalloc
 from pathlib import Path
@@ -231,7 +232,8 @@ def _set(doc: dict[str, Any], where: str, key: str, value: Any, index: int) -> N
 def test_json_fields_of_the_wrong_type_are_read_or_refused(
     valid: Path, tmp_path: Path, edits: list[Any]
 ) -> None:
-    folder = tmp_path / f"j{random.getrandbits(48)}"
+    # mkdtemp, not a random name: hypothesis seeds `random`, so a replayed example reused it
+    folder = Path(tempfile.mkdtemp(dir=tmp_path)) / "capture"
     shutil.copytree(valid, folder)
     doc = json.loads((folder / "transforms.json").read_text())
     for where, key, value, index in edits:
