@@ -1,0 +1,290 @@
+"""`gaussian_splats`: 3D Gaussian splatting (Kerbl et al. 2023) as a representation.
+
+Built from the train views' depth points (unprojected object pixels, sub-sampled), trained
+with L1 + 0.2 D-SSIM, densified and pruned on the 3DGS schedule scaled to `iterations`
+(`train`). Rasterized by gsplat's CUDA kernels on a GPU with gsplat installed
+(`pip install 'repbench[gsplat]'`), else by this package's PyTorch rasterizer (`raster`),
+which follows the same compositing rule and is tested against a plain per-pixel loop.
+Saved as the standard 3DGS PLY (`ply`), which the Inria viewers and gsplat read.
+
+- `query`: occupancy `min(1, sum_i o_i exp(-1/2 d_i^T Sigma_i^-1 d_i))`, the opacity-weighted
+  Gaussians' density at the point (each cut at 3 sigma); the harness counts a point occupied
+  at >= 0.5, i.e. where the density reaches 0.5 (one Gaussian of opacity 1 at 1.18 sigma).
+- `render`: the rasterizer's colour on the capture's background; depth is the expected depth
+  of the composited Gaussians, NaN where their accumulated opacity is below 0.5.
+- `surface_points`: the centres of the Gaussians with opacity >= 0.5 (all centres, if none),
+  drawn with a fixed seed. Centres, not rendered depth: the file holds no cameras.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError, ParamError
+from repbench.core.metrics import constant_baselines, is_collapsed, psnr
+from repbench.core.params import RepParams, param
+from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins.gaussian_splats import gaussians as G
+from repbench.plugins.gaussian_splats import ply
+from repbench.plugins.gaussian_splats import raster
+from repbench.plugins.gaussian_splats import train as T
+
+
+class GaussianSplatsMap(Representation):
+    """3D Gaussians fitted to the train views (see the module doc for query, render, surface)."""
+
+    name: ClassVar[str] = "gaussian_splats"
+    description: ClassVar[str] = "3D Gaussian splatting (3DGS recipe; gsplat on CUDA, PyTorch rasterizer on CPU)"
+    suffix: ClassVar[str] = ".ply"
+    #: the rate-distortion sweep's size lever: the Gaussian budget
+    rate_distortion_grid: ClassVar[dict[str, list[Any]]] = {"max_gaussians": [1000, 3000, 10000, 30000]}
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        iterations: int = param(3000, "Training steps (one train view each).", ge=1)
+        sh_degree: int = param(3, "Spherical-harmonics degree of the colour (bands added during training).", ge=0, le=3)
+        init_points: int = param(10000, "Gaussians drawn from the train depth points at the start.", ge=1, le=1 << 24)
+        max_gaussians: int = param(
+            30000, "Gaussian budget: densification never grows past it (the size lever).", ge=1, le=1 << 24
+        )
+        init_opacity: float = param(0.1, "Opacity of the initial Gaussians.", gt=0, lt=1)
+        lr_means: float = param(1.6e-4, "Position learning rate x scene scale (start).", gt=0)
+        lr_means_final: float = param(1.6e-6, "Position learning rate x scene scale (end, exponential).", gt=0)
+        lr_scales: float = param(5e-3, "Log-scale learning rate.", gt=0)
+        lr_quats: float = param(1e-3, "Rotation learning rate.", gt=0)
+        lr_opacity: float = param(5e-2, "Opacity-logit learning rate.", gt=0)
+        lr_sh: float = param(2.5e-3, "Colour (f_dc) learning rate; the higher bands take 1/20 of it.", gt=0)
+        ssim_lambda: float = param(0.2, "Loss weight of D-SSIM against L1 (3DGS: 0.2).", ge=0, le=1)
+        densify: bool = param(True, "Clone, split and prune on the scaled 3DGS schedule.")
+        opacity_reset: bool = param(True, "Reset opacities every 1/10 of the run (3DGS's 3000 of 30000).")
+        grow_grad2d: float = param(2e-4, "Mean view-space gradient (NDC) above which a Gaussian grows.", gt=0)
+        grow_scale3d: float = param(0.01, "Largest scale (x scene scale) up to which growth clones, above splits.", gt=0)
+        prune_opacity: float = param(0.005, "Gaussians below this opacity are pruned.", ge=0, lt=0.5)
+        prune_scale3d: float = param(0.1, "Gaussians larger than this x scene scale are pruned.", gt=0)
+        seed: int = param(0, "Seed of the initial draw, view order and splits.", ge=0)
+        device: str = param("auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda"))
+        backend: str = param(
+            "auto",
+            "Rasterizer: auto (gsplat on CUDA when installed, else torch), torch or gsplat (CUDA).",
+            choices=("auto", "torch", "gsplat"),
+        )
+        threads: int = param(0, "torch CPU threads during build; 0 keeps torch's setting.", ge=0)
+        log_every: int = param(50, "Steps between history entries.", ge=1)
+
+        def validate(self) -> None:
+            if self.init_points > self.max_gaussians:
+                raise ParamError(
+                    f"GaussianSplatsMap.Params.init_points: must be <= max_gaussians "
+                    f"({self.max_gaussians}), got {self.init_points}"
+                )
+            if self.lr_means_final > self.lr_means:
+                raise ParamError(
+                    f"GaussianSplatsMap.Params.lr_means_final: must be <= lr_means ({self.lr_means}), "
+                    f"got {self.lr_means_final}"
+                )
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        self.gaussians: G.Gaussians | None = None
+        self.background = np.ones(3, np.float32)
+        self.history = T.History()
+        self._grid: G.DensityGrid | None = None
+
+    @classmethod
+    def profile_params(cls, profile: str) -> RepParams:
+        """Named profiles.
+
+        smoke: 20 steps from 200 Gaussians (degree 1), about a second on the 32x32 fixture.
+        quick: the defaults (3000 steps); see benchmarks/splat_training.py for its time.
+        paper: 3DGS's own 30 000 steps.
+        """
+        if profile not in PROFILES:
+            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+        if profile == "smoke":
+            return cls.Params(iterations=20, sh_degree=1, init_points=200, max_gaussians=600, log_every=5)
+        if profile == "quick":
+            return cls.Params()
+        return cls.Params(iterations=30000, max_gaussians=300000)
+
+    @property
+    def p(self) -> Params:
+        assert isinstance(self.params, GaussianSplatsMap.Params)
+        return self.params
+
+    # ------------------------------------------------------------------ build
+    def _device_backend(self) -> tuple[torch.device, str]:
+        p = self.p
+        if p.device == "auto":
+            dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
+        else:
+            dev = torch.device(p.device)
+        backend = p.backend
+        if backend == "auto":
+            backend = "gsplat" if dev.type == "cuda" and raster.gsplat_available() else "torch"
+        if backend == "gsplat" and dev.type != "cuda":
+            raise ParamError("GaussianSplatsMap.Params.backend: gsplat needs device cuda (none is in use)")
+        return dev, backend
+
+    def build(
+        self, captures: CaptureSet, callback: T.Callback | None = None, max_seconds: float | None = None
+    ) -> None:
+        """Train on `captures.train_set()`.
+
+        Args:
+            captures: the capture set; only its train split is used.
+            callback: called at each logged step as `callback(step, train_seconds, gaussians)`;
+                return True to stop. Its time is not counted as training time.
+            max_seconds: stop after this much training time.
+        """
+        p = self.p
+        train = captures.train_set()
+        dev, backend = self._device_backend()
+        old_threads = torch.get_num_threads()
+        if p.threads > 0:
+            torch.set_num_threads(p.threads)
+        try:
+            torch.manual_seed(p.seed)
+            self.background = train.background.astype(np.float32)
+            init = G.init_from_depth(train, p.init_points, p.sh_degree, p.init_opacity, p.seed)
+            init = G.Gaussians(**{k: v.to(dev) for k, v in init.tensors().items()})
+            bg = torch.from_numpy(self.background).to(dev)
+            g, self.history = T.train(init, train, bg, self._config(backend, max_seconds), callback)
+            self.gaussians = G.Gaussians(**{k: v.cpu() for k, v in g.tensors().items()})
+            self._grid = None
+            self._check_health(train)
+        finally:
+            torch.set_num_threads(old_threads)
+
+    def _config(self, backend: str, max_seconds: float | None) -> T.TrainConfig:
+        p = self.p
+        return T.TrainConfig(
+            iterations=p.iterations,
+            seed=p.seed,
+            sh_degree=p.sh_degree,
+            lr_means=p.lr_means,
+            lr_means_final=p.lr_means_final,
+            lr_scales=p.lr_scales,
+            lr_quats=p.lr_quats,
+            lr_opacity=p.lr_opacity,
+            lr_sh=p.lr_sh,
+            ssim_lambda=p.ssim_lambda,
+            densify=p.densify,
+            opacity_reset=p.opacity_reset,
+            max_gaussians=p.max_gaussians,
+            grow_grad2d=p.grow_grad2d,
+            grow_scale3d=p.grow_scale3d,
+            prune_opacity=p.prune_opacity,
+            prune_scale3d=p.prune_scale3d,
+            backend=backend,
+            log_every=p.log_every,
+            max_seconds=max_seconds,
+        )
+
+    def _check_health(self, train: CaptureSet) -> None:
+        """Classify the run on up to two train views (build never sees the test split):
+        "diverged" on a non-finite loss, PSNR or parameter, "collapsed" when no better than a
+        constant image (`repbench.core.metrics.is_collapsed`), else "ok"."""
+        h = self.history
+        if h.status == "diverged":
+            return
+        g = self._ready()
+        if not all(bool(torch.isfinite(t).all()) for t in g.tensors().values()):
+            h.status = "diverged"
+            return
+        views = list(range(min(2, train.num_views)))
+        targets = np.stack([train.target_rgb(i) for i in views])
+        preds = np.stack([self.render(train.cameras[i])[0] for i in views])
+        h.train_psnr = psnr(preds, targets)
+        h.baselines = constant_baselines(targets, train.background)
+        if not np.isfinite(h.loss).all() or np.isnan(h.train_psnr):
+            h.status = "diverged"
+        else:
+            h.status = "collapsed" if is_collapsed(h.train_psnr, h.baselines) else "ok"
+
+    def build_info(self) -> dict[str, Any]:
+        """Run health for the harness and sweeps: status ("ok", "collapsed", "diverged"), final
+        loss, train-view PSNR and its constant baselines, steps, training seconds, Gaussians."""
+        h = self.history
+        return {
+            "status": h.status,
+            "final_loss": h.loss[-1] if h.loss else None,
+            "train_psnr": h.train_psnr,
+            "baselines": dict(h.baselines),
+            "steps": h.step[-1] if h.step else 0,
+            "train_seconds": h.seconds[-1] if h.seconds else 0.0,
+            "gaussians": len(self.gaussians) if self.gaussians is not None else 0,
+        }
+
+    # ------------------------------------------------------------------ queries
+    def _ready(self) -> G.Gaussians:
+        if self.gaussians is None:
+            raise RuntimeError("gaussian_splats: build() or load() first")
+        return self.gaussians
+
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        pts = check_points(points)
+        g = self._ready()
+        if self._grid is None:
+            self._grid = G.build_density_grid(g)
+        return np.clip(G.density(self._grid, pts), 0.0, 1.0).astype(np.float32)
+
+    @torch.no_grad()
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """One view: rgb (H, W, 3) float32 in [0, 1] on the background; depth (H, W) float32
+        metres (expected depth), NaN where the accumulated opacity is below 0.5."""
+        g = self._ready()
+        dev, backend = self._device_backend()
+        if dev.type != "cpu":
+            g = G.Gaussians(**{k: v.to(dev) for k, v in g.tensors().items()})
+        bg = torch.from_numpy(self.background).to(dev)
+        out = T.render_view(g, raster.View.of(camera, dev), g.degree, bg, backend)
+        rgb = out.rgb.clamp(0, 1).cpu().numpy().astype(np.float32)
+        return rgb, out.depth.cpu().numpy().astype(np.float32)
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        """(n, 3) float32 centres of Gaussians with opacity >= 0.5 (all, if none), seeded draw."""
+        g = self._ready()
+        means = g.means.numpy()
+        strong = torch.sigmoid(g.opacity_logits).numpy() >= 0.5
+        pool = means[strong] if strong.any() else means
+        if len(pool) == 0:
+            raise RuntimeError("gaussian_splats: the map holds no Gaussians")
+        rng = np.random.default_rng(0)
+        return pool[rng.integers(0, len(pool), n)].astype(np.float32)
+
+    # ------------------------------------------------------------------ files
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        return ply.write(path, self._ready(), self.background, self.p.to_dict())
+
+    def size(self) -> int:
+        return ply.size(self._ready(), self.background, self.p.to_dict())
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a 3DGS PLY (ours, or any other: default parameters at its SH degree).
+
+        Raises:
+            FileNotFoundError: no such file. InputError: a malformed file, or parameters
+            that fail `Params`' bounds or disagree with the file's SH degree (names the file).
+        """
+        g, background, params = ply.read(path)
+        name = Path(path).name
+        try:
+            p = cls.Params(**params) if params is not None else cls.Params(sh_degree=g.degree)
+        except (TypeError, ParamError) as exc:
+            raise InputError(f"{name}: bad params comment: {exc}") from None
+        if p.sh_degree != g.degree:
+            raise InputError(f"{name}: params say sh_degree {p.sh_degree}, the file holds degree {g.degree}")
+        rep = cls(p)
+        rep.gaussians = g
+        rep.background = background
+        return rep

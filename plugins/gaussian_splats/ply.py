@@ -1,0 +1,131 @@
+"""The standard 3DGS PLY: what the Inria code writes and gsplat, SuperSplat and web viewers read.
+
+One `vertex` element of float32 properties, in the Inria order: x, y, z, nx, ny, nz (zeros),
+f_dc_0..2, f_rest_0..(3 (K - 1) - 1) channel-major (all of red's higher bands, then green's,
+then blue's), opacity (logit), scale_0..2 (log metres), rot_0..3 (w, x, y, z). repbench adds
+header comments only: a format line, the render background and the build parameters as one
+JSON line, so any 3DGS file loads (with default parameters and a white background) and ours
+open in any 3DGS viewer.
+
+Reading goes through `repbench.plugins._ply.read_ply`: the header is bounded and its vertex
+count checked against the body before anything is allocated; the f_rest count must be one of
+an SH degree 0..3's (0, 9, 24, 45); every value must be finite.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from repbench.core.errors import InputError
+from repbench.plugins import _ply
+from repbench.plugins.gaussian_splats.gaussians import Gaussians, sh_bases
+
+FORMAT_COMMENT = "repbench.gaussian_splats/1"
+PARAMS_PREFIX = "params "
+#: f_rest property count -> SH degree
+REST_DEGREE = {3 * (sh_bases(d) - 1): d for d in range(4)}
+
+
+def property_names(degree: int) -> list[str]:
+    """The vertex properties of a degree's file, in the Inria order."""
+    rest = 3 * (sh_bases(degree) - 1)
+    return (
+        ["x", "y", "z", "nx", "ny", "nz"]
+        + [f"f_dc_{i}" for i in range(3)]
+        + [f"f_rest_{i}" for i in range(rest)]
+        + ["opacity"]
+        + [f"scale_{i}" for i in range(3)]
+        + [f"rot_{i}" for i in range(4)]
+    )
+
+
+def vertex_array(g: Gaussians) -> NDArray[Any]:
+    """(N,) structured float32 array of the Gaussians in the 3DGS layout."""
+    n = len(g)
+    cols = [
+        g.means,
+        torch.zeros(n, 3),
+        g.sh_dc.reshape(n, 3),
+        # (N, K-1, 3) -> (N, 3, K-1): channel-major, as the Inria code flattens it
+        g.sh_rest.transpose(1, 2).reshape(n, -1),
+        g.opacity_logits.reshape(n, 1),
+        g.log_scales,
+        g.quats,
+    ]
+    flat = torch.cat([c.detach().float().cpu() for c in cols], 1).numpy()
+    names = property_names(g.degree)
+    arr = np.empty(n, np.dtype([(k, "<f4") for k in names]))
+    for j, k in enumerate(names):
+        arr[k] = flat[:, j]
+    return arr
+
+
+def comments(background: NDArray[np.float32], params: dict[str, Any]) -> list[str]:
+    return [FORMAT_COMMENT, _ply.background_comment(background), PARAMS_PREFIX + json.dumps(params)]
+
+
+def write(path: str | os.PathLike[str], g: Gaussians, background: NDArray[np.float32], params: dict[str, Any]) -> Path:
+    """Write the Gaussians atomically as a binary little-endian 3DGS PLY."""
+    return _ply.write_ply(path, [("vertex", vertex_array(g))], comments=comments(background, params))
+
+
+def size(g: Gaussians, background: NDArray[np.float32], params: dict[str, Any]) -> int:
+    """The bytes `write` writes, without writing."""
+    arr = np.empty(len(g), np.dtype([(k, "<f4") for k in property_names(g.degree)]))
+    return _ply.ply_size([("vertex", arr)], comments=comments(background, params))
+
+
+def read(path: str | os.PathLike[str]) -> tuple[Gaussians, NDArray[np.float32], dict[str, Any] | None]:
+    """Gaussians, background and (when the file has them) the build parameters of a 3DGS PLY.
+
+    Raises:
+        FileNotFoundError: no such file. InputError: not a 3DGS PLY, a property missing, an
+        f_rest count of no SH degree 0..3, a non-finite value (the message names the file).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"gaussian_splats: no such file {path}")
+    ply = _ply.read_ply(path)
+    vert = ply.require("vertex", ["x", "y", "z", "opacity"])
+    names = vert.dtype.names or ()
+    n_rest = sum(1 for k in names if k.startswith("f_rest_"))
+    if n_rest not in REST_DEGREE:
+        raise InputError(f"{ply.name}: {n_rest} f_rest properties is no SH degree 0..3 (0, 9, 24 or 45)")
+    degree = REST_DEGREE[n_rest]
+    want = property_names(degree)
+    ply.require("vertex", want)
+    cols = np.stack([vert[k].astype(np.float32) for k in want], 1)
+    if not np.isfinite(cols).all():
+        raise InputError(f"{ply.name}: a Gaussian property is NaN or infinite")
+    t = torch.from_numpy(np.ascontiguousarray(cols))
+    n, k = len(t), sh_bases(degree)
+    rest0 = 9 + 3 * (k - 1)
+    quats = t[:, rest0 + 4 : rest0 + 8]
+    if len(quats) and bool((quats.norm(dim=1) == 0).any()):
+        raise InputError(f"{ply.name}: a Gaussian has a zero rotation quaternion")
+    g = Gaussians(
+        means=t[:, 0:3].clone(),
+        log_scales=t[:, rest0 + 1 : rest0 + 4].clone(),
+        quats=quats.clone(),
+        opacity_logits=t[:, rest0].clone(),
+        sh_dc=t[:, 6:9].reshape(n, 1, 3).clone(),
+        sh_rest=t[:, 9:rest0].reshape(n, 3, k - 1).transpose(1, 2).contiguous(),
+    )
+    background = _ply.parse_background(ply.name, ply.comments)
+    params = None
+    for c in ply.comments:
+        if c.startswith(PARAMS_PREFIX):
+            try:
+                params = json.loads(c[len(PARAMS_PREFIX) :])
+            except json.JSONDecodeError as exc:
+                raise InputError(f"{ply.name}: malformed params comment: {exc}") from None
+            if not isinstance(params, dict):
+                raise InputError(f"{ply.name}: params comment must be a JSON object")
+    return g, background, params
