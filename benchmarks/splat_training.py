@@ -57,7 +57,10 @@ def run_splats(captures: Any, seconds: float, eval_every: float, overrides: dict
             rep.gaussians = g  # the trainer's live Gaussians (a detached copy)
             p = evaluate(rep, captures, test)
             curve.append({"seconds": train_s, "step": step, "psnr": p, "gaussians": len(g)})
-            print(f"[splats] {train_s:7.1f} s  step {step:6d}  n {len(g):6d}  test PSNR {p:6.2f} dB", file=sys.stderr)
+            print(
+                f"[splats] {train_s:7.1f} s  step {step:6d}  n {len(g):6d}  test PSNR {p:6.2f} dB",
+                file=sys.stderr,
+            )
             next_eval[0] = train_s + eval_every
         return False
 
@@ -66,7 +69,9 @@ def run_splats(captures: Any, seconds: float, eval_every: float, overrides: dict
     wall = time.perf_counter() - t0
     h = rep.history
     final = evaluate(rep, captures, test)
-    curve.append({"seconds": h.seconds[-1], "step": h.step[-1], "psnr": final, "gaussians": len(rep.gaussians or [])})
+    curve.append(
+        {"seconds": h.seconds[-1], "step": h.step[-1], "psnr": final, "gaussians": len(rep.gaussians or [])}
+    )
     return {
         "plugin": "gaussian_splats",
         "params": params.to_dict(),
@@ -101,7 +106,12 @@ def run_nerf(captures: Any, seconds: float, eval_every: float) -> dict[str, Any]
     rep.build(captures, callback=callback, max_seconds=seconds)
     h = rep.history
     curve.append({"seconds": h.seconds[-1], "step": h.step[-1], "psnr": evaluate(rep, captures, test)})
-    return {"plugin": "tiny_nerf", "params": params.to_dict(), "curve": curve, "time_to_26db": time_to(curve, TARGET_DB)}
+    return {
+        "plugin": "tiny_nerf",
+        "params": params.to_dict(),
+        "curve": curve,
+        "time_to_26db": time_to(curve, TARGET_DB),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:

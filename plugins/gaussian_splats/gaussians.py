@@ -20,7 +20,13 @@ from repbench.core.captures import CaptureSet
 # real spherical-harmonics constants, in the order the Inria code and gsplat evaluate them
 SH_C0 = 0.28209479177387814
 SH_C1 = 0.4886025119029199
-SH_C2 = (1.0925484305920792, -1.0925484305920792, 0.31539156525252005, -1.0925484305920792, 0.5462742152960396)
+SH_C2 = (
+    1.0925484305920792,
+    -1.0925484305920792,
+    0.31539156525252005,
+    -1.0925484305920792,
+    0.5462742152960396,
+)
 SH_C3 = (
     -0.5900435899266435,
     2.890611442640554,
@@ -165,9 +171,7 @@ def depth_points(captures: CaptureSet) -> tuple[NDArray[np.float64], NDArray[np.
     return np.concatenate(pts), np.concatenate(cols)
 
 
-def init_from_depth(
-    captures: CaptureSet, n: int, degree: int, opacity: float, seed: int
-) -> Gaussians:
+def init_from_depth(captures: CaptureSet, n: int, degree: int, opacity: float, seed: int) -> Gaussians:
     """Gaussians at `n` depth points of the train views (drawn without replacement, seeded).
 
     Each is isotropic with a scale of the mean distance to its 3 nearest neighbours among the
@@ -233,7 +237,7 @@ def build_density_grid(g: Gaussians) -> DensityGrid:
     cov = covariances(g.log_scales.detach().double(), g.quats.detach().double()).cpu().numpy()
     opac = torch.sigmoid(g.opacity_logits.detach().double()).cpu().numpy()
     half = SUPPORT_SIGMAS * np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))  # (N, 3)
-    prec = np.linalg.inv(cov + np.eye(3) * 1e-18)
+    prec = np.linalg.inv(cov + np.eye(3) * 1e-18).astype(np.float64)
     if len(means) == 0:
         e = np.zeros(0, np.int64)
         return DensityGrid(np.zeros(3), 1.0, np.ones(3, np.int64), e, e, means, prec, opac)

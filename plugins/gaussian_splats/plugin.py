@@ -34,8 +34,7 @@ from repbench.core.metrics import constant_baselines, is_collapsed, psnr
 from repbench.core.params import RepParams, param
 from repbench.core.representation import PROFILES, Representation, check_points
 from repbench.plugins.gaussian_splats import gaussians as G
-from repbench.plugins.gaussian_splats import ply
-from repbench.plugins.gaussian_splats import raster
+from repbench.plugins.gaussian_splats import ply, raster
 from repbench.plugins.gaussian_splats import train as T
 
 
@@ -43,7 +42,9 @@ class GaussianSplatsMap(Representation):
     """3D Gaussians fitted to the train views (see the module doc for query, render, surface)."""
 
     name: ClassVar[str] = "gaussian_splats"
-    description: ClassVar[str] = "3D Gaussian splatting (3DGS recipe; gsplat on CUDA, PyTorch rasterizer on CPU)"
+    description: ClassVar[str] = (
+        "3D Gaussian splatting (3DGS recipe; gsplat on CUDA, PyTorch rasterizer on CPU)"
+    )
     suffix: ClassVar[str] = ".ply"
     #: the rate-distortion sweep's size lever: the Gaussian budget
     rate_distortion_grid: ClassVar[dict[str, list[Any]]] = {"max_gaussians": [1000, 3000, 10000, 30000]}
@@ -51,14 +52,20 @@ class GaussianSplatsMap(Representation):
     @dataclass(frozen=True)
     class Params(RepParams):
         iterations: int = param(3000, "Training steps (one train view each).", ge=1)
-        sh_degree: int = param(3, "Spherical-harmonics degree of the colour (bands added during training).", ge=0, le=3)
-        init_points: int = param(10000, "Gaussians drawn from the train depth points at the start.", ge=1, le=1 << 24)
+        sh_degree: int = param(
+            3, "Spherical-harmonics degree of the colour (bands added during training).", ge=0, le=3
+        )
+        init_points: int = param(
+            10000, "Gaussians drawn from the train depth points at the start.", ge=1, le=1 << 24
+        )
         max_gaussians: int = param(
             30000, "Gaussian budget: densification never grows past it (the size lever).", ge=1, le=1 << 24
         )
         init_opacity: float = param(0.1, "Opacity of the initial Gaussians.", gt=0, lt=1)
         lr_means: float = param(1.6e-4, "Position learning rate x scene scale (start).", gt=0)
-        lr_means_final: float = param(1.6e-6, "Position learning rate x scene scale (end, exponential).", gt=0)
+        lr_means_final: float = param(
+            1.6e-6, "Position learning rate x scene scale (end, exponential).", gt=0
+        )
         lr_scales: float = param(5e-3, "Log-scale learning rate.", gt=0)
         lr_quats: float = param(1e-3, "Rotation learning rate.", gt=0)
         lr_opacity: float = param(5e-2, "Opacity-logit learning rate.", gt=0)
@@ -67,11 +74,18 @@ class GaussianSplatsMap(Representation):
         densify: bool = param(True, "Clone, split and prune on the scaled 3DGS schedule.")
         opacity_reset: bool = param(True, "Reset opacities every 1/10 of the run (3DGS's 3000 of 30000).")
         grow_grad2d: float = param(2e-4, "Mean view-space gradient (NDC) above which a Gaussian grows.", gt=0)
-        grow_scale3d: float = param(0.01, "Largest scale (x scene scale) up to which growth clones, above splits.", gt=0)
+        grow_scale3d: float = param(
+            0.01, "Largest scale (x scene scale) up to which growth clones, above splits.", gt=0
+        )
         prune_opacity: float = param(0.005, "Gaussians below this opacity are pruned.", ge=0, lt=0.5)
         prune_scale3d: float = param(0.1, "Gaussians larger than this x scene scale are pruned.", gt=0)
+        time_budget: float = param(
+            0.0, "Stop training after this many seconds (0: none); the schedule stays step-based.", ge=0
+        )
         seed: int = param(0, "Seed of the initial draw, view order and splits.", ge=0)
-        device: str = param("auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda"))
+        device: str = param(
+            "auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda")
+        )
         backend: str = param(
             "auto",
             "Rasterizer: auto (gsplat on CUDA when installed, else torch), torch or gsplat (CUDA).",
@@ -104,15 +118,20 @@ class GaussianSplatsMap(Representation):
         """Named profiles.
 
         smoke: 20 steps from 200 Gaussians (degree 1), about a second on the 32x32 fixture.
-        quick: the defaults (3000 steps); see benchmarks/splat_training.py for its time.
-        paper: 3DGS's own 30 000 steps.
+        quick: 1000 steps or 120 s of training, whichever comes first (one thread: on the
+            shared 2-core EPYC a second thread made each step slower, not faster). Measured
+            under a load average of 12-16: 74 steps in 100 s reached 25.8 dB on the default
+            capture's test views (benchmarks/splat_training.py).
+        paper: 3DGS's own 30 000 steps, no time limit.
         """
         if profile not in PROFILES:
             raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
         if profile == "smoke":
-            return cls.Params(iterations=20, sh_degree=1, init_points=200, max_gaussians=600, log_every=5)
+            return cls.Params(
+                iterations=20, sh_degree=1, init_points=200, max_gaussians=600, log_every=5, threads=1
+            )
         if profile == "quick":
-            return cls.Params()
+            return cls.Params(iterations=1000, time_budget=120.0, threads=1)
         return cls.Params(iterations=30000, max_gaussians=300000)
 
     @property
@@ -157,7 +176,9 @@ class GaussianSplatsMap(Representation):
             init = G.init_from_depth(train, p.init_points, p.sh_degree, p.init_opacity, p.seed)
             init = G.Gaussians(**{k: v.to(dev) for k, v in init.tensors().items()})
             bg = torch.from_numpy(self.background).to(dev)
-            g, self.history = T.train(init, train, bg, self._config(backend, max_seconds), callback)
+            limits = [t for t in (max_seconds, p.time_budget or None) if t is not None]
+            cfg = self._config(backend, min(limits) if limits else None)
+            g, self.history = T.train(init, train, bg, cfg, callback)
             self.gaussians = G.Gaussians(**{k: v.cpu() for k, v in g.tensors().items()})
             self._grid = None
             self._check_health(train)

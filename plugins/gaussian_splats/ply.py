@@ -71,7 +71,9 @@ def comments(background: NDArray[np.float32], params: dict[str, Any]) -> list[st
     return [FORMAT_COMMENT, _ply.background_comment(background), PARAMS_PREFIX + json.dumps(params)]
 
 
-def write(path: str | os.PathLike[str], g: Gaussians, background: NDArray[np.float32], params: dict[str, Any]) -> Path:
+def write(
+    path: str | os.PathLike[str], g: Gaussians, background: NDArray[np.float32], params: dict[str, Any]
+) -> Path:
     """Write the Gaussians atomically as a binary little-endian 3DGS PLY."""
     return _ply.write_ply(path, [("vertex", vertex_array(g))], comments=comments(background, params))
 

@@ -183,9 +183,7 @@ def _pairs(p: Projected, width: int, height: int) -> tuple[torch.Tensor, torch.T
     return gid, px, py
 
 
-def _pair_alpha(
-    feat: torch.Tensor, px: torch.Tensor, py: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+def _pair_alpha(feat: torch.Tensor, px: torch.Tensor, py: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Alpha and exponent of pairs from gathered features (u, v, a, b, c, opacity, ...)."""
     dx = px.to(feat.dtype) + 0.5 - feat[:, 0]
     dy = py.to(feat.dtype) + 0.5 - feat[:, 1]

@@ -265,7 +265,9 @@ def reset_opacity(opt: torch.optim.Adam, g: Gaussians, cfg: TrainConfig) -> None
 
 
 # ----------------------------------------------------------------------------------- loop
-def render_view(g: Gaussians, view: raster.View, degree: int, bg: torch.Tensor, backend: str) -> raster.Rendered:
+def render_view(
+    g: Gaussians, view: raster.View, degree: int, bg: torch.Tensor, backend: str
+) -> raster.Rendered:
     """Render with the chosen backend ("torch" or "gsplat")."""
     if backend == "gsplat":
         return raster.render_gsplat(g, view, degree, bg)

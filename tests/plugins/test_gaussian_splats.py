@@ -32,7 +32,9 @@ def _camera(width: int = 16, height: int = 12) -> Camera:
     return Camera.from_fov(40.0, width, height, c2w)
 
 
-def _random_gaussians(n: int, seed: int, degree: int = 2, opacity_range: tuple[float, float] = (0.05, 0.99)) -> G.Gaussians:
+def _random_gaussians(
+    n: int, seed: int, degree: int = 2, opacity_range: tuple[float, float] = (0.05, 0.99)
+) -> G.Gaussians:
     gen = torch.Generator().manual_seed(seed)
     u = lambda *s: torch.rand(*s, generator=gen)  # noqa: E731
     opa = opacity_range[0] + (opacity_range[1] - opacity_range[0]) * u(n)
@@ -101,7 +103,9 @@ def test_projection_agrees_with_the_camera_and_an_autograd_jacobian() -> None:
         cov2 = jac @ cov[i] @ jac.T + raster.EPS2D * torch.eye(2, dtype=torch.float64)
         conic = torch.linalg.inv(cov2)
         got = proj.conics[i].double()
-        np.testing.assert_allclose([got[0], got[1], got[2]], [conic[0, 0], conic[0, 1], conic[1, 1]], rtol=1e-3)
+        np.testing.assert_allclose(
+            [got[0], got[1], got[2]], [conic[0, 0], conic[0, 1], conic[1, 1]], rtol=1e-3
+        )
 
 
 def test_sh_degree_zero_is_the_dc_colour_and_higher_bands_depend_on_direction() -> None:
@@ -110,9 +114,13 @@ def test_sh_degree_zero_is_the_dc_colour_and_higher_bands_depend_on_direction() 
     np.testing.assert_allclose(G.eval_sh(0, g.sh, d1).numpy(), (G.SH_C0 * g.sh_dc[:, 0]).numpy())
     assert not torch.allclose(G.eval_sh(3, g.sh, d1), G.eval_sh(3, g.sh, -d1))
     # each band is orthogonal to the constant: averaged over many directions only DC is left
-    dirs = torch.nn.functional.normalize(torch.randn(200000, 3, generator=torch.Generator().manual_seed(1)), dim=-1)
+    dirs = torch.nn.functional.normalize(
+        torch.randn(200000, 3, generator=torch.Generator().manual_seed(1)), dim=-1
+    )
     sh = g.sh[:1].expand(len(dirs), -1, -1)
-    np.testing.assert_allclose(G.eval_sh(3, sh, dirs).mean(0).numpy(), G.eval_sh(0, sh[:1], dirs[:1])[0].numpy(), atol=1e-2)
+    np.testing.assert_allclose(
+        G.eval_sh(3, sh, dirs).mean(0).numpy(), G.eval_sh(0, sh[:1], dirs[:1])[0].numpy(), atol=1e-2
+    )
 
 
 # ------------------------------------------------------------------------- training
@@ -165,11 +173,13 @@ def test_refine_clones_small_splits_large_and_prunes_transparent() -> None:
     g.opacity_logits[3] = -10.0  # below prune_opacity
     opt, g = _adam_after_one_step(g)
     stats = T.GradStats(torch.tensor([1.0, 1.0, 0.0, 0.0]), torch.ones(4))
-    out = T.refine(opt, g, stats, _cfg(), 1.0, False, torch.Generator().manual_seed(0))
+    out = T.refine(opt, g, stats, _cfg(), 1.0, False, torch.Generator().manual_seed(0)).detached()
     # kept: 0, 2 (3 pruned, 1 split away); new: 2 children of 1, then a clone of 0
     assert len(out) == 5
     np.testing.assert_array_equal(out.means[0].numpy(), g.means[0].detach().numpy())
-    np.testing.assert_allclose(out.log_scales[2:4].numpy(), np.log(0.5 / 1.6) * np.ones((2, 3)), rtol=1e-6)
+    child = (g.log_scales[1].detach() - math.log(1.6)).numpy()
+    np.testing.assert_allclose(out.log_scales[2:4].numpy(), np.stack([child, child]), rtol=1e-6)
+    assert not np.allclose(out.means[2].numpy(), out.means[3].numpy())  # drawn from the parent
     np.testing.assert_array_equal(out.means[4].numpy(), g.means[0].detach().numpy())
     for group in opt.param_groups:  # Adam's moments follow the rows
         t = group["params"][0]
@@ -182,7 +192,8 @@ def test_refine_respects_the_budget() -> None:
     g.log_scales = torch.full((4, 3), math.log(0.001))
     opt, g = _adam_after_one_step(g)
     stats = T.GradStats(torch.tensor([1.0, 3.0, 2.0, 0.0]), torch.ones(4))
-    out = T.refine(opt, g, stats, _cfg(max_gaussians=6), 1.0, False, torch.Generator().manual_seed(0))
+    cfg = _cfg(init_points=4, max_gaussians=6)
+    out = T.refine(opt, g, stats, cfg, 1.0, False, torch.Generator().manual_seed(0)).detached()
     assert len(out) == 6  # the two strongest gradients (1, 2) were cloned
     np.testing.assert_array_equal(out.means[4:].numpy(), g.means[[1, 2]].detach().numpy())
 
@@ -216,7 +227,9 @@ def test_a_non_finite_loss_is_diverged(sphere_captures: CaptureSet, monkeypatch:
     assert rep.build_info()["steps"] == 1
 
 
-def test_non_finite_parameters_are_diverged(sphere_captures: CaptureSet, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_non_finite_parameters_are_diverged(
+    sphere_captures: CaptureSet, monkeypatch: pytest.MonkeyPatch
+) -> None:
     real = T.train
 
     def poisoned(*args: Any, **kw: Any) -> Any:
@@ -303,7 +316,12 @@ def test_a_foreign_3dgs_ply_loads_with_defaults(tmp_path: Path) -> None:
 
 
 def _header(n: int, props: list[str], comments: tuple[str, ...] = ()) -> bytes:
-    lines = ["ply", "format binary_little_endian 1.0", *[f"comment {c}" for c in comments], f"element vertex {n}"]
+    lines = [
+        "ply",
+        "format binary_little_endian 1.0",
+        *[f"comment {c}" for c in comments],
+        f"element vertex {n}",
+    ]
     lines += [f"property float {p}" for p in props] + ["end_header", ""]
     return "\n".join(lines).encode()
 
@@ -312,20 +330,19 @@ def _header(n: int, props: list[str], comments: tuple[str, ...] = ()) -> bytes:
     ("data", "match"),
     [
         (_header(10**12, ply.property_names(0)) + b"\0" * 56, "declares"),
-        (_header(1, ply.property_names(0)[:-1] + ["f_rest_0"] * 0) + b"\0" * 52, "rot_3"),
-        (_header(1, [*ply.property_names(0), "f_rest_0"]) + b"\0" * 60, "no SH degree"),
-        (_header(1, ply.property_names(0)) + np.full(14, np.nan, "<f4").tobytes(), "NaN"),
-        (_header(1, ply.property_names(0)) + np.zeros(14, "<f4").tobytes(), "quaternion"),
+        (_header(1, ply.property_names(0)[:-1]) + b"\0" * 64, "rot_3"),
+        (_header(1, [*ply.property_names(0), "f_rest_0"]) + b"\0" * 72, "no SH degree"),
+        (_header(1, ply.property_names(0)) + np.full(17, np.nan, "<f4").tobytes(), "NaN"),
+        (_header(1, ply.property_names(0)) + np.zeros(17, "<f4").tobytes(), "quaternion"),
         (
-            _header(1, ply.property_names(0), ('params {"iterations": -1}',))
-            + np.ones(14, "<f4").tobytes(),
+            _header(1, ply.property_names(0), ('params {"iterations": -1}',)) + np.ones(17, "<f4").tobytes(),
             "iterations",
         ),
         (
-            _header(1, ply.property_names(0), ('params {"sh_degree": 2}',)) + np.ones(14, "<f4").tobytes(),
+            _header(1, ply.property_names(0), ('params {"sh_degree": 2}',)) + np.ones(17, "<f4").tobytes(),
             "sh_degree",
         ),
-        (_header(1, ply.property_names(0), ("params [1",)) + np.ones(14, "<f4").tobytes(), "params"),
+        (_header(1, ply.property_names(0), ("params [1",)) + np.ones(17, "<f4").tobytes(), "params"),
         (b"not a ply at all\x00\x01", "not a PLY"),
     ],
 )
