@@ -206,7 +206,7 @@ def init_from_depth(captures: CaptureSet, n: int, degree: int, opacity: float, s
 
 # ------------------------------------------------------------------------------- density
 #: at most this many (cell, Gaussian) pairs in the query grid before its cells are coarsened
-MAX_GRID_PAIRS = 1 << 24
+MAX_GRID_PAIRS = 1 << 22
 #: points evaluated per chunk of the density sum
 QUERY_CHUNK = 1 << 13
 

@@ -72,7 +72,9 @@ class GaussianSplatsMap(Representation):
         lr_sh: float = param(2.5e-3, "Colour (f_dc) learning rate; the higher bands take 1/20 of it.", gt=0)
         ssim_lambda: float = param(0.2, "Loss weight of D-SSIM against L1 (3DGS: 0.2).", ge=0, le=1)
         densify: bool = param(True, "Clone, split and prune on the scaled 3DGS schedule.")
-        opacity_reset: bool = param(True, "Reset opacities every 1/10 of the run (3DGS's 3000 of 30000).")
+        opacity_reset: bool = param(
+            True, "Reset opacities every 1/10 of the run (3DGS: 3000 of 30000), at least 200 steps apart."
+        )
         grow_grad2d: float = param(2e-4, "Mean view-space gradient (NDC) above which a Gaussian grows.", gt=0)
         grow_scale3d: float = param(
             0.01, "Largest scale (x scene scale) up to which growth clones, above splits.", gt=0
@@ -91,7 +93,9 @@ class GaussianSplatsMap(Representation):
             "Rasterizer: auto (gsplat on CUDA when installed, else torch), torch or gsplat (CUDA).",
             choices=("auto", "torch", "gsplat"),
         )
-        threads: int = param(0, "torch CPU threads during build; 0 keeps torch's setting.", ge=0)
+        threads: int = param(
+            1, "torch CPU threads during build; 0 keeps torch's (1 measured fastest on the shared CPU).", ge=0
+        )
         log_every: int = param(50, "Steps between history entries.", ge=1)
 
         def validate(self) -> None:
@@ -127,11 +131,9 @@ class GaussianSplatsMap(Representation):
         if profile not in PROFILES:
             raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
         if profile == "smoke":
-            return cls.Params(
-                iterations=20, sh_degree=1, init_points=200, max_gaussians=600, log_every=5, threads=1
-            )
+            return cls.Params(iterations=20, sh_degree=1, init_points=200, max_gaussians=600, log_every=5)
         if profile == "quick":
-            return cls.Params(iterations=1000, time_budget=120.0, threads=1)
+            return cls.Params(iterations=1000, time_budget=120.0)
         return cls.Params(iterations=30000, max_gaussians=300000)
 
     @property
@@ -267,7 +269,13 @@ class GaussianSplatsMap(Representation):
         if dev.type != "cpu":
             g = G.Gaussians(**{k: v.to(dev) for k, v in g.tensors().items()})
         bg = torch.from_numpy(self.background).to(dev)
-        out = T.render_view(g, raster.View.of(camera, dev), g.degree, bg, backend)
+        old_threads = torch.get_num_threads()
+        if self.p.threads > 0:  # renders run on as many threads as training did
+            torch.set_num_threads(self.p.threads)
+        try:
+            out = T.render_view(g, raster.View.of(camera, dev), g.degree, bg, backend)
+        finally:
+            torch.set_num_threads(old_threads)
         rgb = out.rgb.clamp(0, 1).cpu().numpy().astype(np.float32)
         return rgb, out.depth.cpu().numpy().astype(np.float32)
 
