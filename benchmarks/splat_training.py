@@ -46,7 +46,9 @@ def run_splats(captures: Any, seconds: float, eval_every: float, overrides: dict
     from repbench.plugins.gaussian_splats.plugin import GaussianSplatsMap
 
     given = GaussianSplatsMap.Params.from_strings(overrides)
-    params = GaussianSplatsMap.profile_params("quick").replace(**{k: getattr(given, k) for k in overrides})
+    # the quick profile's own 120 s cap would cut the run short: --seconds is the budget here
+    quick = GaussianSplatsMap.profile_params("quick").replace(time_budget=0.0)
+    params = quick.replace(**{k: getattr(given, k) for k in overrides})
     rep = GaussianSplatsMap(params)
     test = [int(i) for i in captures.test]
     curve: list[dict[str, float]] = []
