@@ -56,7 +56,10 @@ class GaussianSplatsMap(Representation):
             3, "Spherical-harmonics degree of the colour (bands added during training).", ge=0, le=3
         )
         init_points: int = param(
-            10000, "Gaussians drawn from the train depth points at the start.", ge=1, le=1 << 24
+            10000,
+            "Gaussians drawn from the train depth points at the start (at most max_gaussians).",
+            ge=1,
+            le=1 << 24,
         )
         max_gaussians: int = param(
             30000, "Gaussian budget: densification never grows past it (the size lever).", ge=1, le=1 << 24
@@ -99,11 +102,6 @@ class GaussianSplatsMap(Representation):
         log_every: int = param(50, "Steps between history entries.", ge=1)
 
         def validate(self) -> None:
-            if self.init_points > self.max_gaussians:
-                raise ParamError(
-                    f"GaussianSplatsMap.Params.init_points: must be <= max_gaussians "
-                    f"({self.max_gaussians}), got {self.init_points}"
-                )
             if self.lr_means_final > self.lr_means:
                 raise ParamError(
                     f"GaussianSplatsMap.Params.lr_means_final: must be <= lr_means ({self.lr_means}), "
@@ -175,7 +173,9 @@ class GaussianSplatsMap(Representation):
         try:
             torch.manual_seed(p.seed)
             self.background = train.background.astype(np.float32)
-            init = G.init_from_depth(train, p.init_points, p.sh_degree, p.init_opacity, p.seed)
+            # the budget caps the initial draw too, so max_gaussians alone sets the size
+            n0 = min(p.init_points, p.max_gaussians)
+            init = G.init_from_depth(train, n0, p.sh_degree, p.init_opacity, p.seed)
             init = G.Gaussians(**{k: v.to(dev) for k, v in init.tensors().items()})
             bg = torch.from_numpy(self.background).to(dev)
             limits = [t for t in (max_seconds, p.time_budget or None) if t is not None]

@@ -142,6 +142,12 @@ def test_same_seed_same_result_and_another_seed_differs(sphere_captures: Capture
     assert files[0] != files[2]
 
 
+def test_the_budget_caps_the_initial_draw(sphere_captures: CaptureSet) -> None:
+    rep = GaussianSplatsMap(SMOKE.replace(iterations=2, init_points=200, max_gaussians=50))
+    rep.build(sphere_captures)
+    assert rep.build_info()["gaussians"] <= 50 and rep.history.gaussians[0] == 50
+
+
 def test_densification_grows_within_the_budget_and_prunes(sphere_captures: CaptureSet) -> None:
     params = SMOKE.replace(iterations=60, init_points=100, max_gaussians=160, log_every=1)
     rep = GaussianSplatsMap(params)
@@ -192,7 +198,7 @@ def test_refine_respects_the_budget() -> None:
     g.log_scales = torch.full((4, 3), math.log(0.001))
     opt, g = _adam_after_one_step(g)
     stats = T.GradStats(torch.tensor([1.0, 3.0, 2.0, 0.0]), torch.ones(4))
-    cfg = _cfg(init_points=4, max_gaussians=6)
+    cfg = _cfg(max_gaussians=6)
     out = T.refine(opt, g, stats, cfg, 1.0, False, torch.Generator().manual_seed(0)).detached()
     assert len(out) == 6  # the two strongest gradients (1, 2) were cloned
     np.testing.assert_array_equal(out.means[4:].numpy(), g.means[[1, 2]].detach().numpy())
@@ -245,8 +251,6 @@ def test_non_finite_parameters_are_diverged(
 
 # ------------------------------------------------------------------------- params
 def test_cross_field_params_name_the_field() -> None:
-    with pytest.raises(ParamError, match="init_points"):
-        GaussianSplatsMap.Params(init_points=10, max_gaussians=5)
     with pytest.raises(ParamError, match="lr_means_final"):
         GaussianSplatsMap.Params(lr_means=1e-4, lr_means_final=1e-3)
     with pytest.raises(ParamError, match="sh_degree"):
