@@ -122,8 +122,8 @@ class GaussianSplatsMap(Representation):
         smoke: 20 steps from 200 Gaussians (degree 1), about a second on the 32x32 fixture.
         quick: 1000 steps or 120 s of training, whichever comes first (one thread: on the
             shared 2-core EPYC a second thread made each step slower, not faster). Measured
-            under a load average of 12-16: 74 steps in 100 s reached 25.8 dB on the default
-            capture's test views (benchmarks/splat_training.py).
+            under a load average of 8-13 (benchmarks/splat_training.py, default capture, 11
+            test views): 23.4 dB after 114 s (step 50), 26.2 dB after 238 s (step 100).
         paper: 3DGS's own 30 000 steps, no time limit.
         """
         if profile not in PROFILES:
