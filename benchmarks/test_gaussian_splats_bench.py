@@ -29,6 +29,7 @@ from repbench.plugins.gaussian_splats.plugin import GaussianSplatsMap
 
 @pytest.fixture(scope="module")
 def small_case(default_captures: CaptureSet) -> tuple[raster.Projected, int, int]:
+    torch.set_num_threads(1)  # the plugin's default: a second thread is slower on this shared CPU
     train = default_captures.train_set()
     g = G.init_from_depth(train, 300, 3, 0.5, 0)
     cam = train.cameras[0]
@@ -48,6 +49,7 @@ def test_raster_sorted_pairs(benchmark: Any, small_case: tuple[raster.Projected,
 @pytest.mark.benchmark(group="splats-raster-vs-reference")
 def test_raster_per_pixel_reference(benchmark: Any, small_case: tuple[raster.Projected, int, int]) -> None:
     proj, w, h = small_case
+    benchmark.extra_info["visible_gaussians"] = int((proj.radii > 0).sum())
     benchmark.pedantic(raster.rasterize_reference, args=(proj, w, h, torch.ones(3)), rounds=3, iterations=1)
 
 
