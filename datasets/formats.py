@@ -556,7 +556,10 @@ def _bounds(
     where: Path,
 ) -> NDArray[np.float64]:
     if "bounds" in extra:
-        b = np.asarray(extra["bounds"], np.float64)
+        try:
+            b = np.asarray(extra["bounds"], np.float64)
+        except (TypeError, ValueError):  # e.g. "" or a ragged list: refused below by shape
+            b = np.zeros(0)
         if b.shape != (2, 3) or not np.isfinite(b).all() or (b[1] <= b[0]).any():
             raise CaptureError(f"{where}: repbench.bounds must be [[xmin,ymin,zmin],[xmax,ymax,zmax]]")
         return b
