@@ -7,6 +7,7 @@ import json
 import os
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 from repbench.core.captures import CaptureSet
 
@@ -18,7 +19,7 @@ def cache_root() -> Path:
     return Path(os.environ.get("REPBENCH_CACHE", Path.home() / ".cache" / "repbench"))
 
 
-def cached_capture_dir(object_name: str = "r2d2.urdf", **options: object) -> Path:
+def cached_capture_dir(object_name: str = "r2d2.urdf", **options: Any) -> Path:
     """The capture folder for these generator options, generated now if absent.
 
     The folder name carries a hash of the options and of the file format's version, so
@@ -45,7 +46,7 @@ def cached_capture_dir(object_name: str = "r2d2.urdf", **options: object) -> Pat
     return folder
 
 
-def default_captures(object_name: str = "r2d2.urdf", **options: object) -> CaptureSet:
+def default_captures(object_name: str = "r2d2.urdf", **options: Any) -> CaptureSet:
     """The cached capture set of `object_name` with the paper's defaults (106 views, 100x100)."""
     from repbench.datasets.formats import load_captures
 

@@ -553,7 +553,9 @@ class Octree(Representation[OctreeParams]):
         field = cached_field(
             self,
             (self._state, self._k0, res),
-            lambda: GridDistance(self._state == 1, self._k0 * res, res, signed=False, what="octree"),
+            lambda: GridDistance(
+                self._state == 1, (self._k0 * res).astype(np.float64), res, signed=False, what="octree"
+            ),
         )
         return field(pts)
 

@@ -98,7 +98,7 @@ class Mesh:
 
 def opencv_extrinsic(camera: Camera) -> NDArray[np.float64]:
     """(4, 4) OpenCV world-to-camera extrinsic (x right, y down, z forward) of an OpenGL camera."""
-    return np.linalg.inv(camera.c2w @ GL_TO_CV)
+    return np.asarray(np.linalg.inv(camera.c2w @ GL_TO_CV), np.float64)
 
 
 def intrinsic_matrix(camera: Camera) -> NDArray[np.float64]:

@@ -6,7 +6,7 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 .venv/bin/ruff check .
 .venv/bin/ruff format --check .
-.venv/bin/mypy core datasets bench cli plugins
+bash scripts/mypy.sh
 # the layers cli -> bench -> datasets -> core, plugins -> core ([tool.importlinter] in pyproject.toml)
 .venv/bin/lint-imports --no-cache
 .venv/bin/python -m pytest "$@"

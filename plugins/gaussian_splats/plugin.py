@@ -32,13 +32,71 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.metrics import constant_baselines, is_collapsed, psnr
 from repbench.core.params import RepParams, param
-from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.plugins.gaussian_splats import gaussians as G
 from repbench.plugins.gaussian_splats import ply, raster
 from repbench.plugins.gaussian_splats import train as T
 
 
-class GaussianSplatsMap(Representation):
+@dataclass(frozen=True)
+class GaussianSplatsParams(RepParams):
+    iterations: int = param(3000, "Training steps (one train view each).", ge=1)
+    sh_degree: int = param(
+        3, "Spherical-harmonics degree of the colour (bands added during training).", ge=0, le=3
+    )
+    init_points: int = param(
+        10000,
+        "Gaussians drawn from the train depth points at the start (at most max_gaussians).",
+        ge=1,
+        le=1 << 24,
+    )
+    max_gaussians: int = param(
+        30000, "Gaussian budget: densification never grows past it (the size lever).", ge=1, le=1 << 24
+    )
+    init_opacity: float = param(0.1, "Opacity of the initial Gaussians.", gt=0, lt=1)
+    lr_means: float = param(1.6e-4, "Position learning rate x scene scale (start).", gt=0)
+    lr_means_final: float = param(1.6e-6, "Position learning rate x scene scale (end, exponential).", gt=0)
+    lr_scales: float = param(5e-3, "Log-scale learning rate.", gt=0)
+    lr_quats: float = param(1e-3, "Rotation learning rate.", gt=0)
+    lr_opacity: float = param(5e-2, "Opacity-logit learning rate.", gt=0)
+    lr_sh: float = param(2.5e-3, "Colour (f_dc) learning rate; the higher bands take 1/20 of it.", gt=0)
+    ssim_lambda: float = param(0.2, "Loss weight of D-SSIM against L1 (3DGS: 0.2).", ge=0, le=1)
+    densify: bool = param(True, "Clone, split and prune on the scaled 3DGS schedule.")
+    opacity_reset: bool = param(
+        True, "Reset opacities every 1/10 of the run (3DGS: 3000 of 30000), at least 200 steps apart."
+    )
+    grow_grad2d: float = param(2e-4, "Mean view-space gradient (NDC) above which a Gaussian grows.", gt=0)
+    grow_scale3d: float = param(
+        0.01, "Largest scale (x scene scale) up to which growth clones, above splits.", gt=0
+    )
+    prune_opacity: float = param(0.005, "Gaussians below this opacity are pruned.", ge=0, lt=0.5)
+    prune_scale3d: float = param(0.1, "Gaussians larger than this x scene scale are pruned.", gt=0)
+    time_budget: float = param(
+        0.0, "Stop training after this many seconds (0: none); the schedule stays step-based.", ge=0
+    )
+    seed: int = param(0, "Seed of the initial draw, view order and splits.", ge=0)
+    device: str = param(
+        "auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda")
+    )
+    backend: str = param(
+        "auto",
+        "Rasterizer: auto (gsplat on CUDA when installed, else torch), torch or gsplat (CUDA).",
+        choices=("auto", "torch", "gsplat"),
+    )
+    threads: int = param(
+        1, "torch CPU threads during build; 0 keeps torch's (1 measured fastest on the shared CPU).", ge=0
+    )
+    log_every: int = param(50, "Steps between history entries.", ge=1)
+
+    def validate(self) -> None:
+        if self.lr_means_final > self.lr_means:
+            raise ParamError(
+                f"GaussianSplatsParams.lr_means_final: must be <= lr_means ({self.lr_means}), "
+                f"got {self.lr_means_final}"
+            )
+
+
+class GaussianSplatsMap(Representation[GaussianSplatsParams]):
     """3D Gaussians fitted to the train views (see the module doc for query, render, surface)."""
 
     name: ClassVar[str] = "gaussian_splats"
@@ -47,96 +105,30 @@ class GaussianSplatsMap(Representation):
     )
     suffix: ClassVar[str] = ".ply"
     #: the rate-distortion sweep's size lever: the Gaussian budget
-    rate_distortion_grid: ClassVar[dict[str, list[Any]]] = {"max_gaussians": [1000, 3000, 10000, 30000]}
+    rate_distortion = RateDistortion("max_gaussians", (1000, 3000, 10000, 30000))
+    #: smoke: 20 steps from 200 Gaussians (degree 1), about a second on the 32x32 fixture.
+    #: quick: 1000 steps or 120 s of training, whichever comes first (one thread: on the shared
+    #: 2-core machine a second thread made each step slower, not faster). Measured under a load
+    #: average of 8-13 (benchmarks/splat_training.py, default capture, 11 test views): 23.4 dB
+    #: after 114 s (step 50), 26.2 dB after 238 s (step 100).
+    #: paper: 3DGS's own 30 000 steps, no time limit.
+    profiles: ClassVar[Profiles] = {
+        "smoke": {"iterations": 20, "sh_degree": 1, "init_points": 200, "max_gaussians": 600, "log_every": 5},
+        "quick": {"iterations": 1000, "time_budget": 120.0},
+        "paper": {"iterations": 30000, "max_gaussians": 300000},
+    }
 
-    @dataclass(frozen=True)
-    class Params(RepParams):
-        iterations: int = param(3000, "Training steps (one train view each).", ge=1)
-        sh_degree: int = param(
-            3, "Spherical-harmonics degree of the colour (bands added during training).", ge=0, le=3
-        )
-        init_points: int = param(
-            10000,
-            "Gaussians drawn from the train depth points at the start (at most max_gaussians).",
-            ge=1,
-            le=1 << 24,
-        )
-        max_gaussians: int = param(
-            30000, "Gaussian budget: densification never grows past it (the size lever).", ge=1, le=1 << 24
-        )
-        init_opacity: float = param(0.1, "Opacity of the initial Gaussians.", gt=0, lt=1)
-        lr_means: float = param(1.6e-4, "Position learning rate x scene scale (start).", gt=0)
-        lr_means_final: float = param(
-            1.6e-6, "Position learning rate x scene scale (end, exponential).", gt=0
-        )
-        lr_scales: float = param(5e-3, "Log-scale learning rate.", gt=0)
-        lr_quats: float = param(1e-3, "Rotation learning rate.", gt=0)
-        lr_opacity: float = param(5e-2, "Opacity-logit learning rate.", gt=0)
-        lr_sh: float = param(2.5e-3, "Colour (f_dc) learning rate; the higher bands take 1/20 of it.", gt=0)
-        ssim_lambda: float = param(0.2, "Loss weight of D-SSIM against L1 (3DGS: 0.2).", ge=0, le=1)
-        densify: bool = param(True, "Clone, split and prune on the scaled 3DGS schedule.")
-        opacity_reset: bool = param(
-            True, "Reset opacities every 1/10 of the run (3DGS: 3000 of 30000), at least 200 steps apart."
-        )
-        grow_grad2d: float = param(2e-4, "Mean view-space gradient (NDC) above which a Gaussian grows.", gt=0)
-        grow_scale3d: float = param(
-            0.01, "Largest scale (x scene scale) up to which growth clones, above splits.", gt=0
-        )
-        prune_opacity: float = param(0.005, "Gaussians below this opacity are pruned.", ge=0, lt=0.5)
-        prune_scale3d: float = param(0.1, "Gaussians larger than this x scene scale are pruned.", gt=0)
-        time_budget: float = param(
-            0.0, "Stop training after this many seconds (0: none); the schedule stays step-based.", ge=0
-        )
-        seed: int = param(0, "Seed of the initial draw, view order and splits.", ge=0)
-        device: str = param(
-            "auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda")
-        )
-        backend: str = param(
-            "auto",
-            "Rasterizer: auto (gsplat on CUDA when installed, else torch), torch or gsplat (CUDA).",
-            choices=("auto", "torch", "gsplat"),
-        )
-        threads: int = param(
-            1, "torch CPU threads during build; 0 keeps torch's (1 measured fastest on the shared CPU).", ge=0
-        )
-        log_every: int = param(50, "Steps between history entries.", ge=1)
+    Params = GaussianSplatsParams
 
-        def validate(self) -> None:
-            if self.lr_means_final > self.lr_means:
-                raise ParamError(
-                    f"GaussianSplatsMap.Params.lr_means_final: must be <= lr_means ({self.lr_means}), "
-                    f"got {self.lr_means_final}"
-                )
-
-    def __init__(self, params: RepParams | None = None) -> None:
+    def __init__(self, params: GaussianSplatsParams | None = None) -> None:
         super().__init__(params)
         self.gaussians: G.Gaussians | None = None
         self.background = np.ones(3, np.float32)
         self.history = T.History()
         self._grid: G.DensityGrid | None = None
 
-    @classmethod
-    def profile_params(cls, profile: str) -> RepParams:
-        """Named profiles.
-
-        smoke: 20 steps from 200 Gaussians (degree 1), about a second on the 32x32 fixture.
-        quick: 1000 steps or 120 s of training, whichever comes first (one thread: on the
-            shared 2-core EPYC a second thread made each step slower, not faster). Measured
-            under a load average of 8-13 (benchmarks/splat_training.py, default capture, 11
-            test views): 23.4 dB after 114 s (step 50), 26.2 dB after 238 s (step 100).
-        paper: 3DGS's own 30 000 steps, no time limit.
-        """
-        if profile not in PROFILES:
-            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
-        if profile == "smoke":
-            return cls.Params(iterations=20, sh_degree=1, init_points=200, max_gaussians=600, log_every=5)
-        if profile == "quick":
-            return cls.Params(iterations=1000, time_budget=120.0)
-        return cls.Params(iterations=30000, max_gaussians=300000)
-
     @property
-    def p(self) -> Params:
-        assert isinstance(self.params, GaussianSplatsMap.Params)
+    def p(self) -> GaussianSplatsParams:
         return self.params
 
     # ------------------------------------------------------------------ build
@@ -150,7 +142,7 @@ class GaussianSplatsMap(Representation):
         if backend == "auto":
             backend = "gsplat" if dev.type == "cuda" and raster.gsplat_available() else "torch"
         if backend == "gsplat" and dev.type != "cuda":
-            raise ParamError("GaussianSplatsMap.Params.backend: gsplat needs device cuda (none is in use)")
+            raise ParamError("GaussianSplatsParams.backend: gsplat needs device cuda (none is in use)")
         return dev, backend
 
     def build(

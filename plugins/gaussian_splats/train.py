@@ -37,7 +37,7 @@ MIN_RESET_STEPS = 200
 
 @dataclass
 class TrainConfig:
-    """Trainer settings (see `GaussianSplatsMap.Params` for their meaning)."""
+    """Trainer settings (see `GaussianSplatsParams` for their meaning)."""
 
     iterations: int
     seed: int
