@@ -1,0 +1,515 @@
+"""`hash_nerf`: a multiresolution hash-grid radiance field (Instant-NGP's design, PyTorch only).
+
+File (safetensors): `encoding.table` (all levels' hash tables, float16 when `fp16_tables`,
+else float32), the MLPs' float32 weights, `occupancy_bits` (the occupancy grid, packed
+bits); metadata (a dict of str): the format, the params, the scene (bounds, near/far,
+background, marching step, density scale), the train cameras (for `surface_points`) and the
+training history. `load` checks every declared size against the params' bounds and the
+tensors' header shapes before reading any tensor.
+
+When `fp16_tables` is set, the trained tables are rounded to float16 at the end of the build,
+so the built map and the saved one render identically.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar, Self
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from repbench.core.atomic import atomic_path
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError, ParamError
+from repbench.core.params import RepParams, param
+from repbench.core.representation import PROFILES, Representation, check_points
+from repbench.plugins.hash_nerf import train as T
+from repbench.plugins.hash_nerf.encoding import GridSpec
+from repbench.plugins.hash_nerf.field import HashField, OccupancyGrid
+from repbench.plugins.hash_nerf.hull import mask_hull
+from repbench.plugins.hash_nerf.render import Scene, render_camera
+
+FORMAT = "repbench.hash_nerf/1"
+#: the largest image side of a stored camera (surface_points renders full train images)
+MAX_IMAGE_SIDE = 4096
+#: stored cameras at most (each is a few hundred bytes of JSON)
+MAX_CAMERAS = 10_000
+#: a fresh field's density over the occupancy threshold (a faint fog just under it)
+INIT_DENSITY_OVER_THRESHOLD = 0.5
+#: rays per render chunk
+RENDER_CHUNK = 4096
+
+
+def bf16_supported(device: torch.device) -> bool:
+    """Whether bf16 matmuls are fast here: CUDA with bf16, or a CPU with AVX512-BF16 / AMX.
+
+    Detected, not assumed: without these instructions bf16 autocast is many times slower.
+    """
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        fn = getattr(torch.cpu, probe, None)
+        if fn is not None:
+            with contextlib.suppress(Exception):
+                if fn():
+                    return True
+    return False
+
+
+def resolve_device(name: str) -> torch.device:
+    """ "auto" takes CUDA when present, else the CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+class HashNeRFMap(Representation):
+    """A hash-grid radiance field trained on the captures, sampled through its occupancy grid.
+
+    `query` gives occupancy `1 - exp(-sigma * delta)` with delta the marching step (metres:
+    the opacity one training sample at that point would have); zero outside the bounds and
+    in empty occupancy cells (render skips those too). `render` marches full images;
+    `surface_points` unprojects the rendered depth of up to 8 train cameras.
+    """
+
+    name: ClassVar[str] = "hash_nerf"
+    description: ClassVar[str] = (
+        "Hash-grid radiance field (Instant-NGP: multiresolution hash encoding, occupancy grid)"
+    )
+    suffix: ClassVar[str] = ".safetensors"
+    #: `repbench sweep --rate-distortion`: the hash tables' size, log2 entries per level
+    rate_distortion_grid: ClassVar[dict[str, list[Any]]] = {"log2_table": [13, 15, 17, 19]}
+
+    @dataclass(frozen=True)
+    class Params(RepParams):
+        levels: int = param(8, "L, resolution levels of the hash encoding.", ge=1, le=32)
+        features: int = param(4, "F, features per level.", choices=(1, 2, 4, 8))
+        log2_table: int = param(17, "T: at most 2^T table entries per level (the size lever).", ge=8, le=22)
+        base_resolution: int = param(16, "Coarsest level's cells per axis of the bounds.", ge=2, le=1 << 12)
+        finest_resolution: int = param(256, "Finest level's cells per axis of the bounds.", ge=2, le=1 << 16)
+        lr: float = param(1e-2, "Adam learning rate (peak, after warm-up).", gt=0, le=1)
+        lr_final: float = param(0.1, "Learning-rate factor reached at the last step.", gt=0, le=1)
+        warmup_steps: int = param(50, "Learning-rate warm-up steps.", ge=0)
+        weight_decay: float = param(1e-6, "Adam weight decay of the MLPs (not the tables).", ge=0)
+        seed: int = param(0, "Seed of the init, ray batches, jitter and grid updates.", ge=0)
+        iterations: int = param(2000, "Training steps.", ge=1)
+        rays_per_batch: int = param(1024, "Rays per step.", ge=1, le=1 << 20)
+        march_steps: int = param(
+            96, "Marching steps along the bounds' diagonal (step = diagonal / march_steps).", ge=4, le=4096
+        )
+        occ_resolution: int = param(48, "Occupancy-grid cells per axis of the bounds.", ge=4, le=256)
+        occ_every: int = param(8, "Steps between occupancy-grid updates.", ge=1)
+        occ_warmup: int = param(
+            64, "Steps during which an update visits every cell (later: a quarter).", ge=0
+        )
+        early_stop: float = param(
+            1e-3, "Drop samples whose transmittance is below this (0: keep all).", ge=0, lt=1
+        )
+        hull: bool = param(False, "Also restrict the occupancy grid to the masks' visual hull.")
+        fp16_tables: bool = param(True, "Store the hash tables as float16 (half the file size).")
+        near: float = param(0.0, "Near distance in metres; 0 takes the capture set's.", ge=0)
+        far: float = param(0.0, "Far distance in metres; 0 takes the capture set's.", ge=0)
+        device: str = param(
+            "auto", "auto (CUDA when present, else CPU), cpu or cuda.", choices=("auto", "cpu", "cuda")
+        )
+        precision: str = param(
+            "fp32",
+            "MLPs: fp32, bf16 autocast, or auto (bf16 where the hardware has it; measured 2x slower "
+            "than fp32 for these 64-wide MLPs on the AMX CPU, so not the default).",
+            choices=("auto", "fp32", "bf16"),
+        )
+        threads: int = param(
+            1,
+            "torch CPU threads during build; 0 keeps torch's setting (1: fastest on the shared 2 cores).",
+            ge=0,
+            le=1024,
+        )
+        log_every: int = param(25, "Steps between history entries.", ge=1)
+
+        def validate(self) -> None:
+            if self.finest_resolution < self.base_resolution:
+                raise ParamError(
+                    f"HashNeRFMap.Params.finest_resolution: must be >= base_resolution "
+                    f"({self.base_resolution}), got {self.finest_resolution}"
+                )
+            if self.near > 0 and self.far > 0 and self.far <= self.near:
+                raise ParamError(f"HashNeRFMap.Params.far: must be > near ({self.near}), got {self.far}")
+
+        def spec(self) -> GridSpec:
+            """The hash grid these params describe."""
+            return GridSpec(
+                self.levels, self.features, self.log2_table, self.base_resolution, self.finest_resolution
+            )
+
+    def __init__(self, params: RepParams | None = None) -> None:
+        super().__init__(params)
+        self.field: HashField | None = None
+        self.scene: Scene | None = None
+        self.cameras: list[Camera] = []
+        self.history = T.History()
+        self.bf16 = False
+
+    @classmethod
+    def profile_params(cls, profile: str) -> RepParams:
+        """Named profiles.
+
+        smoke: a 4-level, 2^12 grid, 20 steps of 128 rays (seconds on a 32x32 capture).
+        quick: 400 steps of the defaults (about 2 minutes on the 2-core CPU, measured under load).
+        paper: the defaults, 2000 steps.
+        """
+        if profile not in PROFILES:
+            raise InputError(f"unknown profile {profile!r}; choose one of {', '.join(PROFILES)}")
+        if profile == "smoke":
+            return cls.Params(
+                levels=4,
+                features=2,
+                log2_table=12,
+                base_resolution=4,
+                finest_resolution=32,
+                iterations=20,
+                rays_per_batch=128,
+                march_steps=32,
+                occ_resolution=16,
+                occ_every=4,
+                occ_warmup=8,
+                warmup_steps=5,
+                lr=2e-2,
+                log_every=10,
+            )
+        if profile == "quick":
+            return cls.Params(iterations=400)
+        return cls.Params()
+
+    @property
+    def p(self) -> Params:
+        assert isinstance(self.params, HashNeRFMap.Params)
+        return self.params
+
+    # ------------------------------------------------------------------ build
+    def build(
+        self, captures: CaptureSet, callback: T.Callback | None = None, max_seconds: float | None = None
+    ) -> None:
+        """Train on `captures.train_set()`.
+
+        Args:
+            captures: the capture set; only its train split is used.
+            callback: called at each logged step as `callback(step, train_seconds, field)`;
+                return True to stop. Its own time is not counted as training time.
+            max_seconds: stop after this much training time.
+        """
+        p = self.p
+        train = captures.train_set()
+        dev = resolve_device(p.device)
+        self.bf16 = p.precision == "bf16" or (p.precision == "auto" and bf16_supported(dev))
+        old_threads = torch.get_num_threads()
+        if p.threads > 0:
+            torch.set_num_threads(p.threads)
+        try:
+            torch.manual_seed(p.seed)
+            lo, hi = train.bounds
+            step = float(np.linalg.norm(hi - lo)) / p.march_steps
+            near = p.near or float(train.near)
+            far = p.far or float(train.far)
+            grid = OccupancyGrid(_t(lo, dev), _t(hi, dev), p.occ_resolution)
+            if p.hull:
+                grid.restrict(torch.from_numpy(mask_hull(train, lo, hi, p.occ_resolution)))
+            self.scene = _scene(lo, hi, near, far, train.background, step, p.march_steps, grid, dev)
+            self.field = HashField(p.spec(), INIT_DENSITY_OVER_THRESHOLD * grid.threshold_sigma).to(dev)
+            self.cameras = list(train.cameras)
+            cfg = T.TrainConfig(
+                lr=p.lr,
+                seed=p.seed,
+                iterations=p.iterations,
+                rays_per_batch=p.rays_per_batch,
+                bf16=self.bf16,
+                warmup_steps=p.warmup_steps,
+                lr_final=p.lr_final,
+                weight_decay=p.weight_decay,
+                occ_every=p.occ_every,
+                occ_warmup=p.occ_warmup,
+                early_stop=p.early_stop,
+                log_every=p.log_every,
+                max_seconds=max_seconds,
+            )
+            self.history = T.train(self.field, train, self.scene, cfg, callback)
+            if p.fp16_tables:  # what the file holds is what the built map renders
+                with torch.no_grad():
+                    table = self.field.encoding.table
+                    table.copy_(table.half().float())
+            self._check_health(train)
+        finally:
+            torch.set_num_threads(old_threads)
+
+    def _check_health(self, train: CaptureSet) -> None:
+        """Classify the run on up to two train views (build never sees the test split)."""
+        if self.history.status == "diverged":
+            return
+        views = list(range(min(2, train.num_views)))
+        targets = np.stack([train.target_rgb(i) for i in views])
+        preds = np.stack([self.render(train.cameras[i])[0] for i in views])
+        status, value, base = T.health(preds, targets, train.background, self.history.loss)
+        self.history.status, self.history.train_psnr, self.history.baselines = status, value, base
+
+    def build_info(self) -> dict[str, Any]:
+        """The run's health for the harness and sweeps: final loss, status ("ok", "collapsed",
+        "diverged"), train-view PSNR and its constant baselines, steps, seconds, and the field
+        samples of the last logged step (how much the occupancy grid skips)."""
+        h = self.history
+        return {
+            "status": h.status,
+            "final_loss": h.loss[-1] if h.loss else None,
+            "train_psnr": h.train_psnr,
+            "baselines": dict(h.baselines),
+            "steps": h.step[-1] if h.step else 0,
+            "train_seconds": h.seconds[-1] if h.seconds else 0.0,
+            "samples_last_step": h.samples[-1] if h.samples else 0,
+            "occupied_fraction": self.occupied_fraction(),
+            "bf16": self.bf16,
+        }
+
+    def occupied_fraction(self) -> float:
+        """Fraction of occupancy cells marked occupied (0 before a build)."""
+        return float(self.scene.grid.bits.float().mean()) if self.scene is not None else 0.0
+
+    # ------------------------------------------------------------------ queries
+    def _ready(self) -> tuple[HashField, Scene]:
+        if self.field is None or self.scene is None:
+            raise RuntimeError("hash_nerf: build() or load() first")
+        return self.field, self.scene
+
+    @property
+    def query_delta(self) -> float:
+        """The delta of `query`, metres: the marching step."""
+        return self._ready()[1].step
+
+    @torch.no_grad()
+    def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        pts = check_points(points)
+        field, scene = self._ready()
+        out = np.zeros(len(pts), np.float32)
+        dev = scene.lo.device
+        field.eval()
+        for s in range(0, len(pts), 65536):
+            x = torch.from_numpy(pts[s : s + 65536].astype(np.float32)).to(dev)
+            inside = scene.grid.lookup(x)  # False outside the bounds and in empty cells
+            if not bool(inside.any()):
+                continue
+            idx = torch.nonzero(inside).squeeze(1)
+            sigma = field.density(scene.normalise(x[idx]), self.bf16)
+            occ = torch.zeros(len(x), device=dev)
+            occ[idx] = 1.0 - torch.exp(-sigma * scene.step)
+            out[s : s + len(x)] = occ.clamp(0, 1).cpu().numpy()
+        return out
+
+    def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """Full image: rgb (H, W, 3) float32 in [0, 1]; depth (H, W) float32 metres, NaN where
+        the opacity is below 0.5. Deterministic (step midpoints)."""
+        field, scene = self._ready()
+        return render_camera(field, scene, camera, self.bf16, RENDER_CHUNK)
+
+    def surface_points(self, n: int) -> NDArray[np.float32]:
+        """(n, 3) points unprojected from the rendered depth of up to 8 train cameras (spread
+        over the list), drawn with a fixed seed. If no pixel reaches opacity 0.5 (an
+        untrained field), the `n` highest-occupancy centres of a 32^3 grid of the bounds."""
+        _, scene = self._ready()
+        rng = np.random.default_rng(0)
+        pts: list[NDArray[np.float64]] = []
+        for i in np.linspace(0, len(self.cameras) - 1, min(8, len(self.cameras))).round().astype(int):
+            cam = self.cameras[int(i)]
+            pts.append(cam.unproject(self.render(cam)[1])[0])
+        allp = np.concatenate(pts) if pts else np.zeros((0, 3))
+        if len(allp) == 0:
+            lo, hi = scene.lo.cpu().numpy(), scene.hi.cpu().numpy()
+            axes = [np.linspace(lo[k], hi[k], 32) for k in range(3)]
+            g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+            allp = g[np.argsort(-self.query(g), kind="stable")[: max(n, 1)]]
+        return allp[rng.integers(0, len(allp), n)].astype(np.float32)
+
+    # ------------------------------------------------------------------ files
+    def _tensors(self) -> dict[str, torch.Tensor]:
+        field, scene = self._ready()
+        tensors = {k: v.detach().float().cpu().contiguous() for k, v in field.state_dict().items()}
+        if self.p.fp16_tables:
+            tensors["encoding.table"] = tensors["encoding.table"].half()
+        bits = scene.grid.bits.cpu().numpy().reshape(-1)
+        tensors["occupancy_bits"] = torch.from_numpy(np.packbits(bits))
+        return tensors
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        from safetensors.torch import save_file
+
+        field, scene = self._ready()
+        meta = {
+            "format": FORMAT,
+            "params": json.dumps(self.p.to_dict()),
+            "scene": json.dumps(
+                {
+                    "lo": scene.lo.tolist(),
+                    "hi": scene.hi.tolist(),
+                    "near": scene.near,
+                    "far": scene.far,
+                    "background": scene.background.tolist(),
+                    "step": scene.step,
+                    "density_scale": field.density_scale,
+                }
+            ),
+            "bf16": str(self.bf16),
+            "cameras": json.dumps([c.to_dict() for c in self.cameras]),
+            "history": json.dumps(_finite(self.history.to_dict())),
+        }
+        with atomic_path(path) as tmp:
+            save_file(self._tensors(), str(tmp), metadata=meta)
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Self:
+        """Read a file written by `save`, checking every size it declares before allocating.
+
+        The params must pass `Params`' bounds; the tensors' header shapes and dtypes must be
+        exactly those of the params' network and grid (checked before any tensor is read);
+        the scene numbers must be finite; at most MAX_CAMERAS cameras of at most
+        MAX_IMAGE_SIDE pixels a side.
+
+        Raises:
+            FileNotFoundError: no such file. InputError: anything malformed (names the file).
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"hash_nerf: no such file {path}")
+        try:
+            return cls._read(path)
+        except InputError as exc:
+            msg = str(exc)
+            raise InputError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
+        except Exception as exc:  # safetensors, json and torch raise their own error types
+            raise InputError(f"{path.name}: cannot read hash_nerf file: {exc}") from None
+
+    @classmethod
+    def _read(cls, path: Path) -> Self:
+        from safetensors import safe_open
+
+        with safe_open(str(path), framework="pt") as f:
+            meta = f.metadata() or {}
+            if meta.get("format") != FORMAT:
+                raise InputError(f"not a hash_nerf file (format {meta.get('format')!r})")
+            params = cls.Params(**json.loads(meta["params"]))  # bounds checked here (ParamError)
+            want = _expected_shapes(params)
+            got = {k: (tuple(f.get_slice(k).get_shape()), f.get_slice(k).get_dtype()) for k in f.keys()}  # noqa: SIM118
+            if got != want:
+                bad = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
+                raise InputError(f"tensors {bad} do not match the params (got {got}, want {want})")
+            sc = json.loads(meta["scene"])
+            cams = json.loads(meta["cameras"])
+            if not isinstance(cams, list) or len(cams) > MAX_CAMERAS:
+                raise InputError(f"cameras must be a list of at most {MAX_CAMERAS}")
+            cameras = [_camera(c) for c in cams]
+            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+        return cls._assemble(params, sc, tensors, cameras, meta)
+
+    @classmethod
+    def _assemble(
+        cls,
+        params: Params,
+        sc: dict[str, Any],
+        tensors: dict[str, torch.Tensor],
+        cameras: list[Camera],
+        meta: dict[str, str],
+    ) -> Self:
+        lo, hi = _vec3(sc["lo"], "scene.lo"), _vec3(sc["hi"], "scene.hi")
+        near, far, step, scale = (float(sc[k]) for k in ("near", "far", "step", "density_scale"))
+        if not ((lo < hi).all() and all(map(math.isfinite, (near, far, step, scale)))):
+            raise InputError(
+                f"scene bounds {sc['lo']}..{sc['hi']} or numbers {near, far, step, scale} are invalid"
+            )
+        if not (0 <= near < far and step > 0 and scale > 0):
+            raise InputError(f"scene near/far {near}, {far}, step {step}, density_scale {scale} are invalid")
+        dev = resolve_device(params.device)
+        rep = cls(params)
+        r = params.occ_resolution
+        bits = np.unpackbits(tensors.pop("occupancy_bits").numpy().astype(np.uint8))[: r**3].astype(bool)
+        grid = OccupancyGrid(_t(lo, dev), _t(hi, dev), r)
+        grid.set_bits(torch.from_numpy(bits))
+        rep.scene = _scene(
+            lo, hi, near, far, np.asarray(sc["background"], np.float32), step, params.march_steps, grid, dev
+        )
+        field = HashField(params.spec(), scale)
+        tensors["encoding.table"] = tensors["encoding.table"].float()
+        field.load_state_dict(tensors, strict=True)
+        rep.field = field.to(dev)
+        rep.bf16 = meta.get("bf16") == "True"
+        rep.cameras = cameras
+        rep.history = T.History.from_dict(json.loads(meta["history"]))
+        return rep
+
+
+def _expected_shapes(params: HashNeRFMap.Params) -> dict[str, tuple[tuple[int, ...], str]]:
+    """Header (shape, dtype) of every tensor a file of these params holds; the network made
+    here is small (the table is the only large tensor, and it is made on the meta device)."""
+    with torch.device("meta"):
+        field = HashField(params.spec())
+    want = {k: (tuple(v.shape), "F32") for k, v in field.state_dict().items()}
+    if params.fp16_tables:
+        want["encoding.table"] = (want["encoding.table"][0], "F16")
+    want["occupancy_bits"] = (((params.occ_resolution**3 + 7) // 8,), "U8")
+    return want
+
+
+def _t(x: Any, dev: torch.device) -> torch.Tensor:
+    return torch.tensor(np.asarray(x, np.float32), device=dev)
+
+
+def _scene(
+    lo: Any,
+    hi: Any,
+    near: float,
+    far: float,
+    background: Any,
+    step: float,
+    march_steps: int,
+    grid: OccupancyGrid,
+    dev: torch.device,
+) -> Scene:
+    # a ray crosses the box in at most diagonal / step = march_steps steps (+1 for the jitter)
+    return Scene(
+        _t(lo, dev), _t(hi, dev), float(near), float(far), _t(background, dev), step, march_steps + 1, grid
+    )
+
+
+def _vec3(value: Any, field: str) -> NDArray[np.float64]:
+    arr = np.asarray(value, np.float64)
+    if arr.shape != (3,) or not np.isfinite(arr).all():
+        raise InputError(f"{field} {value!r} must be 3 finite numbers")
+    return arr
+
+
+def _camera(d: dict[str, Any]) -> Camera:
+    """A train camera from the metadata; image sides are capped (surface_points renders them)."""
+    w, h = int(d["width"]), int(d["height"])
+    if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE):
+        raise InputError(f"camera image {w}x{h} must be 1..{MAX_IMAGE_SIDE} pixels a side")
+    c2w = np.asarray(d["c2w"], np.float64)
+    if c2w.shape != (4, 4) or not np.isfinite(c2w).all():
+        raise InputError("camera c2w must be a finite 4x4 matrix")
+    vals = [float(d[k]) for k in ("fx", "fy", "cx", "cy")]
+    if not all(math.isfinite(v) for v in vals) or vals[0] <= 0 or vals[1] <= 0:
+        raise InputError(f"camera intrinsics {vals} must be finite with fx, fy > 0")
+    return Camera(vals[0], vals[1], vals[2], vals[3], w, h, c2w)
+
+
+def _finite(obj: Any) -> Any:
+    # JSON has no NaN: the metadata must stay readable by other languages
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_finite(v) for v in obj]
+    return obj

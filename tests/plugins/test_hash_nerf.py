@@ -1,0 +1,367 @@
+"""hash_nerf: the encoding against its reference, training, determinism, files, health."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from repbench.core import progress
+from repbench.core.captures import CaptureSet
+from repbench.core.conformance import ConformanceSuite
+from repbench.core.errors import InputError, ParamError
+from repbench.plugins.hash_nerf import train as T
+from repbench.plugins.hash_nerf.encoding import GridSpec, HashEncoding, reference_encode
+from repbench.plugins.hash_nerf.field import HashField
+from repbench.plugins.hash_nerf.hull import mask_hull
+from repbench.plugins.hash_nerf.plugin import HashNeRFMap
+
+
+class TestHashNeRFConformance(ConformanceSuite):
+    representation = HashNeRFMap
+
+
+def _params(**kw: Any) -> HashNeRFMap.Params:
+    base = HashNeRFMap.profile_params("smoke")
+    assert isinstance(base, HashNeRFMap.Params)
+    return base.replace(log_every=1, **kw)
+
+
+def _build(captures: CaptureSet, **kw: Any) -> HashNeRFMap:
+    rep = HashNeRFMap(_params(**kw))
+    rep.build(captures)
+    return rep
+
+
+@pytest.fixture(scope="module")
+def built(sphere_captures: CaptureSet) -> HashNeRFMap:
+    return _build(sphere_captures)
+
+
+# ------------------------------------------------------------------ encoding
+@pytest.mark.parametrize(
+    "spec",
+    [
+        GridSpec(8, 4, 17, 16, 256),
+        GridSpec(4, 2, 12, 4, 32),
+        GridSpec(3, 1, 8, 2, 64),
+        GridSpec(1, 2, 8, 2, 2),
+    ],
+)
+def test_encoding_matches_reference(spec: GridSpec) -> None:
+    torch.manual_seed(0)
+    enc = HashEncoding(spec)
+    torch.nn.init.uniform_(enc.table, -1, 1)
+    x = torch.rand(400, 3)
+    x[0], x[1], x[2] = 0.0, 1.0, torch.tensor([0.0, 1.0, 0.5])  # the cube's corners and faces
+    torch.testing.assert_close(enc(x), reference_encode(spec, enc.table.detach(), x), atol=1e-5, rtol=0)
+
+
+def test_spec_levels_dense_then_hashed() -> None:
+    spec = GridSpec(8, 4, 17, 16, 256)
+    res = spec.resolutions()
+    assert res[0] == 16 and res[-1] == 256 and res == sorted(res)
+    assert spec.dense() == [(r + 1) ** 3 <= 1 << 17 for r in res]
+    assert spec.level_sizes()[-1] == 1 << 17 and spec.num_entries == sum(spec.level_sizes())
+
+
+def test_hash_collides_only_on_hashed_levels() -> None:
+    # every corner of a dense level has its own row: distinct corners give distinct rows
+    spec = GridSpec(1, 1, 12, 8, 8)
+    enc = HashEncoding(spec)
+    g = torch.stack(torch.meshgrid(*[torch.arange(9.0) / 8] * 3, indexing="ij"), -1).reshape(-1, 3)
+    idx, w = enc.corner_indices(g)
+    rows = {int(i) for i, wt in zip(idx.reshape(-1), w.reshape(-1), strict=True) if wt > 0.5}
+    assert len(rows) == 9**3 and max(rows) < spec.num_entries
+    torch.testing.assert_close(w.sum(-1), torch.ones(len(g), 1))
+
+
+def test_field_outputs_activated() -> None:
+    rgb, sigma = HashField(GridSpec(4, 2, 12, 4, 32), 2.0)(torch.rand(50, 3))
+    assert rgb.shape == (50, 3) and ((rgb > 0) & (rgb < 1)).all() and (sigma > 0).all()
+
+
+# ------------------------------------------------------------------ params
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("levels", 0),
+        ("levels", 33),
+        ("features", 3),
+        ("log2_table", 23),
+        ("lr", 0.0),
+        ("iterations", 0),
+        ("rays_per_batch", 0),
+        ("occ_resolution", 2),
+        ("early_stop", 1.0),
+    ],
+)
+def test_bad_params_name_the_field(field: str, value: object) -> None:
+    with pytest.raises(ParamError, match=field):
+        HashNeRFMap.Params(**{field: value})
+
+
+def test_cross_field_checks() -> None:
+    with pytest.raises(ParamError, match="finest_resolution"):
+        HashNeRFMap.Params(base_resolution=64, finest_resolution=32)
+    with pytest.raises(ParamError, match="far"):
+        HashNeRFMap.Params(near=3.0, far=2.0)
+    with pytest.raises(ParamError, match="log2_table"):
+        HashNeRFMap.Params.from_strings({"log2_table": "big"})
+
+
+def test_profiles() -> None:
+    for name in ("smoke", "quick", "paper"):
+        assert isinstance(HashNeRFMap.profile_params(name), HashNeRFMap.Params)
+    with pytest.raises(InputError):
+        HashNeRFMap.profile_params("nope")
+    assert HashNeRFMap.rate_distortion_grid == {"log2_table": [13, 15, 17, 19]}
+
+
+# ------------------------------------------------------------------ training
+def test_loss_falls(sphere_captures: CaptureSet) -> None:
+    rep = _build(sphere_captures, iterations=40)
+    loss = rep.history.loss
+    assert len(loss) == 40 and all(math.isfinite(x) for x in loss)
+    assert np.mean(loss[-5:]) < 0.5 * np.mean(loss[:3])
+    assert rep.history.status == "ok"
+
+
+def test_same_seed_same_result(sphere_captures: CaptureSet) -> None:
+    a, b, c = (
+        _build(sphere_captures, seed=3),
+        _build(sphere_captures, seed=3),
+        _build(sphere_captures, seed=4),
+    )
+    assert a.field is not None and b.field is not None and c.field is not None
+    for (k, va), vb in zip(a.field.state_dict().items(), b.field.state_dict().values(), strict=True):
+        assert torch.equal(va, vb), k
+    assert a.history.loss == b.history.loss
+    assert not torch.equal(a.field.encoding.table, c.field.encoding.table)
+
+
+def test_occupancy_grid_empties_space(sphere_captures: CaptureSet) -> None:
+    # no masks are used: the grid learns from the field that most of the box is empty
+    rep = _build(sphere_captures, iterations=60)
+    assert rep.occupied_fraction() < 0.9
+    assert rep.scene is not None
+    centre = rep.scene.lo + (rep.scene.hi - rep.scene.lo) / 2
+    assert bool(rep.scene.grid.lookup(centre[None])[0]), "the sphere's centre stays occupied"
+
+
+def test_hull_lever_restricts_the_grid(sphere_captures: CaptureSet) -> None:
+    lo, hi = sphere_captures.bounds
+    hull = mask_hull(sphere_captures.train_set(), lo, hi, 16)  # what build sees
+    assert hull.mean() < 0.8 and hull[8, 8, 8]
+    rep = _build(sphere_captures, iterations=4, hull=True)
+    assert rep.scene is not None
+    bits = rep.scene.grid.bits.cpu().numpy()
+    assert not (bits & ~hull).any()
+
+
+def test_progress_reports(sphere_captures: CaptureSet) -> None:
+    calls: list[tuple[int, int, dict[str, Any]]] = []
+    previous = progress.set_sink(lambda done, total, info: calls.append((done, total, info)))
+    try:
+        _build(sphere_captures, iterations=6)
+    finally:
+        progress.set_sink(previous)
+    assert calls[0][0] == 1 and calls[-1][:2] == (6, 6)
+    assert all(set(info) == {"loss", "psnr"} for _, _, info in calls)
+
+
+# ------------------------------------------------------------------ health
+def test_forced_collapse_is_detected(built: HashNeRFMap, sphere_captures: CaptureSet) -> None:
+    assert built.field is not None
+    state = {k: v.clone() for k, v in built.field.state_dict().items()}
+    try:
+        with torch.no_grad():  # no density anywhere: every view shows only the background
+            last = built.field.density_mlp[-1]
+            last.weight.zero_()
+            last.bias.fill_(-60.0)
+        test = [int(i) for i in sphere_captures.test]
+        preds = np.stack([built.render(sphere_captures.cameras[i])[0] for i in test])
+        targets = np.stack([sphere_captures.target_rgb(i) for i in test])
+        status, _, _ = T.health(preds, targets, sphere_captures.background, built.history.loss)
+        assert status == "collapsed"
+    finally:
+        built.field.load_state_dict(state)
+
+
+def test_forced_nan_is_diverged(sphere_captures: CaptureSet, monkeypatch: pytest.MonkeyPatch) -> None:
+    def nan_init(self: HashEncoding) -> None:
+        torch.nn.init.constant_(self.table, math.nan)
+
+    monkeypatch.setattr(HashEncoding, "reset_parameters", nan_init)
+    rep = _build(sphere_captures, iterations=10, occ_warmup=0)
+    assert rep.history.status == "diverged" and rep.build_info()["status"] == "diverged"
+    assert len(rep.history.loss) == 1 and math.isnan(rep.history.loss[0])
+
+
+def test_health_rules() -> None:
+    base = {"background": 10.0, "mean": 11.0}
+    assert T.classify_run(11.04, base, [0.1]) == "collapsed"
+    assert T.classify_run(20.0, base, [0.1, 0.05]) == "ok"
+    assert T.classify_run(20.0, base, [0.1, math.inf]) == "diverged"
+
+
+def test_build_info(built: HashNeRFMap) -> None:
+    info = built.build_info()
+    assert info["status"] == built.history.status and info["steps"] == built.p.iterations
+    assert info["final_loss"] == built.history.loss[-1] and set(info["baselines"]) == {"background", "mean"}
+    assert 0 < info["occupied_fraction"] <= 1 and info["samples_last_step"] > 0
+    json.dumps(info)
+
+
+# ------------------------------------------------------------------ files
+def test_save_load_identical(built: HashNeRFMap, sphere_captures: CaptureSet, tmp_path: Path) -> None:
+    path = built.save(tmp_path / "m.safetensors")
+    loaded = HashNeRFMap.load(path)
+    lo, hi = sphere_captures.bounds
+    pts = np.random.default_rng(0).uniform(lo, hi, size=(500, 3))
+    np.testing.assert_array_equal(loaded.query(pts), built.query(pts))
+    cam = sphere_captures.cameras[int(sphere_captures.test[0])]
+    for x, y in zip(loaded.render(cam), built.render(cam), strict=True):
+        np.testing.assert_array_equal(np.nan_to_num(x, nan=-1), np.nan_to_num(y, nan=-1))
+    np.testing.assert_array_equal(loaded.surface_points(50), built.surface_points(50))
+    assert loaded.history.loss == built.history.loss
+
+
+@pytest.mark.parametrize("fp16", [True, False])
+def test_table_dtype_sets_the_size(sphere_captures: CaptureSet, tmp_path: Path, fp16: bool) -> None:
+    from safetensors import safe_open
+
+    rep = _build(sphere_captures, iterations=2, fp16_tables=fp16)
+    path = rep.save(tmp_path / "m.safetensors")
+    with safe_open(str(path), framework="pt") as f:
+        assert f.get_slice("encoding.table").get_dtype() == ("F16" if fp16 else "F32")
+    loaded = HashNeRFMap.load(path)
+    cam = sphere_captures.cameras[0]
+    np.testing.assert_array_equal(loaded.render(cam)[0], rep.render(cam)[0])
+
+
+def test_query_outside_bounds_is_free(built: HashNeRFMap, sphere_captures: CaptureSet) -> None:
+    far = sphere_captures.bounds[1] + 5.0
+    assert built.query(far[None]).tolist() == [0.0]
+
+
+# ------------------------------------------------------------------ hostile files
+@pytest.fixture(scope="module")
+def saved(built: HashNeRFMap, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return built.save(tmp_path_factory.mktemp("hash") / "map.safetensors")
+
+
+def _rewrite(src: Path, dst: Path, meta_edit: Any = None, tensor_edit: Any = None) -> Path:
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    with safe_open(str(src), framework="pt") as f:
+        meta = dict(f.metadata())
+        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
+    if meta_edit:
+        meta_edit(meta)
+    if tensor_edit:
+        tensor_edit(tensors)
+    save_file(tensors, str(dst), metadata=meta)
+    return dst
+
+
+def _set(key: str, name: str, value: Any) -> Any:
+    def edit(meta: dict[str, str]) -> None:
+        d = json.loads(meta[key])
+        d[name] = value
+        meta[key] = json.dumps(d)
+
+    return edit
+
+
+def _camera_width(meta: dict[str, str]) -> None:
+    cams = json.loads(meta["cameras"])
+    cams[0]["width"] = 100_000
+    meta["cameras"] = json.dumps(cams)
+
+
+@pytest.mark.parametrize(
+    ("meta_edit", "tensor_edit", "match"),
+    [
+        (_set("params", "log2_table", 40), None, "log2_table"),
+        (_set("params", "levels", 10**6), None, "levels"),
+        (_set("params", "occ_resolution", 10**5), None, "occ_resolution"),
+        (_set("params", "log2_table", 20), None, "do not match the params"),
+        (_set("params", "fp16_tables", False), None, "do not match the params"),
+        (_set("scene", "step", -1.0), None, "step"),
+        (_set("scene", "lo", [0, 0, "x"]), None, "hash_nerf|lo"),
+        (_camera_width, None, "100000"),
+        (lambda m: m.update(format="other"), None, "not a hash_nerf file"),
+        (None, lambda t: t.pop("occupancy_bits"), "do not match the params"),
+        (
+            None,
+            lambda t: t.update({"encoding.table": torch.zeros(10, 2, dtype=torch.float16)}),
+            "do not match",
+        ),
+    ],
+)
+def test_hostile_files_refused(
+    saved: Path, tmp_path: Path, meta_edit: Any, tensor_edit: Any, match: str
+) -> None:
+    bad = _rewrite(saved, tmp_path / "bad.safetensors", meta_edit, tensor_edit)
+    with pytest.raises(InputError, match=match) as err:
+        HashNeRFMap.load(bad)
+    assert "bad.safetensors" in str(err.value)
+
+
+def test_declared_sizes_checked_before_reading(
+    saved: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # a file declaring the largest table the params allow is refused from its header alone
+    from safetensors import safe_open
+
+    bad = _rewrite(saved, tmp_path / "big.safetensors", _set("params", "log2_table", 22))
+    reads: list[str] = []
+    real = safe_open
+
+    class Spy:
+        def __init__(self, *a: Any, **k: Any) -> None:
+            self._f = real(*a, **k)
+
+        def __enter__(self) -> Any:
+            f = self._f.__enter__()
+
+            class Wrapped:
+                def __getattr__(self, name: str) -> Any:
+                    if name == "get_tensor":
+
+                        def get_tensor(key: str) -> Any:
+                            reads.append(key)
+                            return f.get_tensor(key)
+
+                        return get_tensor
+                    return getattr(f, name)
+
+            return Wrapped()
+
+        def __exit__(self, *exc: Any) -> Any:
+            return self._f.__exit__(*exc)
+
+    monkeypatch.setattr("safetensors.safe_open", Spy)
+    with pytest.raises(InputError, match="do not match"):
+        HashNeRFMap.load(bad)
+    assert reads == []
+
+
+def test_untouched_rewrite_loads(saved: Path, tmp_path: Path) -> None:
+    same = _rewrite(saved, tmp_path / "same.safetensors")
+    assert HashNeRFMap.load(same).p == HashNeRFMap.load(saved).p
+
+
+@pytest.mark.gpu
+def test_cuda_build_and_render(sphere_captures: CaptureSet) -> None:
+    rep = _build(sphere_captures, iterations=10, device="cuda")
+    assert rep.scene is not None and rep.scene.lo.device.type == "cuda"
+    rgb, _depth = rep.render(sphere_captures.cameras[0])
+    assert rgb.shape == (32, 32, 3) and np.isfinite(rgb).all()
