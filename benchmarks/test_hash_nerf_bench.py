@@ -1,0 +1,93 @@
+"""hash_nerf speed on the default 106-view 100x100 capture: the encoding against its reference,
+training steps, query of 1M points and a full render.
+
+    .venv/bin/pytest benchmarks/test_hash_nerf_bench.py --benchmark-columns=median,ops
+
+The encoding's fast path (all levels and corners at once) and its plain per-level,
+per-corner reference run on the same 4096 points in one group; the claim is the ratio of
+their medians. A training call is a few steps of a model already past its first occupancy
+update (the grid has emptied: the steady state); extra_info has the field samples per step.
+Which settings learn fastest is measured as held-out PSNR against training time by
+`benchmarks/neural_training.py`.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from repbench.core.captures import CaptureSet
+from repbench.plugins.hash_nerf import train as T
+from repbench.plugins.hash_nerf.encoding import HashEncoding, reference_encode
+from repbench.plugins.hash_nerf.plugin import HashNeRFMap
+
+STEPS = 4
+
+
+@pytest.fixture(scope="module")
+def model(default_captures: CaptureSet) -> HashNeRFMap:
+    params = HashNeRFMap.profile_params("quick").replace(iterations=24)
+    rep = HashNeRFMap(params)
+    rep.build(default_captures)
+    return rep
+
+
+@pytest.mark.parametrize("impl", ["fast", "reference"])
+def test_encoding(benchmark: Any, impl: str) -> None:
+    benchmark.group = "hash_nerf-encoding-4096"
+    spec = HashNeRFMap.Params().spec()
+    enc = HashEncoding(spec)
+    x = torch.rand(4096, 3, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        fn = (lambda: enc(x)) if impl == "fast" else (lambda: reference_encode(spec, enc.table, x))
+        benchmark.pedantic(fn, rounds=3, iterations=1, warmup_rounds=1)
+    benchmark.extra_info.update(points=4096, levels=spec.levels, features=spec.features)
+
+
+def test_train_steps(benchmark: Any, model: HashNeRFMap, default_captures: CaptureSet) -> None:
+    benchmark.group = "hash_nerf-train"
+    assert model.field is not None and model.scene is not None
+    p = model.p
+    cfg = T.TrainConfig(
+        lr=p.lr,
+        seed=1,
+        iterations=STEPS,
+        rays_per_batch=p.rays_per_batch,
+        bf16=False,
+        occ_every=p.occ_every,
+        occ_warmup=0,
+        log_every=1,
+        progress=False,
+    )
+    train = default_captures.train_set()
+    field, scene = model.field, model.scene
+    hist = benchmark.pedantic(lambda: T.train(field, train, scene, cfg), rounds=3, iterations=1)
+    step = (hist.seconds[-1] - hist.seconds[0]) / (STEPS - 1)
+    benchmark.extra_info.update(
+        rays_per_step=p.rays_per_batch,
+        samples_per_step=float(np.mean(hist.samples)),
+        step_s=step,
+        samples_per_s=float(np.mean(hist.samples)) / step,
+        occupied_fraction=model.occupied_fraction(),
+    )
+
+
+@pytest.mark.benchmark(group="hash_nerf-query-1M")
+def test_query_1m(benchmark: Any, model: HashNeRFMap, default_captures: CaptureSet) -> None:
+    lo, hi = default_captures.bounds
+    n = 1_000_000
+    pts = np.random.default_rng(0).uniform(lo, hi, size=(n, 3))
+    occ = benchmark.pedantic(model.query, args=(pts,), rounds=3, iterations=1)
+    assert occ.shape == (n,)
+    benchmark.extra_info.update(points=n, points_per_s=n / benchmark.stats.stats.median)
+
+
+@pytest.mark.benchmark(group="hash_nerf-render")
+def test_render(benchmark: Any, model: HashNeRFMap, default_captures: CaptureSet) -> None:
+    cam = default_captures.cameras[int(default_captures.test[0])]
+    rgb, _ = benchmark.pedantic(model.render, args=(cam,), rounds=3, iterations=1)
+    assert rgb.shape == (cam.height, cam.width, 3)
+    benchmark.extra_info.update(pixels=cam.width * cam.height)
