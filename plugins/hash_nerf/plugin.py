@@ -9,6 +9,15 @@ tensors' header shapes before reading any tensor.
 
 When `fp16_tables` is set, the trained tables are rounded to float16 at the end of the build,
 so the built map and the saved one render identically.
+
+Defaults, as measured on the shared 2-core Xeon (AMX/AVX512-BF16, torch 2.13 CPU) by
+benchmarks/neural_training.py on the default 106-view capture (mean PSNR of the 11 test views):
+- 1 thread: under the shared load, elementwise ops ran 3-5x faster than with 2 threads.
+- fp32 MLPs: bf16 autocast made a smoke build 2x slower (64-wide layers are too small).
+- 8 levels x 4 features: the cost is the table gather and its scatter-add backward (about
+  100-200 ns per corner row here), so fewer levels with more features each.
+- hull off: with the masks' hull (load ~5-6) 26 dB came at <= 76 s against <= 120 s
+  without, but at 150 s both were at 28.0-28.3 dB; the default needs no masks.
 """
 
 from __future__ import annotations
