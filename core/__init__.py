@@ -12,12 +12,13 @@ suite needs pytest and stays a module of its own: `repbench.core.conformance`.
 
 from __future__ import annotations
 
-from repbench.core import metrics, progress
+from repbench.core import geometry, metrics, progress
 from repbench.core.analytic import analytic_captures
 from repbench.core.atomic import atomic_dir, atomic_path, write_bytes, write_json, write_text
 from repbench.core.camera import Camera, look_at
 from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.errors import CaptureError, InputError, ParamError
+from repbench.core.geometry import DepthPoints, ray_box, sample_surface, slab_intervals, unproject_views
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import ParamInfo, RepParams, param
 from repbench.core.registry import LoadError, Registry, load_registry
@@ -44,6 +45,7 @@ __all__ = [
     "Camera",
     "CaptureError",
     "CaptureSet",
+    "DepthPoints",
     "Distance",
     "GroundTruth",
     "HasQueryReference",
@@ -66,12 +68,17 @@ __all__ = [
     "check_points",
     "contract_problems",
     "distance_is_signed",
+    "geometry",
     "hookimpl",
     "load_registry",
     "look_at",
     "metrics",
     "param",
     "progress",
+    "ray_box",
+    "sample_surface",
+    "slab_intervals",
+    "unproject_views",
     "write_bytes",
     "write_json",
     "write_text",

@@ -30,10 +30,10 @@ def cached_capture_dir(object_name: str = "r2d2.urdf", **options: Any) -> Path:
     from filelock import FileLock
 
     from repbench.datasets.formats import FORMAT_VERSION, TRANSFORMS, save_captures
-    from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
+    from repbench.datasets.pybullet_capture import GENERATOR_VERSION, CaptureOptions, generate_captures
 
     opts = CaptureOptions(object=object_name, **options)
-    spec = {"options": asdict(opts), "format_version": FORMAT_VERSION}
+    spec = {"options": asdict(opts), "format_version": FORMAT_VERSION, "generator": GENERATOR_VERSION}
     key = hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:12]
     stem = Path(object_name).stem.replace(".", "_")
     folder = cache_root() / "captures" / f"{stem}-{key}"

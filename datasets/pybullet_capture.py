@@ -32,6 +32,9 @@ from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEW
 from repbench.datasets.ground_truth import body_parts, object_ground_truth, parts_mesh
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
+# Bumped whenever the same options start to give other files (e.g. 2: ground-truth surface
+# samples drawn through trimesh), so the capture cache makes a new set instead of reusing one
+GENERATOR_VERSION = 2
 # PyBullet reads these mesh formats itself; others are converted to .obj for it first
 _PYBULLET_MESH_SUFFIXES = (".obj", ".stl")
 # render clip planes in metres: wide enough for the ground behind the object (widened further

@@ -15,6 +15,7 @@ from repbench.core import progress
 from repbench.core.captures import CaptureSet
 from repbench.core.conformance import ConformanceSuite
 from repbench.core.errors import InputError, ParamError
+from repbench.core.representation import RateDistortion
 from repbench.plugins.hash_nerf import train as T
 from repbench.plugins.hash_nerf.encoding import GridSpec, HashEncoding, reference_encode
 from repbench.plugins.hash_nerf.field import HashField
@@ -120,7 +121,7 @@ def test_profiles() -> None:
         assert isinstance(HashNeRFMap.profile_params(name), HashNeRFParams)
     with pytest.raises(InputError):
         HashNeRFMap.profile_params("nope")
-    assert HashNeRFMap.rate_distortion_grid == {"log2_table": [13, 15, 17, 19]}
+    assert HashNeRFMap.rate_distortion == RateDistortion("log2_table", (13, 15, 17, 19))
 
 
 # ------------------------------------------------------------------ training
