@@ -12,8 +12,8 @@ Saved as the standard 3DGS PLY (`ply`), which the Inria viewers and gsplat read.
   at >= 0.5, i.e. where the density reaches 0.5 (one Gaussian of opacity 1 at 1.18 sigma).
 - `render`: the rasterizer's colour on the capture's background; depth is the expected depth
   of the composited Gaussians, NaN where their accumulated opacity is below 0.5.
-- `surface_points`: the centres of the Gaussians with opacity >= 0.5 (all centres, if none),
-  drawn with a fixed seed. Centres, not rendered depth: the file holds no cameras.
+- `surface_points`: the centres of the Gaussians that are not near-transparent (opacity >=
+  0.01), drawn with a fixed seed. Centres, not rendered depth: the file holds no cameras.
 """
 
 from __future__ import annotations
@@ -36,6 +36,9 @@ from repbench.core.representation import Profiles, RateDistortion, Representatio
 from repbench.plugins.gaussian_splats import gaussians as G
 from repbench.plugins.gaussian_splats import ply, raster
 from repbench.plugins.gaussian_splats import train as T
+
+#: Gaussians below this opacity are left out of `surface_points` (3DGS prunes below 0.005)
+SURFACE_MIN_OPACITY = 0.01
 
 
 @dataclass(frozen=True)
@@ -272,11 +275,19 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         return rgb, out.depth.cpu().numpy().astype(np.float32)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
-        """(n, 3) float32 centres of Gaussians with opacity >= 0.5 (all, if none), seeded draw."""
+        """(n, 3) float32 centres of the Gaussians that are not near-transparent, seeded draw.
+
+        Opacity >= `SURFACE_MIN_OPACITY` (all centres, if none): a short CPU training leaves few
+        Gaussians above 0.5 (one of 30 000 on the default capture, which made the F-score 0),
+        and on that capture weighting the draw by opacity brought the centres no closer to the
+        surface. Centres lie within about a Gaussian's extent of the surface, so this
+        under-states the splats' geometry; depth rendered from cameras would be closer, but
+        the file stores none.
+        """
         g = self._ready()
         means = g.means.numpy()
-        strong = torch.sigmoid(g.opacity_logits).numpy() >= 0.5
-        pool = means[strong] if strong.any() else means
+        seen = torch.sigmoid(g.opacity_logits).numpy() >= SURFACE_MIN_OPACITY
+        pool = means[seen] if seen.any() else means
         if len(pool) == 0:
             raise RuntimeError("gaussian_splats: the map holds no Gaussians")
         rng = np.random.default_rng(0)

@@ -376,15 +376,21 @@ def test_density_is_the_opacity_weighted_sum_within_three_sigma() -> None:
     assert G.density(grid, np.array([[100.0, 0, 0]]))[0] == 0
 
 
-def test_query_is_clipped_density_and_surface_points_are_opaque_centres() -> None:
+def test_query_is_clipped_density_and_surface_points_are_visible_centres() -> None:
+    from repbench.plugins.gaussian_splats.plugin import SURFACE_MIN_OPACITY
+
     rep = _map(degree=0, n=20)
     assert rep.gaussians is not None
     g = rep.gaussians
     occ = rep.query(g.means.double().numpy())
     assert occ.dtype == np.float32 and (occ <= 1).all()
-    strong = torch.sigmoid(g.opacity_logits).numpy() >= 0.5
+    # make half the Gaussians near-transparent: they must never be drawn
+    with torch.no_grad():
+        g.opacity_logits[::2] = -10.0
+    seen = torch.sigmoid(g.opacity_logits).numpy() >= SURFACE_MIN_OPACITY
+    assert 0 < seen.sum() < len(seen)
     pts = rep.surface_points(200)
-    centres = {tuple(c) for c in g.means.numpy()[strong]}
+    centres = {tuple(c) for c in g.means.numpy()[seen]}
     assert all(tuple(p) in centres for p in pts)
 
 
