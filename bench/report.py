@@ -655,6 +655,52 @@ def _context(folder: RunFolder) -> dict[str, Any]:
     }
 
 
+def paper_left_out(selected: set[str] | None) -> str | None:
+    """Why the report has no paper section, or None when it has one.
+
+    A run that selected none of the paper's plugins (one third-party map, say) would show the
+    paper's table with every cell of ours "not selected" and no ratio: nothing to compare, so
+    the section is left out and this one line says why. None `selected` (an older run.json
+    without a selection) keeps the section.
+    """
+    paper_plugins = sorted({p.plugin for p in PAPER_ROWS})
+    if selected is None or selected & set(paper_plugins):
+        return None
+    return (
+        f"The paper's table is left out: this run selected none of its plugins ({', '.join(paper_plugins)})."
+    )
+
+
+def _paper_markdown(rows: list[dict[str, Any]], ctx: dict[str, Any]) -> list[str]:
+    """report.md lines of the paper section: its table and ratios, or one line why it is left out."""
+    why = paper_left_out(ctx["selected"])
+    if why is not None:
+        return [why, ""]
+    out = [f"## {_paper_heading(ctx['caveats'])}", ""]
+    if ctx["caveats"]:
+        out += [f"**{caveat_text(ctx['caveats'])}**", ""]
+    out += [markdown_table(*paper_comparison(rows, ctx["selected"])), ""]
+    out += [_claims_intro(ctx["caveats"]), ""]
+    return out + [f"- {line}" for line in _claims_lines(paper_claims(rows, ctx["selected"]))] + [""]
+
+
+def _paper_html(rows: list[dict[str, Any]], ctx: dict[str, Any]) -> list[str]:
+    """report.html parts of the paper section (see `_paper_markdown`)."""
+    esc = html.escape
+    why = paper_left_out(ctx["selected"])
+    if why is not None:
+        return [f'<p id="paper-left-out">{esc(why)}</p>']
+    parts = [f"<h2>{esc(_paper_heading(ctx['caveats']))}</h2>"]
+    if ctx["caveats"]:
+        parts.append(f'<p class="caveat" id="caveat">{esc(caveat_text(ctx["caveats"]))}</p>')
+    parts += [
+        _html_table(*paper_comparison(rows, ctx["selected"])),
+        f"<p>{esc(_claims_intro(ctx['caveats']))}</p><ul>",
+    ]
+    parts += [f"<li>{esc(line)}</li>" for line in _claims_lines(paper_claims(rows, ctx["selected"]))]
+    return [*parts, "</ul>"]
+
+
 def _paper_heading(caveats: list[str]) -> str:
     return "The paper's table beside ours" + (" (not comparable)" if caveats else "")
 
@@ -683,12 +729,7 @@ def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
     collapsed = [r["name"] for r in rows if r.get("collapsed")]
     if collapsed:
         out += [f"Collapsed (PSNR within 0.05 dB of a constant prediction): {', '.join(collapsed)}", ""]
-    out += [f"## {_paper_heading(ctx['caveats'])}", ""]
-    if ctx["caveats"]:
-        out += [f"**{caveat_text(ctx['caveats'])}**", ""]
-    out += [markdown_table(*paper_comparison(rows, ctx["selected"])), ""]
-    out += [_claims_intro(ctx["caveats"]), ""]
-    out += [f"- {line}" for line in _claims_lines(paper_claims(rows, ctx["selected"]))] + [""]
+    out += _paper_markdown(rows, ctx)
     out += ["## Figures", ""]
     for key, p in figures.items():
         out += [f"### {FIGURE_TITLES[key]}", "", f"![{key}]({p.relative_to(folder.root).as_posix()})", ""]
@@ -742,15 +783,8 @@ def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
             )
             + "</ul>"
         )
-    parts.append(f"<h2>{esc(_paper_heading(ctx['caveats']))}</h2>")
-    if ctx["caveats"]:
-        parts.append(f'<p class="caveat" id="caveat">{esc(caveat_text(ctx["caveats"]))}</p>')
-    parts += [
-        _html_table(*paper_comparison(rows, ctx["selected"])),
-        f"<p>{esc(_claims_intro(ctx['caveats']))}</p><ul>",
-    ]
-    parts += [f"<li>{esc(line)}</li>" for line in _claims_lines(paper_claims(rows, ctx["selected"]))]
-    parts += ["</ul>", "<h2>Figures</h2>"]
+    parts += _paper_html(rows, ctx)
+    parts.append("<h2>Figures</h2>")
     for key, p in figures.items():
         data = base64.b64encode(p.read_bytes()).decode("ascii")
         parts.append(

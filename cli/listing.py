@@ -63,3 +63,17 @@ def format_registry(registry: Registry, *, show_errors: bool = True) -> str:
             lines.append(f"  {e['entry_point']} ({e['value']}{dist}): {e['error']}")
         lines.append("")
     return "\n".join(lines)
+
+
+def load_errors_text(registry: Registry) -> str:
+    """The stderr line(s) of `repbench list` when plugins failed to load: each error, and the flag.
+
+    Printed even with `--no-errors` or `--json` (whose stdout is for scripts), so the exit
+    status 1 never comes without its reason.
+    """
+    n = len(registry.errors)
+    lines = [f"error: {n} plugin{'s' if n != 1 else ''} failed to load (exit 1; --allow-errors to exit 0):"]
+    for e in registry.errors:
+        dist = f" from {e.distribution}" if e.distribution else ""
+        lines.append(f"  {e.entry_point} ({e.value}{dist}): {e.error}")
+    return "\n".join(lines)

@@ -27,9 +27,15 @@ def main() -> None:
 @main.command("list")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON on stdout for scripts.")
 @click.option("--errors/--no-errors", default=True, help="Show plugins that failed to load.")
-def list_cmd(as_json: bool, errors: bool) -> None:
-    """List every registered representation: description, parameters, capabilities."""
-    from repbench.cli.listing import describe_registry, format_registry
+@click.option("--allow-errors", is_flag=True, help="Exit 0 even when a plugin failed to load (still listed).")
+def list_cmd(as_json: bool, errors: bool, allow_errors: bool) -> None:
+    """List every registered representation: description, parameters, capabilities.
+
+    Exits 1 when any plugin failed to load (an import error, a bad class, an entry point that
+    registered nothing), so a plugin that vanished fails a script or CI step; `--allow-errors`
+    lists the same and exits 0.
+    """
+    from repbench.cli.listing import describe_registry, format_registry, load_errors_text
     from repbench.core.registry import load_registry
 
     registry = load_registry()
@@ -37,6 +43,9 @@ def list_cmd(as_json: bool, errors: bool) -> None:
         click.echo(json.dumps(describe_registry(registry), indent=2))
     else:
         click.echo(format_registry(registry, show_errors=errors), nl=False)
+    if registry.errors and not allow_errors:
+        click.echo(load_errors_text(registry), err=True)
+        sys.exit(1)
 
 
 @main.command("capture")

@@ -73,7 +73,7 @@ def test_broken_plugin_is_listed_with_its_error_and_others_load(fake_entry_point
     [err] = [e for e in registry.errors if e.entry_point == "broken"]
     assert err.error.startswith("ModuleNotFoundError") and "repbench_no_such_module_xyz" in err.error
     out = CliRunner().invoke(main, ["list"])
-    assert out.exit_code == 0
+    assert out.exit_code == 1  # a plugin failed to load (--allow-errors exits 0)
     assert (
         "plugins that failed to load:" in out.output and "broken (repbench_no_such_module_xyz)" in out.output
     )
