@@ -103,53 +103,62 @@ def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
 
 
 @pytest.fixture(scope="session")
-def setup(request: pytest.FixtureRequest) -> Setup:
+def bench_setup(request: pytest.FixtureRequest) -> Setup:
     return request.config.stash[SETUP]
 
 
-def _new(setup: Setup, plugin: str) -> Representation[Any]:
-    cls = setup.registry.get(plugin)
-    return cls(cls.profile_params(setup.profile))
+def _new(bench_setup: Setup, plugin: str) -> Representation[Any]:
+    cls = bench_setup.registry.get(plugin)
+    return cls(cls.profile_params(bench_setup.profile))
 
 
-def _built(setup: Setup, plugin: str) -> Representation[Any]:
+def _built(bench_setup: Setup, plugin: str) -> Representation[Any]:
     """The plugin's map on the shared capture: the build benchmark's, or built now (untimed)."""
-    if plugin not in setup.built:
-        rep = _new(setup, plugin)
-        rep.build(setup.captures)
-        setup.built[plugin] = rep
-    return setup.built[plugin]
+    if plugin not in bench_setup.built:
+        rep = _new(bench_setup, plugin)
+        rep.build(bench_setup.captures)
+        bench_setup.built[plugin] = rep
+    return bench_setup.built[plugin]
 
 
-def _common_info(setup: Setup) -> dict[str, Any]:
-    return {"captures": setup.captures_label, "views": setup.captures.num_views, "profile": setup.profile}
+def _common_info(bench_setup: Setup) -> dict[str, Any]:
+    return {
+        "captures": bench_setup.captures_label,
+        "views": bench_setup.captures.num_views,
+        "profile": bench_setup.profile,
+    }
 
 
-def test_build(benchmark: Any, setup: Setup, plugin: str) -> None:
+def test_build(benchmark: Any, bench_setup: Setup, plugin: str) -> None:
     """`build` on the shared capture; extra_info: size, build_info and surface quality."""
     benchmark.group = "build"
     t0 = time.perf_counter()
-    warm = _new(setup, plugin)
-    warm.build(setup.captures)
+    warm = _new(bench_setup, plugin)
+    warm.build(bench_setup.captures)
     warm_s = time.perf_counter() - t0
-    setup.built[plugin] = warm
+    bench_setup.built[plugin] = warm
 
     def build() -> Representation[Any]:
-        rep = _new(setup, plugin)
-        rep.build(setup.captures)
+        rep = _new(bench_setup, plugin)
+        rep.build(bench_setup.captures)
         return rep
 
     rounds = 1 if warm_s > ONE_ROUND_ABOVE_S else BUILD_ROUNDS
     rep = benchmark.pedantic(build, rounds=rounds, iterations=1, warmup_rounds=0)
-    info = {**_common_info(setup), "size_bytes": rep.size(), "warmup_s": warm_s, **_quality(rep, setup)}
+    info = {
+        **_common_info(bench_setup),
+        "size_bytes": rep.size(),
+        "warmup_s": warm_s,
+        **_quality(rep, bench_setup),
+    }
     if rounds == 1:
         info["rounds_note"] = f"one round: the warm-up build took {warm_s:.1f} s (> {ONE_ROUND_ABOVE_S:g} s)"
     benchmark.extra_info.update(info)
 
 
-def _quality(rep: Representation[Any], setup: Setup) -> dict[str, Any]:
+def _quality(rep: Representation[Any], bench_setup: Setup) -> dict[str, Any]:
     """Chamfer-L1 (m) and F-score of a `HasSurface` map against the capture's ground truth."""
-    gt = setup.captures.ground_truth
+    gt = bench_setup.captures.ground_truth
     if gt is None or not isinstance(rep, HasSurface):
         return {}
     options = MeasureOptions(surface_points=QUALITY_POINTS, gt_points=QUALITY_POINTS)
@@ -157,26 +166,28 @@ def _quality(rep: Representation[Any], setup: Setup) -> dict[str, Any]:
     return {k: scores[k] for k in ("chamfer_l1", "fscore", "fscore_threshold", "geometry_reference")}
 
 
-def test_query(benchmark: Any, setup: Setup, plugin: str) -> None:
+def test_query(benchmark: Any, bench_setup: Setup, plugin: str) -> None:
     """`query` of the shared N points; extra_info: points per second, occupied fraction, IoU."""
-    n = len(setup.query_points)
+    n = len(bench_setup.query_points)
     benchmark.group = f"query ({n} points)"
-    rep = _built(setup, plugin)
-    occ = benchmark.pedantic(rep.query, args=(setup.query_points,), rounds=QUERY_ROUNDS, warmup_rounds=1)
+    rep = _built(bench_setup, plugin)
+    occ = benchmark.pedantic(
+        rep.query, args=(bench_setup.query_points,), rounds=QUERY_ROUNDS, warmup_rounds=1
+    )
     occ = np.asarray(occ)
     info = {
-        **_common_info(setup),
+        **_common_info(bench_setup),
         "points": n,
         "points_per_s": n / benchmark.stats.stats.median,
         "occupied_fraction": float((occ > 0.5).mean()),
         "size_bytes": rep.size(),
     }
-    benchmark.extra_info.update(info | _iou(rep, setup))
+    benchmark.extra_info.update(info | _iou(rep, bench_setup))
 
 
-def _iou(rep: Representation[Any], setup: Setup) -> dict[str, Any]:
+def _iou(rep: Representation[Any], bench_setup: Setup) -> dict[str, Any]:
     """Occupancy IoU (query > 0.5 against the ground-truth voxels), untimed."""
-    gt = setup.captures.ground_truth
+    gt = bench_setup.captures.ground_truth
     if gt is None:
         return {}
     from repbench.core.metrics import occupancy_iou
@@ -185,23 +196,28 @@ def _iou(rep: Representation[Any], setup: Setup) -> dict[str, Any]:
     return {"iou": occupancy_iou(pred, gt.occupancy)}
 
 
-def test_render(benchmark: Any, setup: Setup, plugin: str) -> None:
+def test_render(benchmark: Any, bench_setup: Setup, plugin: str) -> None:
     """`render` of the first held-out views (the same for every plugin); extra_info: PSNR."""
-    views = [int(i) for i in setup.captures.test[:RENDER_VIEWS]] or [0]  # no held-out view: the first
+    views = [int(i) for i in bench_setup.captures.test[:RENDER_VIEWS]] or [0]  # no held-out view: the first
     benchmark.group = f"render ({len(views)} views)"
-    rep = _built(setup, plugin)
+    rep = _built(bench_setup, plugin)
     if not isinstance(rep, Renderable):
         pytest.skip(f"{plugin} does not render (no render method)")
-    cameras = [setup.captures.cameras[i] for i in views]
+    cameras = [bench_setup.captures.cameras[i] for i in views]
 
     def render_all() -> list[NDArray[np.float32]]:
         return [np.asarray(rep.render(c)[0], np.float32) for c in cameras]
 
     rgbs = benchmark.pedantic(render_all, rounds=RENDER_ROUNDS, warmup_rounds=1)
     pred = np.clip(np.stack(rgbs), 0, 1)
-    target = np.stack([setup.captures.target_rgb(i) for i in views])
-    mask = np.stack([setup.captures.mask[i] for i in views])
+    target = np.stack([bench_setup.captures.target_rgb(i) for i in views])
+    mask = np.stack([bench_setup.captures.mask[i] for i in views])
     summary = psnr_summary(pred, target, mask)
     benchmark.extra_info.update(
-        {**_common_info(setup), "render_views": views, "psnr": summary["psnr"], "size_bytes": rep.size()}
+        {
+            **_common_info(bench_setup),
+            "render_views": views,
+            "psnr": summary["psnr"],
+            "size_bytes": rep.size(),
+        }
     )

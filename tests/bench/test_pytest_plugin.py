@@ -146,3 +146,29 @@ def test_a_bad_capture_path_is_a_usage_error_naming_it(pytester: pytest.Pytester
     result = _run(pytester, "--repbench-plugins", "point_cloud", "--repbench-captures", str(missing))
     assert result.ret == pytest.ExitCode.USAGE_ERROR
     result.stderr.fnmatch_lines([f"*--repbench-captures: {missing}: no such capture folder or file*"])
+
+
+def test_a_slow_build_is_timed_in_one_round_and_says_so(
+    pytester: pytest.Pytester, tiny_capture: Path
+) -> None:
+    # every build counts as slow here: the threshold set to 0 s for this run, restored after
+    pytester.makeconftest(
+        """
+        import repbench.bench.pytest_benchmarks as bench
+
+        _threshold = bench.ONE_ROUND_ABOVE_S
+        bench.ONE_ROUND_ABOVE_S = 0.0
+
+        def pytest_unconfigure(config):
+            bench.ONE_ROUND_ABOVE_S = _threshold
+        """
+    )
+    out_json = pytester.path / "out.json"
+    args = ["--repbench-plugins", "point_cloud", "--repbench-captures", str(tiny_capture)]
+    result = _run(
+        pytester, *args, "--repbench-profile", "smoke", "-k", "test_build", f"--benchmark-json={out_json}"
+    )
+    result.assert_outcomes(passed=1, deselected=2)  # -k applies to the generated tests
+    [build] = json.loads(out_json.read_text())["benchmarks"]
+    assert build["stats"]["rounds"] == 1
+    assert build["extra_info"]["rounds_note"].startswith("one round: the warm-up build took ")
