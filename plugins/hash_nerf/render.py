@@ -17,6 +17,7 @@ import torch
 from numpy.typing import NDArray
 
 from repbench.core.camera import Camera
+from repbench.plugins._volrend import accumulate
 from repbench.plugins.hash_nerf.field import HashField, OccupancyGrid
 
 
@@ -99,11 +100,7 @@ def composite(
     """
     alpha = 1.0 - torch.exp(-tau)
     trans = torch.exp(-(torch.cumsum(tau, -1) - tau))  # exclusive: light reaching the sample
-    w = alpha * trans
-    acc = w.sum(-1)
-    colour = (w[..., None] * rgb).sum(-2) + (1.0 - acc)[:, None] * background
-    depth = (w * t).sum(-1) / acc.clamp_min(1e-10)
-    return colour, depth, acc
+    return accumulate(alpha, trans, rgb, t, background)
 
 
 def render_rays(

@@ -38,7 +38,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
-from repbench.plugins.tiny_nerf import health
+from repbench.plugins import _neural as N
 from repbench.plugins.tiny_nerf import rays as R
 from repbench.plugins.tiny_nerf import train as T
 from repbench.plugins.tiny_nerf.model import TinyNeRF
@@ -159,14 +159,11 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         """
         p = self.p
         train = captures.train_set()
-        dev = T.resolve_device(p.device)
+        dev = N.resolve_device(p.device)
         self.bf16 = p.precision == "bf16" or (
-            p.precision == "auto" and p.mode == "fast" and T.bf16_supported(dev)
+            p.precision == "auto" and p.mode == "fast" and N.bf16_supported(dev)
         )
-        old_threads = torch.get_num_threads()
-        if p.threads > 0:
-            torch.set_num_threads(p.threads)
-        try:
+        with N.torch_threads(p.threads):
             torch.manual_seed(p.seed)
             lo, hi = train.bounds
             near = p.near or float(train.near)
@@ -179,8 +176,6 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             self.cameras = list(train.cameras)
             self.history = T.train(self.model, train, self.scene, self._train_config(max_seconds), callback)
             self._check_health(train)
-        finally:
-            torch.set_num_threads(old_threads)
 
     def _train_config(self, max_seconds: float | None) -> T.TrainConfig:
         """The trainer's settings from the params; the fast-mode levers are off in reference mode."""
@@ -209,25 +204,13 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         if self.history.status == "diverged":
             return
         preds = np.stack([self.render(train.cameras[i])[0] for i in views])
-        self.history.train_psnr = health.psnr(preds, targets)
-        self.history.baselines = health.constant_baselines(targets, train.background)
-        self.history.status = health.classify_run(
-            self.history.train_psnr, self.history.baselines, self.history.loss
-        )
+        N.judge(self.history, preds, targets, train.background)
 
     def build_info(self) -> dict[str, Any]:
         """The training run's health for the harness and sweeps: final loss, status ("ok",
         "collapsed", "diverged"), train-view PSNR and its constant baselines, steps and seconds.
         """
-        h = self.history
-        return {
-            "status": h.status,
-            "final_loss": h.loss[-1] if h.loss else None,
-            "train_psnr": h.train_psnr,
-            "baselines": dict(h.baselines),
-            "steps": h.step[-1] if h.step else 0,
-            "train_seconds": h.seconds[-1] if h.seconds else 0.0,
-        }
+        return N.build_info(self.history)
 
     # ------------------------------------------------------------------ queries
     def _ready(self) -> tuple[TinyNeRF, T.Scene]:
@@ -322,7 +305,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             "density_scale": repr(model.density_scale),
             "bf16": str(self.bf16),
             "cameras": json.dumps([c.to_dict() for c in self.cameras]),
-            "history": json.dumps(_finite(self.history.to_dict())),
+            "history": json.dumps(N.finite(self.history.to_dict())),
         }
         with atomic_path(path) as tmp:
             save_file(tensors, str(tmp), metadata=meta)
@@ -341,16 +324,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         Raises:
             FileNotFoundError: no such file. InputError: anything malformed (names the file).
         """
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"tiny_nerf: no such file {path}")
-        try:
-            return cls._read(path)
-        except InputError as exc:
-            msg = str(exc)
-            raise InputError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
-        except Exception as exc:  # safetensors, json and torch raise their own error types
-            raise InputError(f"{path.name}: cannot read tiny_nerf file: {exc}") from None
+        return N.load_named(Path(path), "tiny_nerf", cls._read)
 
     @classmethod
     def _read(cls, path: Path) -> Self:
@@ -378,14 +352,14 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
                 raise InputError(f"tensors {bad} do not match the config (shapes {got} vs {want})")
             tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
         rep = cls(params)
-        dev = T.resolve_device(params.device)
+        dev = N.resolve_device(params.device)
         grid = None
         if shape is not None:
             bits = np.unpackbits(tensors.pop("hull_grid_bits").numpy().astype(np.uint8))[
                 : int(np.prod(shape))
             ]
             grid = torch.from_numpy(bits.astype(bool).reshape(shape)).to(dev)
-        lo, hi = _vec3(sc["lo"], "scene.lo"), _vec3(sc["hi"], "scene.hi")
+        lo, hi = N.vec3(sc["lo"], "scene.lo"), N.vec3(sc["hi"], "scene.hi")
         near, far = float(sc["near"]), float(sc["far"])
         if not ((lo < hi).all() and math.isfinite(near) and math.isfinite(far) and 0 <= near < far):
             raise InputError(f"scene bounds {sc['lo']}..{sc['hi']} or near/far {near}, {far} are invalid")
@@ -393,7 +367,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         model.load_state_dict(tensors, strict=True)
         rep.model = model.to(dev)
         rep.bf16 = meta.get("bf16") == "True"
-        rep.cameras = [_camera(c) for c in json.loads(meta["cameras"])]
+        rep.cameras = [N.camera_from_dict(c, MAX_IMAGE_SIDE) for c in json.loads(meta["cameras"])]
         rep.history = T.History.from_dict(json.loads(meta["history"]))
         return rep
 
@@ -409,13 +383,6 @@ def _grid_shape(value: Any, cap: int) -> tuple[int, int, int] | None:
     return (value[0], value[1], value[2])
 
 
-def _vec3(value: Any, field: str) -> NDArray[np.float64]:
-    arr = np.asarray(value, np.float64)
-    if arr.shape != (3,) or not np.isfinite(arr).all():
-        raise InputError(f"{field} {value!r} must be 3 finite numbers")
-    return arr
-
-
 def _scene(
     lo: Any, hi: Any, near: float, far: float, background: Any, grid: torch.Tensor | None, dev: torch.device
 ) -> T.Scene:
@@ -425,33 +392,3 @@ def _scene(
     half = float(((hi_t - lo_t) / 2).max())
     bg = torch.tensor(np.asarray(background, np.float32), device=dev)
     return T.Scene(centre, half, lo_t, hi_t, float(near), float(far), bg, grid)
-
-
-def _camera(d: dict[str, Any]) -> Camera:
-    """A train camera from the metadata; image sides are capped (surface_points renders them)."""
-    w, h = int(d["width"]), int(d["height"])
-    if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE):
-        raise InputError(f"camera image {w}x{h} must be 1..{MAX_IMAGE_SIDE} pixels a side")
-    c2w = np.asarray(d["c2w"], np.float64)
-    if c2w.shape != (4, 4) or not np.isfinite(c2w).all():
-        raise InputError("camera c2w must be a finite 4x4 matrix")
-    return Camera(
-        float(d["fx"]),
-        float(d["fy"]),
-        float(d["cx"]),
-        float(d["cy"]),
-        int(d["width"]),
-        int(d["height"]),
-        np.asarray(d["c2w"], np.float64),
-    )
-
-
-def _finite(obj: Any) -> Any:
-    # JSON has no NaN: the metadata must stay readable by other languages
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj

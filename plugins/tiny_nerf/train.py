@@ -18,48 +18,20 @@ from __future__ import annotations
 
 import contextlib
 import math
-import sys
-import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import torch
 
-from repbench.core import progress
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
+from repbench.plugins import _neural as N
 from repbench.plugins._carving import dilate_masks
+from repbench.plugins._neural import loss_psnr
 from repbench.plugins.tiny_nerf import rays as R
 from repbench.plugins.tiny_nerf.model import TinyNeRF
 from repbench.plugins.tiny_nerf.volrend import composite
-
-#: seconds of training between progress reports (see `repbench.core.progress`)
-PROGRESS_SECONDS = 1.0
-
-
-def bf16_supported(device: torch.device) -> bool:
-    """Whether bf16 matmuls are fast here: CUDA with bf16, or a CPU with AVX512-BF16 / AMX.
-
-    Detected, not assumed: without these instructions bf16 autocast is many times slower.
-    """
-    if device.type == "cuda":
-        return bool(torch.cuda.is_bf16_supported())
-    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
-        fn = getattr(torch.cpu, probe, None)
-        if fn is not None:
-            with contextlib.suppress(Exception):
-                if fn():
-                    return True
-    return False
-
-
-def resolve_device(name: str) -> torch.device:
-    """ "auto" takes CUDA when present, else the CPU."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 @dataclass
@@ -89,7 +61,7 @@ class Scene:
 
 
 @dataclass
-class History:
+class History(N.HistoryDict):
     """Training log: one entry per logged step. `status` is "ok", "collapsed" or "diverged"."""
 
     step: list[int] = field(default_factory=list)
@@ -100,32 +72,12 @@ class History:
     train_psnr: float = math.nan
     baselines: dict[str, float] = field(default_factory=dict)
 
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "step": self.step,
-            "seconds": self.seconds,
-            "loss": self.loss,
-            "psnr": self.psnr,
-            "status": self.status,
-            "train_psnr": self.train_psnr,
-            "baselines": self.baselines,
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> History:
-        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
-
     def log(self, step: int, seconds: float, loss: float) -> None:
         """Append one entry; its PSNR is the loss's (NaN for a non-finite loss)."""
         self.step.append(step)
         self.seconds.append(seconds)
         self.loss.append(loss)
         self.psnr.append(loss_psnr(loss) if math.isfinite(loss) else math.nan)
-
-
-def loss_psnr(loss: float) -> float:
-    """PSNR in dB of a photometric MSE loss (data range 1), floored at 1e-12."""
-    return -10 * math.log10(max(loss, 1e-12))
 
 
 @dataclass
@@ -288,8 +240,6 @@ def train(
     Stops early on a non-finite loss (status "diverged"), when `callback` returns True, or
     once `cfg.max_seconds` of training time (callback time excluded) have passed.
     """
-    from tqdm import tqdm  # imported late: no work at import time
-
     gen = torch.Generator().manual_seed(cfg.seed)
     batches = (
         _reference_batches(captures, scene, cfg, gen)
@@ -298,39 +248,19 @@ def train(
     )
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     hist = History()
-    bar = tqdm(
-        total=cfg.iterations,
-        desc=f"tiny_nerf[{cfg.mode}]",
-        disable=not (cfg.progress and sys.stderr.isatty()),
-    )
-    train_s = 0.0
-    last_report = -math.inf  # train_s of the last progress report
     model.train()
-    try:
-        for step in range(1, cfg.iterations + 1):
-            t_start = time.perf_counter()
-            lv = _step(model, scene, opt, batches, step, cfg)
-            train_s += time.perf_counter() - t_start
-            if not math.isfinite(lv):
-                hist.log(step, train_s, lv)
-                hist.status = "diverged"
-                break
-            bar.update(1)
-            if train_s - last_report >= PROGRESS_SECONDS or step == cfg.iterations:
-                # the harness forwards this to the parent's progress line (a no-op otherwise)
-                progress.report(step, cfg.iterations, loss=lv, psnr=loss_psnr(lv))
-                last_report = train_s
-            if step % cfg.log_every == 0 or step == cfg.iterations:
-                hist.log(step, train_s, lv)
-                bar.set_postfix(loss=f"{lv:.4f}", psnr=f"{hist.psnr[-1]:.2f}")
-                if callback is not None and callback(step, train_s, model):
-                    break
-            if cfg.max_seconds is not None and train_s >= cfg.max_seconds:
-                if not hist.step or hist.step[-1] != step:  # the history ends at the last step
-                    hist.log(step, train_s, lv)
-                break
-    finally:
-        bar.close()
+    N.train_loop(
+        hist,
+        cfg.iterations,
+        lambda step: _step(model, scene, opt, batches, step, cfg),
+        hist.log,
+        log_every=cfg.log_every,
+        max_seconds=cfg.max_seconds,
+        report=lambda _, lv: {"loss": lv, "psnr": loss_psnr(lv)},
+        callback=None if callback is None else lambda step, s: callback(step, s, model),
+        bar=f"tiny_nerf[{cfg.mode}]" if cfg.progress else None,
+        postfix=lambda lv: {"loss": f"{lv:.4f}", "psnr": f"{hist.psnr[-1]:.2f}"},
+    )
     return hist
 
 

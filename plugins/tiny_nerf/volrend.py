@@ -6,6 +6,7 @@ import contextlib
 
 import torch
 
+from repbench.plugins._volrend import accumulate
 from repbench.plugins.tiny_nerf.model import TinyNeRF
 
 
@@ -28,11 +29,7 @@ def composite(
     """
     alpha = 1.0 - torch.exp(-sigma * dist)
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], -1), -1)[:, :-1]
-    w = alpha * trans
-    acc = w.sum(-1)
-    colour = (w[..., None] * rgb).sum(-2) + (1.0 - acc)[:, None] * background
-    depth = (w * t).sum(-1) / acc.clamp_min(1e-10)
-    return colour, depth, acc
+    return accumulate(alpha, trans, rgb, t, background)
 
 
 def render_rays(

@@ -196,6 +196,6 @@ def test_fast_mode_without_hull(sphere_captures: CaptureSet) -> None:
 
 
 def test_bf16_detection_is_a_bool() -> None:
-    from repbench.plugins.tiny_nerf.train import bf16_supported
+    from repbench.plugins._neural import bf16_supported
 
     assert isinstance(bf16_supported(torch.device("cpu")), bool)

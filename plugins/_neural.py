@@ -1,0 +1,251 @@
+"""What the three trained plugins (tiny_nerf, hash_nerf, gaussian_splats) share.
+
+A plugin may not import another plugin, so their common pieces live here, a plugin-only
+kernel on `repbench.core` alone: device and bf16 resolution, the CPU-thread setting of a
+build, the safetensors load wrapper (a malformed file is an InputError naming it), the
+metadata checks of cameras and 3-vectors, JSON-safe floats, the training history's dict
+form, the health verdict, `build_info`'s common fields and the training-loop scaffolding
+(timing, divergence, progress, logging, callback, time limit).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import sys
+import time
+from collections.abc import Callable, Iterable, Iterator
+from pathlib import Path
+from typing import Any, Protocol, Self, TypeVar
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from repbench.core import progress
+from repbench.core.atomic import _finite
+from repbench.core.camera import Camera
+from repbench.core.errors import InputError
+from repbench.core.metrics import constant_baselines, is_collapsed, psnr
+
+#: seconds of training between progress reports (see `repbench.core.progress`)
+PROGRESS_SECONDS = 1.0
+
+T = TypeVar("T")
+
+#: non-finite floats to None in nested dicts and lists: JSON has no NaN, and the metadata must
+#: stay readable by other languages (the core's own rule, one copy)
+finite = _finite
+
+
+# ------------------------------------------------------------------ device
+def bf16_supported(device: torch.device) -> bool:
+    """Whether bf16 matmuls are fast here: CUDA with bf16, or a CPU with AVX512-BF16 / AMX.
+
+    Detected, not assumed: without these instructions bf16 autocast is many times slower.
+    """
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
+        fn = getattr(torch.cpu, probe, None)
+        if fn is not None:
+            with contextlib.suppress(Exception):
+                if fn():
+                    return True
+    return False
+
+
+def resolve_device(name: str) -> torch.device:
+    """ "auto" takes CUDA when present, else the CPU."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """torch's CPU threads set to `threads` for the block (0 keeps torch's), restored after."""
+    old = torch.get_num_threads()
+    if threads > 0:
+        torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+# ------------------------------------------------------------------ files
+def load_named(path: Path, kind: str, read: Callable[[Path], T]) -> T:
+    """`read(path)`, with every failure of a malformed file an InputError naming it.
+
+    Args:
+        path: the file. kind: the plugin's name, for the messages. read: the parser.
+
+    Raises:
+        FileNotFoundError: no such file. InputError: anything else that fails, its message
+            prefixed with the file's name (once).
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{kind}: no such file {path}")
+    try:
+        return read(path)
+    except InputError as exc:
+        msg = str(exc)
+        raise InputError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
+    except Exception as exc:  # safetensors, json and torch raise their own error types
+        raise InputError(f"{path.name}: cannot read {kind} file: {exc}") from None
+
+
+def vec3(value: Any, field: str) -> NDArray[np.float64]:
+    """(3,) float64 from metadata `field`; InputError unless 3 finite numbers."""
+    arr = np.asarray(value, np.float64)
+    if arr.shape != (3,) or not np.isfinite(arr).all():
+        raise InputError(f"{field} {value!r} must be 3 finite numbers")
+    return arr
+
+
+def camera_from_dict(d: dict[str, Any], max_side: int) -> Camera:
+    """A train camera from file metadata: image sides in 1..max_side pixels (surface_points
+    renders them), a finite 4x4 c2w, finite intrinsics with fx, fy > 0."""
+    w, h = int(d["width"]), int(d["height"])
+    if not (1 <= w <= max_side and 1 <= h <= max_side):
+        raise InputError(f"camera image {w}x{h} must be 1..{max_side} pixels a side")
+    c2w = np.asarray(d["c2w"], np.float64)
+    if c2w.shape != (4, 4) or not np.isfinite(c2w).all():
+        raise InputError("camera c2w must be a finite 4x4 matrix")
+    vals = [float(d[k]) for k in ("fx", "fy", "cx", "cy")]
+    if not all(math.isfinite(v) for v in vals) or vals[0] <= 0 or vals[1] <= 0:
+        raise InputError(f"camera intrinsics {vals} must be finite with fx, fy > 0")
+    return Camera(vals[0], vals[1], vals[2], vals[3], w, h, c2w)
+
+
+# ------------------------------------------------------------------ history and health
+class HistoryDict:
+    """Dict form of a training-history dataclass: its fields in declaration order."""
+
+    __dataclass_fields__: dict[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Self:
+        """The history from `to_dict`'s dict; missing keys take their defaults, unknown ones are dropped."""
+        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
+
+
+class History(Protocol):
+    """What the kernel reads and writes of a plugin's training history."""
+
+    step: list[int]
+    seconds: list[float]
+    loss: list[float]
+    status: str
+    train_psnr: float
+    baselines: dict[str, float]
+
+
+def loss_psnr(loss: float) -> float:
+    """PSNR in dB of a photometric MSE loss (data range 1), floored at 1e-12."""
+    return -10 * math.log10(max(loss, 1e-12))
+
+
+def classify_run(test_psnr: float, baselines: dict[str, float], losses: Iterable[float]) -> str:
+    """The run's health: "diverged", "collapsed" or "ok".
+
+    Args:
+        test_psnr: PSNR in dB of the run's renders (`psnr`); NaN counts as diverged.
+        baselines: PSNR in dB of the constant predictions on the same images
+            (`constant_baselines`).
+        losses: the training losses; any non-finite one means the run diverged.
+
+    Returns:
+        "diverged" if a loss is not finite or `test_psnr` is NaN; else "collapsed" if
+        `is_collapsed(test_psnr, baselines)`; else "ok".
+    """
+    if any(not math.isfinite(float(x)) for x in losses) or math.isnan(test_psnr):
+        return "diverged"
+    return "collapsed" if is_collapsed(test_psnr, baselines) else "ok"
+
+
+def health(
+    preds: np.ndarray, targets: np.ndarray, background: np.ndarray, losses: Iterable[float]
+) -> tuple[str, float, dict[str, float]]:
+    """(status, PSNR dB, constant baselines) of renders `preds` against `targets` (V, H, W, 3)."""
+    value = psnr(preds, targets)
+    base = constant_baselines(targets, background)
+    return classify_run(value, base, losses), value, base
+
+
+def judge(hist: History, preds: np.ndarray, targets: np.ndarray, background: np.ndarray) -> None:
+    """Set `hist`'s status, train_psnr and baselines from renders of train views (V, H, W, 3)."""
+    hist.status, hist.train_psnr, hist.baselines = health(preds, targets, background, hist.loss)
+
+
+def build_info(hist: History) -> dict[str, Any]:
+    """The fields every trained plugin's `build_info` starts with: status ("ok", "collapsed",
+    "diverged"), final loss, train-view PSNR, its constant baselines, steps, training seconds."""
+    return {
+        "status": hist.status,
+        "final_loss": hist.loss[-1] if hist.loss else None,
+        "train_psnr": hist.train_psnr,
+        "baselines": dict(hist.baselines),
+        "steps": hist.step[-1] if hist.step else 0,
+        "train_seconds": hist.seconds[-1] if hist.seconds else 0.0,
+    }
+
+
+# ------------------------------------------------------------------ training loop
+def train_loop(
+    hist: History,
+    iterations: int,
+    step: Callable[[int], float],
+    log: Callable[[int, float, float], None],
+    *,
+    log_every: int,
+    max_seconds: float | None,
+    report: Callable[[int, float], dict[str, Any]],
+    callback: Callable[[int, float], bool] | None = None,
+    bar: str | None = None,
+    postfix: Callable[[float], dict[str, Any]] | None = None,
+    train_s: float = 0.0,
+) -> None:
+    """Run `step(1..iterations)` (each returns its loss) with the shared scaffolding.
+
+    Only `step`'s time counts as training time (`train_s` seconds are already spent). A
+    non-finite loss is logged, sets `hist.status = "diverged"` and stops. Every
+    PROGRESS_SECONDS and at the last step, `progress.report(step, iterations, **report(step,
+    loss))`. Every `log_every` steps and at the last, `log(step, train_s, loss)`, then
+    `callback(step, train_s)`: True stops. Past `max_seconds`, the step is logged (once) and
+    the run stops. `bar`: a tqdm description, shown on a terminal, with `postfix(loss)`.
+    """
+    from tqdm import tqdm  # imported late: no work at import time
+
+    pbar = tqdm(total=iterations, desc=bar, disable=bar is None or not sys.stderr.isatty())
+    last_report = -math.inf  # train_s of the last progress report
+    try:
+        for i in range(1, iterations + 1):
+            t_start = time.perf_counter()
+            lv = step(i)
+            train_s += time.perf_counter() - t_start
+            if not math.isfinite(lv):
+                log(i, train_s, lv)
+                hist.status = "diverged"
+                break
+            pbar.update(1)
+            if train_s - last_report >= PROGRESS_SECONDS or i == iterations:
+                # the harness forwards this to the parent's progress line (a no-op otherwise)
+                progress.report(i, iterations, **report(i, lv))
+                last_report = train_s
+            if i % log_every == 0 or i == iterations:
+                log(i, train_s, lv)
+                if postfix is not None:
+                    pbar.set_postfix(**postfix(lv))
+                if callback is not None and callback(i, train_s):
+                    break
+            if max_seconds is not None and train_s >= max_seconds:
+                if not hist.step or hist.step[-1] != i:  # the history ends at the last step
+                    log(i, train_s, lv)
+                break
+    finally:
+        pbar.close()
