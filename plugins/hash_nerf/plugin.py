@@ -22,7 +22,6 @@ benchmarks/neural_training.py on the default 106-view capture (mean PSNR of the 
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
@@ -40,6 +39,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
+from repbench.plugins import _neural as N
 from repbench.plugins.hash_nerf import train as T
 from repbench.plugins.hash_nerf.encoding import GridSpec
 from repbench.plugins.hash_nerf.field import HashField, OccupancyGrid
@@ -55,29 +55,6 @@ MAX_CAMERAS = 10_000
 INIT_DENSITY_OVER_THRESHOLD = 0.5
 #: rays per render chunk
 RENDER_CHUNK = 4096
-
-
-def bf16_supported(device: torch.device) -> bool:
-    """Whether bf16 matmuls are fast here: CUDA with bf16, or a CPU with AVX512-BF16 / AMX.
-
-    Detected, not assumed: without these instructions bf16 autocast is many times slower.
-    """
-    if device.type == "cuda":
-        return bool(torch.cuda.is_bf16_supported())
-    for probe in ("_is_amx_tile_supported", "_is_avx512_bf16_supported"):
-        fn = getattr(torch.cpu, probe, None)
-        if fn is not None:
-            with contextlib.suppress(Exception):
-                if fn():
-                    return True
-    return False
-
-
-def resolve_device(name: str) -> torch.device:
-    """ "auto" takes CUDA when present, else the CPU."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 @dataclass(frozen=True)
@@ -207,12 +184,9 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         """
         p = self.p
         train = captures.train_set()
-        dev = resolve_device(p.device)
-        self.bf16 = p.precision == "bf16" or (p.precision == "auto" and bf16_supported(dev))
-        old_threads = torch.get_num_threads()
-        if p.threads > 0:
-            torch.set_num_threads(p.threads)
-        try:
+        dev = N.resolve_device(p.device)
+        self.bf16 = p.precision == "bf16" or (p.precision == "auto" and N.bf16_supported(dev))
+        with N.torch_threads(p.threads):
             torch.manual_seed(p.seed)
             lo, hi = train.bounds
             step = float(np.linalg.norm(hi - lo)) / p.march_steps
@@ -245,8 +219,6 @@ class HashNeRFMap(Representation[HashNeRFParams]):
                     table = self.field.encoding.table
                     table.copy_(table.half().float())
             self._check_health(train)
-        finally:
-            torch.set_num_threads(old_threads)
 
     def _check_health(self, train: CaptureSet) -> None:
         """Classify the run on up to two train views (build never sees the test split)."""
@@ -255,8 +227,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         views = list(range(min(2, train.num_views)))
         targets = np.stack([train.target_rgb(i) for i in views])
         preds = np.stack([self.render(train.cameras[i])[0] for i in views])
-        status, value, base = T.health(preds, targets, train.background, self.history.loss)
-        self.history.status, self.history.train_psnr, self.history.baselines = status, value, base
+        N.judge(self.history, preds, targets, train.background)
 
     def build_info(self) -> dict[str, Any]:
         """The run's health for the harness and sweeps: final loss, status ("ok", "collapsed",
@@ -264,12 +235,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         samples of the last logged step (how much the occupancy grid skips)."""
         h = self.history
         return {
-            "status": h.status,
-            "final_loss": h.loss[-1] if h.loss else None,
-            "train_psnr": h.train_psnr,
-            "baselines": dict(h.baselines),
-            "steps": h.step[-1] if h.step else 0,
-            "train_seconds": h.seconds[-1] if h.seconds else 0.0,
+            **N.build_info(h),
             "samples_last_step": h.samples[-1] if h.samples else 0,
             "occupied_fraction": self.occupied_fraction(),
             "bf16": self.bf16,
@@ -363,7 +329,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
             ),
             "bf16": str(self.bf16),
             "cameras": json.dumps([c.to_dict() for c in self.cameras]),
-            "history": json.dumps(_finite(self.history.to_dict())),
+            "history": json.dumps(N.finite(self.history.to_dict())),
         }
         with atomic_path(path) as tmp:
             save_file(self._tensors(), str(tmp), metadata=meta)
@@ -381,16 +347,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         Raises:
             FileNotFoundError: no such file. InputError: anything malformed (names the file).
         """
-        path = Path(path)
-        if not path.is_file():
-            raise FileNotFoundError(f"hash_nerf: no such file {path}")
-        try:
-            return cls._read(path)
-        except InputError as exc:
-            msg = str(exc)
-            raise InputError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
-        except Exception as exc:  # safetensors, json and torch raise their own error types
-            raise InputError(f"{path.name}: cannot read hash_nerf file: {exc}") from None
+        return N.load_named(Path(path), "hash_nerf", cls._read)
 
     @classmethod
     def _read(cls, path: Path) -> Self:
@@ -410,7 +367,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
             cams = json.loads(meta["cameras"])
             if not isinstance(cams, list) or len(cams) > MAX_CAMERAS:
                 raise InputError(f"cameras must be a list of at most {MAX_CAMERAS}")
-            cameras = [_camera(c) for c in cams]
+            cameras = [N.camera_from_dict(c, MAX_IMAGE_SIDE) for c in cams]
             tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
         return cls._assemble(params, sc, tensors, cameras, meta)
 
@@ -423,7 +380,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         cameras: list[Camera],
         meta: dict[str, str],
     ) -> Self:
-        lo, hi = _vec3(sc["lo"], "scene.lo"), _vec3(sc["hi"], "scene.hi")
+        lo, hi = N.vec3(sc["lo"], "scene.lo"), N.vec3(sc["hi"], "scene.hi")
         near, far, step, scale = (float(sc[k]) for k in ("near", "far", "step", "density_scale"))
         if not ((lo < hi).all() and all(map(math.isfinite, (near, far, step, scale)))):
             raise InputError(
@@ -431,7 +388,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
             )
         if not (0 <= near < far and step > 0 and scale > 0):
             raise InputError(f"scene near/far {near}, {far}, step {step}, density_scale {scale} are invalid")
-        dev = resolve_device(params.device)
+        dev = N.resolve_device(params.device)
         rep = cls(params)
         r = params.occ_resolution
         bits = np.unpackbits(tensors.pop("occupancy_bits").numpy().astype(np.uint8))[: r**3].astype(bool)
@@ -481,35 +438,3 @@ def _scene(
     return Scene(
         _t(lo, dev), _t(hi, dev), float(near), float(far), _t(background, dev), step, march_steps + 1, grid
     )
-
-
-def _vec3(value: Any, field: str) -> NDArray[np.float64]:
-    arr = np.asarray(value, np.float64)
-    if arr.shape != (3,) or not np.isfinite(arr).all():
-        raise InputError(f"{field} {value!r} must be 3 finite numbers")
-    return arr
-
-
-def _camera(d: dict[str, Any]) -> Camera:
-    """A train camera from the metadata; image sides are capped (surface_points renders them)."""
-    w, h = int(d["width"]), int(d["height"])
-    if not (1 <= w <= MAX_IMAGE_SIDE and 1 <= h <= MAX_IMAGE_SIDE):
-        raise InputError(f"camera image {w}x{h} must be 1..{MAX_IMAGE_SIDE} pixels a side")
-    c2w = np.asarray(d["c2w"], np.float64)
-    if c2w.shape != (4, 4) or not np.isfinite(c2w).all():
-        raise InputError("camera c2w must be a finite 4x4 matrix")
-    vals = [float(d[k]) for k in ("fx", "fy", "cx", "cy")]
-    if not all(math.isfinite(v) for v in vals) or vals[0] <= 0 or vals[1] <= 0:
-        raise InputError(f"camera intrinsics {vals} must be finite with fx, fy > 0")
-    return Camera(vals[0], vals[1], vals[2], vals[3], w, h, c2w)
-
-
-def _finite(obj: Any) -> Any:
-    # JSON has no NaN: the metadata must stay readable by other languages
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list):
-        return [_finite(v) for v in obj]
-    return obj

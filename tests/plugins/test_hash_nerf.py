@@ -16,7 +16,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.conformance import ConformanceSuite
 from repbench.core.errors import InputError, ParamError
 from repbench.core.representation import RateDistortion
-from repbench.plugins.hash_nerf import train as T
+from repbench.plugins import _neural as N
 from repbench.plugins.hash_nerf.encoding import GridSpec, HashEncoding, reference_encode
 from repbench.plugins.hash_nerf.field import HashField
 from repbench.plugins.hash_nerf.hull import mask_hull
@@ -188,7 +188,7 @@ def test_forced_collapse_is_detected(built: HashNeRFMap, sphere_captures: Captur
         test = [int(i) for i in sphere_captures.test]
         preds = np.stack([built.render(sphere_captures.cameras[i])[0] for i in test])
         targets = np.stack([sphere_captures.target_rgb(i) for i in test])
-        status, _, _ = T.health(preds, targets, sphere_captures.background, built.history.loss)
+        status, _, _ = N.health(preds, targets, sphere_captures.background, built.history.loss)
         assert status == "collapsed"
     finally:
         built.field.load_state_dict(state)
@@ -206,9 +206,9 @@ def test_forced_nan_is_diverged(sphere_captures: CaptureSet, monkeypatch: pytest
 
 def test_health_rules() -> None:
     base = {"background": 10.0, "mean": 11.0}
-    assert T.classify_run(11.04, base, [0.1]) == "collapsed"
-    assert T.classify_run(20.0, base, [0.1, 0.05]) == "ok"
-    assert T.classify_run(20.0, base, [0.1, math.inf]) == "diverged"
+    assert N.classify_run(11.04, base, [0.1]) == "collapsed"
+    assert N.classify_run(20.0, base, [0.1, 0.05]) == "ok"
+    assert N.classify_run(20.0, base, [0.1, math.inf]) == "diverged"
 
 
 def test_build_info(built: HashNeRFMap) -> None:
