@@ -30,9 +30,9 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
-from repbench.core.metrics import constant_baselines, is_collapsed, psnr
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
+from repbench.plugins import _neural as N
 from repbench.plugins.gaussian_splats import gaussians as G
 from repbench.plugins.gaussian_splats import ply, raster
 from repbench.plugins.gaussian_splats import train as T
@@ -134,10 +134,7 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
     # ------------------------------------------------------------------ build
     def _device_backend(self) -> tuple[torch.device, str]:
         p = self.p
-        if p.device == "auto":
-            dev = torch.device("cuda" if torch.cuda.is_available() else "cpu")
-        else:
-            dev = torch.device(p.device)
+        dev = N.resolve_device(p.device)
         backend = p.backend
         if backend == "auto":
             backend = "gsplat" if dev.type == "cuda" and raster.gsplat_available() else "torch"
@@ -159,10 +156,7 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         p = self.p
         train = captures.train_set()
         dev, backend = self._device_backend()
-        old_threads = torch.get_num_threads()
-        if p.threads > 0:
-            torch.set_num_threads(p.threads)
-        try:
+        with N.torch_threads(p.threads):
             torch.manual_seed(p.seed)
             self.background = train.background.astype(np.float32)
             # the budget caps the initial draw too, so max_gaussians alone sets the size
@@ -176,8 +170,6 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
             self.gaussians = G.Gaussians(**{k: v.cpu() for k, v in g.tensors().items()})
             self._grid = None
             self._check_health(train)
-        finally:
-            torch.set_num_threads(old_threads)
 
     def _config(self, backend: str, max_seconds: float | None) -> T.TrainConfig:
         p = self.p
@@ -218,24 +210,14 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         views = list(range(min(2, train.num_views)))
         targets = np.stack([train.target_rgb(i) for i in views])
         preds = np.stack([self.render(train.cameras[i])[0] for i in views])
-        h.train_psnr = psnr(preds, targets)
-        h.baselines = constant_baselines(targets, train.background)
-        if not np.isfinite(h.loss).all() or np.isnan(h.train_psnr):
-            h.status = "diverged"
-        else:
-            h.status = "collapsed" if is_collapsed(h.train_psnr, h.baselines) else "ok"
+        N.judge(h, preds, targets, train.background)
 
     def build_info(self) -> dict[str, Any]:
         """Run health for the harness and sweeps: status ("ok", "collapsed", "diverged"), final
         loss, train-view PSNR and its constant baselines, steps, training seconds, Gaussians."""
         h = self.history
         return {
-            "status": h.status,
-            "final_loss": h.loss[-1] if h.loss else None,
-            "train_psnr": h.train_psnr,
-            "baselines": dict(h.baselines),
-            "steps": h.step[-1] if h.step else 0,
-            "train_seconds": h.seconds[-1] if h.seconds else 0.0,
+            **N.build_info(h),
             "gaussians": len(self.gaussians) if self.gaussians is not None else 0,
         }
 

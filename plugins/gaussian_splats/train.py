@@ -14,21 +14,17 @@ scene scale. The scene scale is 1.1 x the largest camera distance from the camer
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import torch
 
-from repbench.core import progress
 from repbench.core.captures import CaptureSet
+from repbench.plugins import _neural as N
 from repbench.plugins.gaussian_splats import raster
 from repbench.plugins.gaussian_splats.gaussians import Gaussians, quat_to_rotmat
 
-#: seconds of training between progress reports
-PROGRESS_SECONDS = 1.0
 #: the 3DGS schedule, in steps of its 30 000
 _REF_STEPS = 30000
 #: the fewest steps between opacity resets
@@ -81,7 +77,7 @@ class Schedule:
 
 
 @dataclass
-class History:
+class History(N.HistoryDict):
     """One entry per logged step; `status` is "ok", "collapsed" or "diverged"."""
 
     step: list[int] = field(default_factory=list)
@@ -97,13 +93,6 @@ class History:
         self.seconds.append(seconds)
         self.loss.append(loss)
         self.gaussians.append(n)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> History:
-        return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
 
 
 # callback(step, train_seconds, gaussians) -> True to stop; its own time is not counted
@@ -297,46 +286,42 @@ def train(
     stats = GradStats.zeros(len(g), dev)
     hist = History()
     order: list[int] = []
-    train_s, last_report = 0.0, -math.inf
-    for step in range(1, cfg.iterations + 1):
-        t0 = time.perf_counter()
-        frac = (step - 1) / max(1, cfg.iterations - 1)
+
+    def step(i: int) -> float:
+        nonlocal g, stats, order
+        frac = (i - 1) / max(1, cfg.iterations - 1)
         opt.param_groups[0]["lr"] = cfg.lr_means * scale * (cfg.lr_means_final / cfg.lr_means) ** frac
         if not order:
             order = torch.randperm(len(views), generator=gen).tolist()
-        i = order.pop()
-        degree = min(cfg.sh_degree, (step - 1) // sched.sh_every)
-        out = render_view(g, views[i], degree, background, cfg.backend)
-        loss = photometric_loss(out.rgb, targets[i], cfg.ssim_lambda)
+        v = order.pop()
+        degree = min(cfg.sh_degree, (i - 1) // sched.sh_every)
+        out = render_view(g, views[v], degree, background, cfg.backend)
+        loss = photometric_loss(out.rgb, targets[v], cfg.ssim_lambda)
         loss.backward()
         lv = float(loss.detach())
-        if not math.isfinite(lv):
-            train_s += time.perf_counter() - t0
-            hist.log(step, train_s, lv, len(g))
-            hist.status = "diverged"
-            break
-        if cfg.densify and step < sched.refine_stop:
-            stats.add(out, views[i].width, views[i].height)
+        if not math.isfinite(lv):  # the loop logs it and stops: no step on a NaN gradient
+            return lv
+        if cfg.densify and i < sched.refine_stop:
+            stats.add(out, views[v].width, views[v].height)
         opt.step()
         opt.zero_grad(set_to_none=True)
-        if cfg.densify and step < sched.refine_stop:
-            if step > sched.refine_start and step % sched.refine_every == 0:
-                prune_big = cfg.opacity_reset and step > sched.reset_every
+        if cfg.densify and i < sched.refine_stop:
+            if i > sched.refine_start and i % sched.refine_every == 0:
+                prune_big = cfg.opacity_reset and i > sched.reset_every
                 g = refine(opt, g, stats, cfg, scale, prune_big, gen)
                 stats = GradStats.zeros(len(g), dev)
-            if cfg.opacity_reset and step % sched.reset_every == 0:
+            if cfg.opacity_reset and i % sched.reset_every == 0:
                 reset_opacity(opt, g, cfg)
-        train_s += time.perf_counter() - t0
-        if train_s - last_report >= PROGRESS_SECONDS or step == cfg.iterations:
-            # the harness forwards this to the parent's progress line (a no-op otherwise)
-            progress.report(step, cfg.iterations, loss=lv, gaussians=len(g))
-            last_report = train_s
-        if step % cfg.log_every == 0 or step == cfg.iterations:
-            hist.log(step, train_s, lv, len(g))
-            if callback is not None and callback(step, train_s, g.detached()):
-                break
-        if cfg.max_seconds is not None and train_s >= cfg.max_seconds:
-            if not hist.step or hist.step[-1] != step:
-                hist.log(step, train_s, lv, len(g))
-            break
+        return lv
+
+    N.train_loop(
+        hist,
+        cfg.iterations,
+        step,
+        lambda i, s, lv: hist.log(i, s, lv, len(g)),
+        log_every=cfg.log_every,
+        max_seconds=cfg.max_seconds,
+        report=lambda _, lv: {"loss": lv, "gaussians": len(g)},
+        callback=None if callback is None else lambda i, s: callback(i, s, g.detached()),
+    )
     return g.detached(), hist
