@@ -15,8 +15,9 @@ import math
 import sys
 import time
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol, Self, TypeVar
+from typing import Any, Self, TypeVar
 
 import numpy as np
 import torch
@@ -120,13 +121,39 @@ def camera_from_dict(d: dict[str, Any], max_side: int) -> Camera:
 
 
 # ------------------------------------------------------------------ history and health
-class HistoryDict:
-    """Dict form of a training-history dataclass: its fields in declaration order."""
+#: the verdict's fields, last in a history's dict (after every per-step series)
+_VERDICT = ("status", "train_psnr", "baselines")
 
-    __dataclass_fields__: dict[str, Any]
+
+@dataclass
+class TrainHistory:
+    """Training log, one entry per logged step, and the run's health verdict.
+
+    Attributes:
+        step: logged steps (1-based). seconds: training seconds at each. loss: its loss.
+        status: "ok", "collapsed" or "diverged". train_psnr: dB on train views (NaN until
+        judged). baselines: the constant predictions' PSNR in dB (`constant_baselines`).
+
+    A plugin's subclass adds its own per-step series (dataclass fields) and a `log`.
+    """
+
+    step: list[int] = field(default_factory=list)
+    seconds: list[float] = field(default_factory=list)
+    loss: list[float] = field(default_factory=list)
+    status: str = "ok"
+    train_psnr: float = math.nan
+    baselines: dict[str, float] = field(default_factory=dict)
+
+    def log_loss(self, step: int, seconds: float, loss: float) -> None:
+        """Append one entry to the common series (the subclass appends its own)."""
+        self.step.append(step)
+        self.seconds.append(seconds)
+        self.loss.append(loss)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        """The series in declaration order (common ones first), then the verdict."""
+        keys = [k for k in self.__dataclass_fields__ if k not in _VERDICT] + list(_VERDICT)
+        return {k: getattr(self, k) for k in keys}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Self:
@@ -134,15 +161,15 @@ class HistoryDict:
         return cls(**{k: d[k] for k in cls.__dataclass_fields__ if k in d})
 
 
-class History(Protocol):
-    """What the kernel reads and writes of a plugin's training history."""
+@dataclass
+class PsnrHistory(TrainHistory):
+    """A NeRF's history: each entry's PSNR too (that of its MSE loss; NaN when not finite)."""
 
-    step: list[int]
-    seconds: list[float]
-    loss: list[float]
-    status: str
-    train_psnr: float
-    baselines: dict[str, float]
+    psnr: list[float] = field(default_factory=list)
+
+    def log_loss(self, step: int, seconds: float, loss: float) -> None:
+        super().log_loss(step, seconds, loss)
+        self.psnr.append(loss_psnr(loss) if math.isfinite(loss) else math.nan)
 
 
 def loss_psnr(loss: float) -> float:
@@ -177,12 +204,12 @@ def health(
     return classify_run(value, base, losses), value, base
 
 
-def judge(hist: History, preds: np.ndarray, targets: np.ndarray, background: np.ndarray) -> None:
+def judge(hist: TrainHistory, preds: np.ndarray, targets: np.ndarray, background: np.ndarray) -> None:
     """Set `hist`'s status, train_psnr and baselines from renders of train views (V, H, W, 3)."""
     hist.status, hist.train_psnr, hist.baselines = health(preds, targets, background, hist.loss)
 
 
-def build_info(hist: History) -> dict[str, Any]:
+def build_info(hist: TrainHistory) -> dict[str, Any]:
     """The fields every trained plugin's `build_info` starts with: status ("ok", "collapsed",
     "diverged"), final loss, train-view PSNR, its constant baselines, steps, training seconds."""
     return {
@@ -197,7 +224,7 @@ def build_info(hist: History) -> dict[str, Any]:
 
 # ------------------------------------------------------------------ training loop
 def train_loop(
-    hist: History,
+    hist: TrainHistory,
     iterations: int,
     step: Callable[[int], float],
     log: Callable[[int, float, float], None],

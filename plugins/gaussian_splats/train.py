@@ -77,21 +77,13 @@ class Schedule:
 
 
 @dataclass
-class History(N.HistoryDict):
-    """One entry per logged step; `status` is "ok", "collapsed" or "diverged"."""
+class History(N.TrainHistory):
+    """Training log: one entry per logged step (step, seconds, loss, Gaussians) and the verdict."""
 
-    step: list[int] = field(default_factory=list)
-    seconds: list[float] = field(default_factory=list)
-    loss: list[float] = field(default_factory=list)
     gaussians: list[int] = field(default_factory=list)
-    status: str = "ok"
-    train_psnr: float = math.nan
-    baselines: dict[str, float] = field(default_factory=dict)
 
     def log(self, step: int, seconds: float, loss: float, n: int) -> None:
-        self.step.append(step)
-        self.seconds.append(seconds)
-        self.loss.append(loss)
+        self.log_loss(step, seconds, loss)
         self.gaussians.append(n)
 
 

@@ -11,7 +11,6 @@ Learning rate: a linear warm-up, then an exponential decay to `lr_final` of the 
 
 from __future__ import annotations
 
-import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -53,23 +52,14 @@ class TrainConfig:
 
 
 @dataclass
-class History(N.HistoryDict):
-    """Training log, one entry per logged step; `status` is "ok", "collapsed" or "diverged"."""
+class History(N.PsnrHistory):
+    """Training log: one entry per logged step (step, seconds, loss, psnr, field samples) and
+    the verdict."""
 
-    step: list[int] = field(default_factory=list)
-    seconds: list[float] = field(default_factory=list)
-    loss: list[float] = field(default_factory=list)
-    psnr: list[float] = field(default_factory=list)
     samples: list[int] = field(default_factory=list)
-    status: str = "ok"
-    train_psnr: float = math.nan
-    baselines: dict[str, float] = field(default_factory=dict)
 
     def log(self, step: int, seconds: float, loss: float, samples: int) -> None:
-        self.step.append(step)
-        self.seconds.append(seconds)
-        self.loss.append(loss)
-        self.psnr.append(N.loss_psnr(loss) if math.isfinite(loss) else math.nan)
+        self.log_loss(step, seconds, loss)
         self.samples.append(samples)
 
 

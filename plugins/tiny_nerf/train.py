@@ -19,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import math
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -61,23 +61,12 @@ class Scene:
 
 
 @dataclass
-class History(N.HistoryDict):
-    """Training log: one entry per logged step. `status` is "ok", "collapsed" or "diverged"."""
-
-    step: list[int] = field(default_factory=list)
-    seconds: list[float] = field(default_factory=list)
-    loss: list[float] = field(default_factory=list)
-    psnr: list[float] = field(default_factory=list)
-    status: str = "ok"
-    train_psnr: float = math.nan
-    baselines: dict[str, float] = field(default_factory=dict)
+class History(N.PsnrHistory):
+    """Training log: one entry per logged step (step, seconds, loss, psnr) and the verdict."""
 
     def log(self, step: int, seconds: float, loss: float) -> None:
         """Append one entry; its PSNR is the loss's (NaN for a non-finite loss)."""
-        self.step.append(step)
-        self.seconds.append(seconds)
-        self.loss.append(loss)
-        self.psnr.append(loss_psnr(loss) if math.isfinite(loss) else math.nan)
+        self.log_loss(step, seconds, loss)
 
 
 @dataclass
