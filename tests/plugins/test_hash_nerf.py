@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from neural_files import first_camera_width, rewrite, set_json
 
 from repbench.core import progress
 from repbench.core.captures import CaptureSet
@@ -257,47 +258,17 @@ def saved(built: HashNeRFMap, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return built.save(tmp_path_factory.mktemp("hash") / "map.safetensors")
 
 
-def _rewrite(src: Path, dst: Path, meta_edit: Any = None, tensor_edit: Any = None) -> Path:
-    from safetensors import safe_open
-    from safetensors.torch import save_file
-
-    with safe_open(str(src), framework="pt") as f:
-        meta = dict(f.metadata())
-        tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118
-    if meta_edit:
-        meta_edit(meta)
-    if tensor_edit:
-        tensor_edit(tensors)
-    save_file(tensors, str(dst), metadata=meta)
-    return dst
-
-
-def _set(key: str, name: str, value: Any) -> Any:
-    def edit(meta: dict[str, str]) -> None:
-        d = json.loads(meta[key])
-        d[name] = value
-        meta[key] = json.dumps(d)
-
-    return edit
-
-
-def _camera_width(meta: dict[str, str]) -> None:
-    cams = json.loads(meta["cameras"])
-    cams[0]["width"] = 100_000
-    meta["cameras"] = json.dumps(cams)
-
-
 @pytest.mark.parametrize(
     ("meta_edit", "tensor_edit", "match"),
     [
-        (_set("params", "log2_table", 40), None, "log2_table"),
-        (_set("params", "levels", 10**6), None, "levels"),
-        (_set("params", "occ_resolution", 10**5), None, "occ_resolution"),
-        (_set("params", "log2_table", 20), None, "do not match the params"),
-        (_set("params", "fp16_tables", False), None, "do not match the params"),
-        (_set("scene", "step", -1.0), None, "step"),
-        (_set("scene", "lo", [0, 0, "x"]), None, "hash_nerf|lo"),
-        (_camera_width, None, "100000"),
+        (set_json("params", "log2_table", 40), None, "log2_table"),
+        (set_json("params", "levels", 10**6), None, "levels"),
+        (set_json("params", "occ_resolution", 10**5), None, "occ_resolution"),
+        (set_json("params", "log2_table", 20), None, "do not match the params"),
+        (set_json("params", "fp16_tables", False), None, "do not match the params"),
+        (set_json("scene", "step", -1.0), None, "step"),
+        (set_json("scene", "lo", [0, 0, "x"]), None, "hash_nerf|lo"),
+        (first_camera_width, None, "100000"),
         (lambda m: m.update(format="other"), None, "not a hash_nerf file"),
         (None, lambda t: t.pop("occupancy_bits"), "do not match the params"),
         (
@@ -310,7 +281,7 @@ def _camera_width(meta: dict[str, str]) -> None:
 def test_hostile_files_refused(
     saved: Path, tmp_path: Path, meta_edit: Any, tensor_edit: Any, match: str
 ) -> None:
-    bad = _rewrite(saved, tmp_path / "bad.safetensors", meta_edit, tensor_edit)
+    bad = rewrite(saved, tmp_path / "bad.safetensors", meta_edit, tensor_edit)
     with pytest.raises(InputError, match=match) as err:
         HashNeRFMap.load(bad)
     assert "bad.safetensors" in str(err.value)
@@ -322,7 +293,7 @@ def test_declared_sizes_checked_before_reading(
     # a file declaring the largest table the params allow is refused from its header alone
     from safetensors import safe_open
 
-    bad = _rewrite(saved, tmp_path / "big.safetensors", _set("params", "log2_table", 22))
+    bad = rewrite(saved, tmp_path / "big.safetensors", set_json("params", "log2_table", 22))
     reads: list[str] = []
     real = safe_open
 
@@ -356,7 +327,7 @@ def test_declared_sizes_checked_before_reading(
 
 
 def test_untouched_rewrite_loads(saved: Path, tmp_path: Path) -> None:
-    same = _rewrite(saved, tmp_path / "same.safetensors")
+    same = rewrite(saved, tmp_path / "same.safetensors")
     assert HashNeRFMap.load(same).p == HashNeRFMap.load(saved).p
 
 
