@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import pytest
 import torch
+from neural_bench import time_query_1m, time_render
 
 from repbench.core.captures import CaptureSet
 from repbench.plugins.hash_nerf import train as T
@@ -77,17 +78,9 @@ def test_train_steps(benchmark: Any, model: HashNeRFMap, default_captures: Captu
 
 @pytest.mark.benchmark(group="hash_nerf-query-1M")
 def test_query_1m(benchmark: Any, model: HashNeRFMap, default_captures: CaptureSet) -> None:
-    lo, hi = default_captures.bounds
-    n = 1_000_000
-    pts = np.random.default_rng(0).uniform(lo, hi, size=(n, 3))
-    occ = benchmark.pedantic(model.query, args=(pts,), rounds=3, iterations=1)
-    assert occ.shape == (n,)
-    benchmark.extra_info.update(points=n, points_per_s=n / benchmark.stats.stats.median)
+    time_query_1m(benchmark, model, default_captures)
 
 
 @pytest.mark.benchmark(group="hash_nerf-render")
 def test_render(benchmark: Any, model: HashNeRFMap, default_captures: CaptureSet) -> None:
-    cam = default_captures.cameras[int(default_captures.test[0])]
-    rgb, _ = benchmark.pedantic(model.render, args=(cam,), rounds=3, iterations=1)
-    assert rgb.shape == (cam.height, cam.width, 3)
-    benchmark.extra_info.update(pixels=cam.width * cam.height)
+    time_render(benchmark, model, default_captures)

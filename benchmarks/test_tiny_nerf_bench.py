@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from neural_bench import time_query_1m, time_render
 
 from repbench.core.captures import CaptureSet
 from repbench.plugins.tiny_nerf.plugin import TinyNeRFMap
@@ -99,18 +100,9 @@ def fast_model(default_captures: CaptureSet) -> TinyNeRFMap:
 
 @pytest.mark.benchmark(group="tiny_nerf-query-1M")
 def test_query_1m(benchmark: Any, fast_model: TinyNeRFMap, default_captures: CaptureSet) -> None:
-    lo, hi = default_captures.bounds
-    n = 1_000_000
-    pts = np.random.default_rng(0).uniform(lo, hi, size=(n, 3))
-    occ = benchmark.pedantic(fast_model.query, args=(pts,), rounds=3, iterations=1)
-    assert occ.shape == (n,)
-    benchmark.extra_info.update(points=n, points_per_s=n / benchmark.stats.stats.median)
+    time_query_1m(benchmark, fast_model, default_captures)
 
 
 @pytest.mark.benchmark(group="tiny_nerf-render")
 def test_render(benchmark: Any, fast_model: TinyNeRFMap, default_captures: CaptureSet) -> None:
-    cam = default_captures.cameras[int(default_captures.test[0])]
-    rgb, _ = benchmark.pedantic(fast_model.render, args=(cam,), rounds=3, iterations=1)
-    assert rgb.shape == (cam.height, cam.width, 3)
-    pixels = cam.width * cam.height
-    benchmark.extra_info.update(pixels=pixels, pixels_per_s=pixels / benchmark.stats.stats.median)
+    time_render(benchmark, fast_model, default_captures)
