@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from repbench.core import progress
 from repbench.core.atomic import _finite
 from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.metrics import constant_baselines, is_collapsed, psnr
 
@@ -207,6 +208,23 @@ def health(
 def judge(hist: TrainHistory, preds: np.ndarray, targets: np.ndarray, background: np.ndarray) -> None:
     """Set `hist`'s status, train_psnr and baselines from renders of train views (V, H, W, 3)."""
     hist.status, hist.train_psnr, hist.baselines = health(preds, targets, background, hist.loss)
+
+
+#: train views a build judges its run on (build never sees the test split)
+JUDGE_VIEWS = 2
+
+
+def judge_train_views(
+    hist: TrainHistory, render: Callable[[Camera], tuple[Any, Any]], train: CaptureSet
+) -> None:
+    """Judge the run (`judge`) on `render` of the first JUDGE_VIEWS train views; a run
+    already "diverged" stays so and renders nothing."""
+    if hist.status == "diverged":
+        return
+    views = range(min(JUDGE_VIEWS, train.num_views))
+    targets = np.stack([train.target_rgb(i) for i in views])
+    preds = np.stack([render(train.cameras[i])[0] for i in views])
+    judge(hist, preds, targets, train.background)
 
 
 def build_info(hist: TrainHistory) -> dict[str, Any]:

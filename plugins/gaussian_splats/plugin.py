@@ -207,10 +207,7 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         if not all(bool(torch.isfinite(t).all()) for t in g.tensors().values()):
             h.status = "diverged"
             return
-        views = list(range(min(2, train.num_views)))
-        targets = np.stack([train.target_rgb(i) for i in views])
-        preds = np.stack([self.render(train.cameras[i])[0] for i in views])
-        N.judge(h, preds, targets, train.background)
+        N.judge_train_views(h, self.render, train)
 
     def build_info(self) -> dict[str, Any]:
         """Run health for the harness and sweeps: status ("ok", "collapsed", "diverged"), final

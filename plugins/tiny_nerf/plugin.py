@@ -199,12 +199,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
 
     def _check_health(self, train: CaptureSet) -> None:
         """Classify the run on up to two train views (build never sees the test split)."""
-        views = list(range(min(2, train.num_views)))
-        targets = np.stack([train.target_rgb(i) for i in views])
-        if self.history.status == "diverged":
-            return
-        preds = np.stack([self.render(train.cameras[i])[0] for i in views])
-        N.judge(self.history, preds, targets, train.background)
+        N.judge_train_views(self.history, self.render, train)
 
     def build_info(self) -> dict[str, Any]:
         """The training run's health for the harness and sweeps: final loss, status ("ok",

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 import torch
 
+from repbench.core.camera import Camera
+from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.plugins import _neural as N
 from repbench.plugins._volrend import accumulate
@@ -210,3 +212,21 @@ def test_accumulate_matches_a_loop() -> None:
         torch.testing.assert_close(colour[r], c + (1 - a) * bg)
         assert float(acc[r]) == pytest.approx(a, rel=1e-5)
         assert float(depth[r]) == pytest.approx(dsum / a, rel=1e-5)
+
+
+def test_judge_train_views(sphere_captures: CaptureSet) -> None:
+    train = sphere_captures.train_set()
+    seen: list[int] = []
+
+    def render(cam: Camera) -> tuple[np.ndarray, None]:
+        seen.append(cam.width)
+        return np.ones((cam.height, cam.width, 3), np.float32), None  # the background: collapsed
+
+    h = N.TrainHistory(loss=[0.1])
+    N.judge_train_views(h, render, train)
+    assert (
+        len(seen) == N.JUDGE_VIEWS and h.status == "collapsed" and set(h.baselines) == {"background", "mean"}
+    )
+    h = N.TrainHistory(loss=[math.nan], status="diverged")
+    N.judge_train_views(h, render, train)
+    assert len(seen) == N.JUDGE_VIEWS and h.status == "diverged" and math.isnan(h.train_psnr)
