@@ -241,6 +241,13 @@ def build_info(hist: TrainHistory) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------ training loop
+def lr_factor(step: int, iterations: int, warmup_steps: int, lr_final: float) -> float:
+    """Learning-rate factor of `step` (1-based): a linear warm-up from 10 % over
+    `warmup_steps`, times an exponential decay reaching `lr_final` at `iterations`."""
+    warm = min(1.0, 0.1 + 0.9 * step / warmup_steps) if warmup_steps > 0 else 1.0
+    return warm * lr_final ** (step / max(1, iterations))
+
+
 def train_loop(
     hist: TrainHistory,
     iterations: int,

@@ -174,9 +174,8 @@ def _train_pixels(captures: CaptureSet, dev: torch.device) -> tuple[torch.Tensor
 
 
 def _lr_factor(step: int, cfg: TrainConfig) -> float:
-    """Linear warm-up from 10 % over `warmup_steps`, then exponential decay to `lr_final`."""
-    warm = min(1.0, 0.1 + 0.9 * step / cfg.warmup_steps) if cfg.warmup_steps > 0 else 1.0
-    return warm * cfg.lr_final ** (step / max(1, cfg.iterations))
+    """The learning-rate factor of `step` (`repbench.plugins._neural.lr_factor`)."""
+    return N.lr_factor(step, cfg.iterations, cfg.warmup_steps, cfg.lr_final)
 
 
 def _reference_batches(

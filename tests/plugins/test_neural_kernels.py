@@ -230,3 +230,10 @@ def test_judge_train_views(sphere_captures: CaptureSet) -> None:
     h = N.TrainHistory(loss=[math.nan], status="diverged")
     N.judge_train_views(h, render, train)
     assert len(seen) == N.JUDGE_VIEWS and h.status == "diverged" and math.isnan(h.train_psnr)
+
+
+def test_lr_factor() -> None:
+    assert N.lr_factor(0, 100, 10, 0.1) == pytest.approx(0.1)  # the warm-up starts at 10 %
+    assert N.lr_factor(5, 100, 10, 1.0) == pytest.approx(0.55)
+    assert N.lr_factor(100, 100, 10, 0.1) == pytest.approx(0.1)  # the decay ends at lr_final
+    assert N.lr_factor(50, 100, 0, 0.01) == pytest.approx(0.1)  # no warm-up: the decay alone
