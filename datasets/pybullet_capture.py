@@ -298,57 +298,22 @@ def generate_captures(
         with tempfile.TemporaryDirectory(prefix="repbench-capture-") as tmp:
             p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
             body = _load_object(client, kind, path, Path(tmp))
-            # place the object: lowest visual point on the ground, centred in x, y
-            lo, hi = _visual_bounds(client, body)
-            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
-            shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
-            p.resetBasePositionAndOrientation(
-                body, (np.asarray(pos) + shift).tolist(), quat, physicsClientId=client
-            )
+            _place_on_ground(client, body)
             if opts.ground:
                 p.loadURDF("plane.urdf", useFixedBase=True, physicsClientId=client)
-            parts = body_parts(client, body)
-            verts = np.asarray(parts_mesh(parts).vertices, np.float64)
+            verts = np.asarray(parts_mesh(body_parts(client, body)).vertices, np.float64)
             lo, hi = verts.min(0), verts.max(0)
-            centre = (lo + hi) / 2
-            r_bs = float(np.linalg.norm(verts - centre, axis=1).max())  # bounding sphere about centre
-            half_fov = math.radians(opts.fov_deg) / 2
-            radius = opts.radius if opts.radius is not None else r_bs / math.sin(half_fov) * FRAME_MARGIN
-            near, far = radius - r_bs, radius + r_bs
-            if near <= 0.01 * r_bs:
-                raise InputError(
-                    f"capture option radius={radius!r}: the cameras would be inside the object's "
-                    f"bounding sphere (radius {r_bs:.3f} m); use radius > {r_bs * 1.01:.3f}"
-                )
+            frame = _frame(verts, opts)
             poses = hemisphere_poses(
                 opts.views,
-                radius,
-                centre,
+                frame.radius,
+                frame.centre,
                 min_elevation_deg=opts.min_elevation_deg,
                 max_elevation_deg=opts.max_elevation_deg,
                 seed=opts.seed,
             )
             cams = [Camera.from_fov(opts.fov_deg, opts.width, opts.height, c2w) for c2w in poses]
-            n, h, w = opts.views, opts.height, opts.width
-            rgb = np.empty((n, h, w, 3), np.uint8)
-            depth = np.empty((n, h, w), np.float32)
-            mask = np.empty((n, h, w), bool)
-            clip = (min(RENDER_NEAR, near / 2), max(RENDER_FAR, 2 * far))
-            for i, cam in enumerate(cams):
-                img, z, seg = render_view(client, cam, opts.fov_deg, clip)
-                obj = seg == body
-                sky = seg < 0
-                img[sky] = 255  # white background where nothing is hit
-                rgb[i] = img
-                mask[i] = obj
-                depth[i] = np.where(obj, z, np.nan).astype(np.float32)
-                if progress is not None:
-                    progress(i + 1, n)
-            if not mask.any():
-                raise InputError(
-                    f"capture option object={opts.object!r}: no view sees the object "
-                    f"(radius={radius:.3f} m, fov_deg={opts.fov_deg}); all masks are empty"
-                )
+            rgb, depth, mask = _render_views(client, body, cams, opts, frame, progress)
             pad = 0.05 * float((hi - lo).max())
             bounds = np.stack([lo - pad, hi + pad])
             gt = object_ground_truth(
@@ -361,31 +326,112 @@ def generate_captures(
     gt.visible_points = visible_points(
         gt.surface_points, gt.vertices, gt.faces, cams, ground_z=0.0 if opts.ground else None
     )
-    train, test = split_views(n, opts.test_fraction, opts.seed)
+    train, test = split_views(opts.views, opts.test_fraction, opts.seed)
     return CaptureSet(
         rgb=rgb,
         depth=depth,
         mask=mask,
         cameras=cams,
-        near=float(near),
-        far=float(far),
+        near=float(frame.near),
+        far=float(frame.far),
         bounds=bounds,
         background=np.ones(3, np.float32),
         train=train,
         test=test,
         ground_truth=gt,
-        metadata={
-            "object": opts.object,
-            "object_path": _display_path(path),
-            "options": asdict(opts),
-            "radius": float(radius),
-            "pybullet_api_version": int(api),
-            "seed": opts.seed,
-            "simulator": "pybullet/TinyRenderer",
-            # how ground_truth.visible_points was made (repbench.core.visibility)
-            "visibility": {"cameras": "all views", "ground_occludes": opts.ground},
-        },
+        metadata=_metadata(opts, path, frame.radius, int(api)),
     )
+
+
+def _place_on_ground(client: int, body: int) -> None:
+    """Move `body` so its lowest visual point is on z = 0 and its AABB centred on x = y = 0."""
+    import pybullet as p
+
+    lo, hi = _visual_bounds(client, body)
+    pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
+    shift = np.array([-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, -lo[2]])
+    p.resetBasePositionAndOrientation(body, (np.asarray(pos) + shift).tolist(), quat, physicsClientId=client)
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """Where the cameras stand: look-at centre (3,), orbit radius and near/far in metres."""
+
+    centre: NDArray[np.float64]
+    radius: float
+    near: float
+    far: float
+
+
+def _frame(verts: NDArray[np.float64], opts: CaptureOptions) -> _Frame:
+    """The camera orbit that frames the object's bounding sphere (about its AABB centre).
+
+    Raises:
+        InputError: the given radius puts the cameras inside the bounding sphere.
+    """
+    lo, hi = verts.min(0), verts.max(0)
+    centre = (lo + hi) / 2
+    r_bs = float(np.linalg.norm(verts - centre, axis=1).max())  # bounding sphere about centre
+    half_fov = math.radians(opts.fov_deg) / 2
+    radius = opts.radius if opts.radius is not None else r_bs / math.sin(half_fov) * FRAME_MARGIN
+    near, far = radius - r_bs, radius + r_bs
+    if near <= 0.01 * r_bs:
+        raise InputError(
+            f"capture option radius={radius!r}: the cameras would be inside the object's "
+            f"bounding sphere (radius {r_bs:.3f} m); use radius > {r_bs * 1.01:.3f}"
+        )
+    return _Frame(centre, float(radius), float(near), float(far))
+
+
+def _render_views(
+    client: int,
+    body: int,
+    cams: list[Camera],
+    opts: CaptureOptions,
+    frame: _Frame,
+    progress: Callable[[int, int], None] | None,
+) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]]:
+    """rgb (N, H, W, 3) uint8 (white sky), depth (N, H, W) float32 (NaN off the object) and the
+    object mask (N, H, W) of every camera.
+
+    Raises:
+        InputError: no view sees the object.
+    """
+    n, h, w = len(cams), opts.height, opts.width
+    rgb = np.empty((n, h, w, 3), np.uint8)
+    depth = np.empty((n, h, w), np.float32)
+    mask = np.empty((n, h, w), bool)
+    clip = (min(RENDER_NEAR, frame.near / 2), max(RENDER_FAR, 2 * frame.far))
+    for i, cam in enumerate(cams):
+        img, z, seg = render_view(client, cam, opts.fov_deg, clip)
+        obj = seg == body
+        img[seg < 0] = 255  # white background where nothing is hit
+        rgb[i] = img
+        mask[i] = obj
+        depth[i] = np.where(obj, z, np.nan).astype(np.float32)
+        if progress is not None:
+            progress(i + 1, n)
+    if not mask.any():
+        raise InputError(
+            f"capture option object={opts.object!r}: no view sees the object "
+            f"(radius={frame.radius:.3f} m, fov_deg={opts.fov_deg}); all masks are empty"
+        )
+    return rgb, depth, mask
+
+
+def _metadata(opts: CaptureOptions, path: Path, radius: float, api: int) -> dict[str, Any]:
+    """What a capture records about how it was made (object, options, simulator, seed)."""
+    return {
+        "object": opts.object,
+        "object_path": _display_path(path),
+        "options": asdict(opts),
+        "radius": float(radius),
+        "pybullet_api_version": api,
+        "seed": opts.seed,
+        "simulator": "pybullet/TinyRenderer",
+        # how ground_truth.visible_points was made (repbench.core.visibility)
+        "visibility": {"cameras": "all views", "ground_occludes": opts.ground},
+    }
 
 
 def _display_path(path: Path) -> str:
