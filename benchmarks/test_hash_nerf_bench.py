@@ -51,7 +51,7 @@ def test_encoding(benchmark: Any, impl: str) -> None:
 def test_train_steps(benchmark: Any, model: HashNeRFMap, default_captures: CaptureSet) -> None:
     benchmark.group = "hash_nerf-train"
     assert model.field is not None and model.scene is not None
-    p = model.p
+    p = model.params
     cfg = T.TrainConfig(
         lr=p.lr,
         seed=1,

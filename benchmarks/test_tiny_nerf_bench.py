@@ -78,7 +78,7 @@ def test_train_step(benchmark: Any, default_captures: CaptureSet, mode: str) -> 
 
     benchmark.pedantic(timed, rounds=3, iterations=1)
     h, w = default_captures.image_size
-    rays = h * w if mode == "reference" else rep.p.rays_per_batch
+    rays = h * w if mode == "reference" else rep.params.rays_per_batch
     step = float(np.median(step_s))
     benchmark.extra_info.update(
         mode=mode,
@@ -86,10 +86,10 @@ def test_train_step(benchmark: Any, default_captures: CaptureSet, mode: str) -> 
         step_s=step,
         setup_s=float(np.median(first_s)) - step,
         rays_per_step=rays,
-        samples_per_ray=rep.p.samples_per_ray,
+        samples_per_ray=rep.params.samples_per_ray,
         bf16=rep.bf16,
         rays_per_s=rays / step,
-        samples_per_s=rays * rep.p.samples_per_ray / step,
+        samples_per_s=rays * rep.params.samples_per_ray / step,
     )
 
 

@@ -430,12 +430,9 @@ class Tsdf(Representation[TsdfParams]):
         self._scene: Any = None
         self._tree: Any = None
 
-    def _p(self) -> TsdfParams:
-        return self.params
-
     def voxel_for(self, captures: CaptureSet) -> float:
         """The voxel edge in metres: `voxel_size`, or `voxel_fraction` of the bounds' longest side."""
-        p = self._p()
+        p = self.params
         return scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
 
     def build(self, captures: CaptureSet) -> None:
@@ -445,7 +442,7 @@ class Tsdf(Representation[TsdfParams]):
             InputError: no train view has a valid depth pixel, or nothing was integrated.
             ParamError: the voxel size makes the dense grid too large (names voxel_size).
         """
-        p = self._p()
+        p = self.params
         train = captures.train_set()
         if not (np.isfinite(train.depth) & (train.depth > 0)).any():
             raise InputError(
@@ -468,7 +465,7 @@ class Tsdf(Representation[TsdfParams]):
         self._set(blocks, mesh, "tsdf build")
 
     def _set(self, blocks: Blocks, mesh: Mesh, what: str, limit: int = MAX_DENSE_VOXELS) -> None:
-        p = self._p()
+        p = self.params
         self.blocks, self.mesh = blocks, mesh
         self._index = dense_index(
             blocks,
@@ -490,7 +487,7 @@ class Tsdf(Representation[TsdfParams]):
     # ------------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike[str]) -> Path:
         """Write the `.npz` described in the module docstring (compressed), atomically."""
-        p = self._p()
+        p = self.params
         arrays: dict[str, NDArray[Any]] = {
             "magic": np.array(MAGIC),
             "version": np.array(VERSION, np.int64),

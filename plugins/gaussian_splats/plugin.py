@@ -130,13 +130,9 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         self.history = T.History()
         self._grid: G.DensityGrid | None = None
 
-    @property
-    def p(self) -> GaussianSplatsParams:
-        return self.params
-
     # ------------------------------------------------------------------ build
     def _device_backend(self) -> tuple[torch.device, str]:
-        p = self.p
+        p = self.params
         dev = N.resolve_device(p.device)
         backend = p.backend
         if backend == "auto":
@@ -156,7 +152,7 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
                 return True to stop. Its time is not counted as training time.
             max_seconds: stop after this much training time.
         """
-        p = self.p
+        p = self.params
         train = captures.train_set()
         dev, backend = self._device_backend()
         with N.torch_threads(p.threads):
@@ -175,7 +171,7 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
             self._check_health(train)
 
     def _config(self, backend: str, max_seconds: float | None) -> T.TrainConfig:
-        p = self.p
+        p = self.params
         return T.TrainConfig(
             iterations=p.iterations,
             seed=p.seed,
@@ -244,8 +240,8 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
             g = G.Gaussians(**{k: v.to(dev) for k, v in g.tensors().items()})
         bg = torch.from_numpy(self.background).to(dev)
         old_threads = torch.get_num_threads()
-        if self.p.threads > 0:  # renders run on as many threads as training did
-            torch.set_num_threads(self.p.threads)
+        if self.params.threads > 0:  # renders run on as many threads as training did
+            torch.set_num_threads(self.params.threads)
         try:
             out = T.render_view(g, raster.View.of(camera, dev), g.degree, bg, backend)
         finally:
@@ -274,10 +270,10 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike[str]) -> Path:
-        return ply.write(path, self._ready(), self.background, self.p.to_dict())
+        return ply.write(path, self._ready(), self.background, self.params.to_dict())
 
     def size(self) -> int:
-        return ply.size(self._ready(), self.background, self.p.to_dict())
+        return ply.size(self._ready(), self.background, self.params.to_dict())
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Self:

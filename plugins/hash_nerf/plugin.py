@@ -166,10 +166,6 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         self.history = T.History()
         self.bf16 = False
 
-    @property
-    def p(self) -> HashNeRFParams:
-        return self.params
-
     # ------------------------------------------------------------------ build
     def build(
         self, captures: CaptureSet, callback: T.Callback | None = None, max_seconds: float | None = None
@@ -182,7 +178,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
                 return True to stop. Its own time is not counted as training time.
             max_seconds: stop after this much training time.
         """
-        p = self.p
+        p = self.params
         train = captures.train_set()
         dev = N.resolve_device(p.device)
         self.bf16 = p.precision == "bf16" or (p.precision == "auto" and N.bf16_supported(dev))
@@ -298,7 +294,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     def _tensors(self) -> dict[str, torch.Tensor]:
         field, scene = self._ready()
         tensors = {k: v.detach().float().cpu().contiguous() for k, v in field.state_dict().items()}
-        if self.p.fp16_tables:
+        if self.params.fp16_tables:
             tensors["encoding.table"] = tensors["encoding.table"].half()
         bits = scene.grid.bits.cpu().numpy().reshape(-1)
         tensors["occupancy_bits"] = torch.from_numpy(np.packbits(bits))
@@ -310,7 +306,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         field, scene = self._ready()
         meta = {
             "format": FORMAT,
-            "params": json.dumps(self.p.to_dict()),
+            "params": json.dumps(self.params.to_dict()),
             "scene": json.dumps(
                 {
                     "lo": scene.lo.tolist(),

@@ -142,9 +142,6 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         self.bf16 = False
 
     # ------------------------------------------------------------------ build
-    @property
-    def p(self) -> TinyNeRFParams:
-        return self.params
 
     def build(
         self, captures: CaptureSet, callback: T.Callback | None = None, max_seconds: float | None = None
@@ -157,7 +154,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
                 return True to stop. Its own time is not counted as training time.
             max_seconds: stop after this much training time.
         """
-        p = self.p
+        p = self.params
         train = captures.train_set()
         dev = N.resolve_device(p.device)
         self.bf16 = p.precision == "bf16" or (
@@ -179,7 +176,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
 
     def _train_config(self, max_seconds: float | None) -> T.TrainConfig:
         """The trainer's settings from the params; the fast-mode levers are off in reference mode."""
-        p = self.p
+        p = self.params
         fast = p.mode == "fast"
         return T.TrainConfig(
             mode=p.mode,
@@ -217,7 +214,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
     def query_delta(self) -> float:
         """The delta of `query`, metres: (far - near) / samples_per_ray."""
         _, scene = self._ready()
-        return (scene.far - scene.near) / self.p.samples_per_ray
+        return (scene.far - scene.near) / self.params.samples_per_ray
 
     @torch.no_grad()
     def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
@@ -249,8 +246,8 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         model, scene = self._ready()
         # a fixed sample budget per chunk (4096 rays at 32 samples): memory does not grow
         # with samples_per_ray
-        chunk = max(1, RENDER_CHUNK_SAMPLES // self.p.samples_per_ray)
-        return T.render_camera(model, scene, camera, self.p.samples_per_ray, self.bf16, chunk)
+        chunk = max(1, RENDER_CHUNK_SAMPLES // self.params.samples_per_ray)
+        return T.render_camera(model, scene, camera, self.params.samples_per_ray, self.bf16, chunk)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """(n, 3) points unprojected from the rendered depth of the train cameras.
@@ -285,7 +282,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             tensors["hull_grid_bits"] = torch.from_numpy(np.packbits(scene.grid.cpu().numpy().reshape(-1)))
         meta = {
             "format": FORMAT,
-            "params": json.dumps(self.p.to_dict()),
+            "params": json.dumps(self.params.to_dict()),
             "scene": json.dumps(
                 {
                     "lo": scene.lo.tolist(),

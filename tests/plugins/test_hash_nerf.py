@@ -214,7 +214,7 @@ def test_health_rules() -> None:
 
 def test_build_info(built: HashNeRFMap) -> None:
     info = built.build_info()
-    assert info["status"] == built.history.status and info["steps"] == built.p.iterations
+    assert info["status"] == built.history.status and info["steps"] == built.params.iterations
     assert info["final_loss"] == built.history.loss[-1] and set(info["baselines"]) == {"background", "mean"}
     assert 0 < info["occupied_fraction"] <= 1 and info["samples_last_step"] > 0
     json.dumps(info)
@@ -328,7 +328,7 @@ def test_declared_sizes_checked_before_reading(
 
 def test_untouched_rewrite_loads(saved: Path, tmp_path: Path) -> None:
     same = rewrite(saved, tmp_path / "same.safetensors")
-    assert HashNeRFMap.load(same).p == HashNeRFMap.load(saved).p
+    assert HashNeRFMap.load(same).params == HashNeRFMap.load(saved).params
 
 
 @pytest.mark.gpu

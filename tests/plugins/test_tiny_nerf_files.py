@@ -51,4 +51,4 @@ def test_declared_sizes_refused(
 
 def test_untouched_rewrite_loads(saved: Path, tmp_path: Path) -> None:
     same = rewrite(saved, tmp_path / "same.safetensors")
-    assert TinyNeRFMap.load(same).p == TinyNeRFMap.load(saved).p
+    assert TinyNeRFMap.load(same).params == TinyNeRFMap.load(saved).params
