@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from repbench.core.errors import InputError
+from repbench.plugins._grid import trilinear
 
 T = TypeVar("T")
 
@@ -150,29 +151,6 @@ def distance_reference(
     pts = np.asarray(points, np.float64)
     trees = _Trees.of(occ, origin, voxel, what)
     return trees.distance(pts, _inside(occ, origin, voxel, pts), voxel, signed)
-
-
-def trilinear(grid: NDArray[np.float32], f: NDArray[np.float64]) -> NDArray[np.float32]:
-    """Trilinear interpolation of `grid` (nx, ny, nz), each side >= 2, at fractional indices `f`
-    (N, 3) in [0, dims - 1]: flat gathers of the 8 corners, then lerps along z, y and x.
-    """
-    dims = np.array(grid.shape)
-    i0 = np.minimum(f.astype(np.int64), dims - 2)  # f >= 0, so truncation is floor
-    w = (f - i0).astype(np.float32)
-    sx, sy = int(dims[1] * dims[2]), int(dims[2])
-    base = i0[:, 0] * sx + i0[:, 1] * sy + i0[:, 2]
-    g = grid.reshape(-1)
-    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-
-    def edge(off: int) -> NDArray[np.float32]:
-        a = g[base + off]
-        return a + (g[base + off + 1] - a) * wz
-
-    y0 = edge(0)
-    y0 += (edge(sy) - y0) * wy
-    y1 = edge(sx)
-    y1 += (edge(sx + sy) - y1) * wy
-    return y0 + (y1 - y0) * wx
 
 
 class GridDistance:

@@ -42,7 +42,7 @@ from repbench.core.geometry import sample_surface
 from repbench.core.hookspecs import hookimpl
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
-from repbench.plugins._grid import grid_lookup, scene_length
+from repbench.plugins._grid import grid_lookup, scene_length, trilinear
 from repbench.plugins._raycast import raycasting_scene, render_mesh
 
 MAGIC = "repbench.tsdf"
@@ -329,45 +329,6 @@ def _surface_points(tsdf: NDArray[np.float32], observed: NDArray[np.bool_]) -> N
         surf[tuple(a)] |= cross
         surf[tuple(b)] |= cross
     return surf
-
-
-def trilinear(grid: NDArray[np.float32], f: NDArray[np.float64]) -> NDArray[np.float32]:
-    """Trilinear interpolation of `grid` at fractional indices `f` (N, 3), each in [0, dims - 1].
-
-    Flat gathers of the 8 corners and three lerps (z, then y, then x), in float32: this is
-    the hot path of `distance` (1M points).
-    """
-    dims = np.array(grid.shape)
-    i0 = np.minimum(f.astype(np.int64), dims - 2)  # f >= 0, so truncation is floor
-    w = (f - i0).astype(np.float32)
-    sy, sz = int(dims[2]), 1
-    sx = int(dims[1] * dims[2])
-    base = i0[:, 0] * sx + i0[:, 1] * sy + i0[:, 2]
-    g = grid.reshape(-1)
-    wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-
-    def lerp(a: NDArray[np.float32], b: NDArray[np.float32], t: NDArray[np.float32]) -> NDArray[np.float32]:
-        return a + (b - a) * t
-
-    def edge(off: int) -> NDArray[np.float32]:
-        return lerp(g[base + off], g[base + off + sz], wz)
-
-    y0 = lerp(edge(0), edge(sy), wy)
-    y1 = lerp(edge(sx), edge(sx + sy), wy)
-    return lerp(y0, y1, wx)
-
-
-def trilinear_reference(grid: NDArray[np.float32], f: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The same interpolation as an explicit weighted sum over the 8 corners, in float64."""
-    dims = np.array(grid.shape)
-    i0 = np.minimum(np.floor(f).astype(np.int64), dims - 2)
-    w = f - i0
-    out = np.zeros(len(f))
-    for corner in range(8):
-        bits = np.array([(corner >> 2) & 1, (corner >> 1) & 1, corner & 1])
-        c = i0 + bits
-        out += np.prod(np.where(bits, w, 1 - w), axis=1) * grid[c[:, 0], c[:, 1], c[:, 2]]
-    return out
 
 
 # ------------------------------------------------------------------------------- the plugin

@@ -14,13 +14,12 @@ from repbench.core.conformance import ConformanceSuite
 from repbench.core.errors import InputError, ParamError
 from repbench.core.metrics import fscore
 from repbench.core.representation import Distance, distance_is_signed
+from repbench.plugins._grid import trilinear, trilinear_reference
 from repbench.plugins.tsdf import (
     UNKNOWN,
     Tsdf,
     canonical_mesh,
     opencv_extrinsic,
-    trilinear,
-    trilinear_reference,
 )
 
 RADIUS = 0.5
