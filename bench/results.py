@@ -39,7 +39,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from repbench.core.atomic import write_json, write_text
+from repbench.core.atomic import file_in_the_way, write_json, write_text
 from repbench.core.errors import CaptureError, InputError
 from repbench.datasets.safe_read import read_json
 
@@ -196,13 +196,11 @@ def check_can_create(folder: Path) -> None:
     Raises:
         InputError: naming the file in the way.
     """
-    if folder.exists() and not folder.is_dir():
+    p = file_in_the_way(folder)
+    if p == folder:
         raise InputError(f"{folder} exists and is a file, not a folder; choose another --out")
-    for parent in folder.parents:
-        if parent.exists():
-            if not parent.is_dir():
-                raise InputError(f"{folder}: {parent} is a file, not a folder; choose another --out")
-            return
+    if p is not None:
+        raise InputError(f"{folder}: {p} is a file, not a folder; choose another --out")
 
 
 def encode_row(row: dict[str, Any]) -> dict[str, Any]:

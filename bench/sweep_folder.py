@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from repbench.bench.results import decode_row, encode_row, read_json_object
-from repbench.core.atomic import write_json
+from repbench.core.atomic import file_in_the_way, write_json
 from repbench.core.errors import InputError
 
 SEED_FACTOR = "seed"
@@ -179,12 +179,10 @@ def check_out_path(root: Path) -> None:
         InputError: naming the file in the way.
     """
     root = Path(root)
-    for p in (root, *root.parents):
-        if p.exists() or p.is_symlink():
-            if not p.is_dir():
-                what = "is a file" if p == root else f"lies under {p}, which is a file"
-                raise InputError(f"--out {root}: {what}, not a folder; choose another --out")
-            return
+    p = file_in_the_way(root)
+    if p is not None:
+        what = "is a file" if p == root else f"lies under {p}, which is a file"
+        raise InputError(f"--out {root}: {what}, not a folder; choose another --out")
 
 
 def _diff(old: Mapping[str, Any], new: Mapping[str, Any], prefix: str = "") -> str:

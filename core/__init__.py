@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from repbench.core import geometry, metrics, progress
 from repbench.core.analytic import analytic_captures
-from repbench.core.atomic import atomic_dir, atomic_path, write_bytes, write_json, write_text
+from repbench.core.atomic import atomic_dir, atomic_path, file_in_the_way, write_bytes, write_json, write_text
 from repbench.core.camera import Camera, look_at
 from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.errors import CaptureError, InputError, ParamError
@@ -68,6 +68,7 @@ __all__ = [
     "check_points",
     "contract_problems",
     "distance_is_signed",
+    "file_in_the_way",
     "geometry",
     "hookimpl",
     "load_registry",

@@ -125,3 +125,17 @@ def atomic_dir(path: str | os.PathLike[str]) -> Iterator[Path]:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def file_in_the_way(folder: str | os.PathLike[str]) -> Path | None:
+    """The first path at or above `folder` that exists but is not a folder (a file, or a
+    dangling link), so that `mkdir -p folder` would fail half-way; None when it can be made.
+
+    Callers turn it into an InputError in their own words (an output folder of run, sweep or
+    capture).
+    """
+    folder = Path(folder)
+    for p in (folder, *folder.parents):
+        if p.exists() or p.is_symlink():
+            return None if p.is_dir() else p
+    return None

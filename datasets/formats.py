@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from repbench.core.atomic import atomic_dir
+from repbench.core.atomic import atomic_dir, file_in_the_way
 from repbench.core.camera import Camera, pose_problem
 from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.errors import CaptureError, InputError
@@ -147,10 +147,10 @@ def check_output_folder(folder: Path) -> None:
     Raises:
         InputError: naming the file in the way.
     """
-    for p in (folder, *folder.parents):
-        if p.exists() and not p.is_dir():
-            what = "is a file" if p == folder else f"is under {p}, which is a file"
-            raise InputError(f"{folder}: cannot write a capture folder there: it {what}")
+    p = file_in_the_way(folder)
+    if p is not None:
+        what = "is a file" if p == folder else f"is under {p}, which is a file"
+        raise InputError(f"{folder}: cannot write a capture folder there: it {what}")
 
 
 def _pid_alive(pid: int) -> bool:

@@ -106,3 +106,17 @@ def test_write_bytes_syncs_the_data_before_the_rename(
     monkeypatch.setattr(os, "replace", replace)
     write_bytes(tmp_path / "a.bin", b"x" * 10)
     assert events[:2] == ["fsync", "replace"]
+
+
+def test_file_in_the_way_names_the_first_non_folder(tmp_path: Path) -> None:
+    from repbench.core.atomic import file_in_the_way
+
+    blocker = tmp_path / "f"
+    blocker.write_text("x")
+    dangling = tmp_path / "link"
+    dangling.symlink_to(tmp_path / "nowhere")
+    assert file_in_the_way(tmp_path / "new" / "deeper") is None
+    assert file_in_the_way(tmp_path) is None
+    assert file_in_the_way(blocker) == blocker
+    assert file_in_the_way(blocker / "a" / "b") == blocker
+    assert file_in_the_way(dangling / "a") == dangling
