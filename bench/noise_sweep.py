@@ -32,13 +32,14 @@ from repbench.bench.executors import Task, executor_for
 from repbench.bench.run import capture_baselines, plugin_params
 from repbench.bench.sweep import (
     FORMAT_VERSION,
-    SweepInterrupted,
     SweepResult,
     captures_fingerprint,
     config_key,
-    run_id,
+    record_results,
+    todo_tasks,
 )
-from repbench.bench.sweep_folder import SweepFolder, check_out_path, run_status
+from repbench.bench.sweep_folder import SweepFolder, check_out_path
+from repbench.bench.sweep_report import write_tables
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
 from repbench.datasets.sensor_noise import SensorNoise, parse_noise
@@ -302,8 +303,16 @@ def run_noise_sweep(
         for level in sweep.levels:
             batch = [t for t in tasks if t.factors[NOISE_FACTOR] == level.name]
             if batch:
-                results = run(batch, dirs[level.name], options, n_workers, memory_limit_bytes)
-                _record(results, tasks, ran, folder, info, on_event)
+                record_results(
+                    run(batch, dirs[level.name], options, n_workers, memory_limit_bytes),
+                    tasks,
+                    folder,
+                    info.get("baselines") or {},
+                    ran=ran,
+                    total=len(tasks),
+                    refresh=lambda: write_tables(folder.root, info),
+                    on_event=on_event,
+                )
         return SweepResult(folder.root, folder.read_rows(), ran, skipped)
 
 
@@ -311,49 +320,8 @@ def _todo(sweep: NoiseSweep, folder: SweepFolder, retry_failed: bool) -> tuple[l
     """The runs still to do (level by level) and the ids of those already finished."""
     from repbench.bench.harness import PluginJob
 
-    done_ids = folder.finished_ids(include_failed=not retry_failed)
-    tasks: list[Task] = []
-    skipped: list[str] = []
-    for point in sweep.points():
-        rid = run_id(point)
-        if rid in done_ids:
-            skipped.append(rid)
-            continue
+    def job_of(point: Mapping[str, Any]) -> PluginJob:
         cls, params = sweep.plugins[point[PLUGIN_FACTOR]]
-        tasks.append(Task(rid, dict(point), PluginJob.from_class(cls, params), folder.run_dir(rid)))
-    return tasks, skipped
+        return PluginJob.from_class(cls, params)
 
-
-def _record(
-    results: Any,
-    tasks: list[Task],
-    ran: list[str],
-    folder: SweepFolder,
-    info: dict[str, Any],
-    on_event: Event | None,
-) -> None:
-    """Write each finished row and the tables; `ran` grows with the run ids written.
-
-    Raises:
-        SweepInterrupted: on KeyboardInterrupt, naming every run of the sweep left (the
-            executor is closed, which stops its runs).
-    """
-    import contextlib
-
-    from repbench.bench.sweep_report import write_tables
-
-    baselines = info.get("baselines") or {}
-    try:
-        with contextlib.closing(results):
-            for task, row in results:
-                row = {**row, "run_id": task.run_id, "factors": task.factors}
-                row["sweep_status"] = run_status(row, baselines)
-                folder.write_row(row)
-                ran.append(task.run_id)
-                write_tables(folder.root, info)
-                if on_event:
-                    on_event("row", {"row": row, "done": len(ran), "total": len(tasks)})
-    except KeyboardInterrupt:
-        write_tables(folder.root, info)
-        finished = set(ran)
-        raise SweepInterrupted([t.run_id for t in tasks if t.run_id not in finished], folder.root) from None
+    return todo_tasks(sweep.points(), folder, retry_failed, job_of)

@@ -35,7 +35,6 @@ not-applicable run is done), and the executors. Folder layout::
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import json
@@ -51,7 +50,7 @@ import numpy as np
 from repbench.bench.executors import Executor, Task, executor_for
 from repbench.bench.harness import PluginJob
 from repbench.bench.run import capture_baselines, plugin_params
-from repbench.bench.sweep import SweepInterrupted
+from repbench.bench.sweep import record_results
 from repbench.bench.sweep_folder import SweepFolder, check_out_path, run_status
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
@@ -435,19 +434,17 @@ def _run_setting(
         "captures_dir": str(captures_dir),
         **{k: v for k, v in facts.items() if k != "baselines"},
     }
-    results = run(tasks, captures_dir, options, workers, memory_limit_bytes)
-    try:
-        with contextlib.closing(results):
-            for task, row in results:
-                row = {**row, **extra, "run_id": task.run_id, "factors": task.factors}
-                row["sweep_status"] = run_status(row, facts["baselines"])
-                folder.write_row(row)
-                ran.append(task.run_id)
-                if on_event:
-                    on_event("row", {"row": row, "done": len(ran), "total": total})
-    except KeyboardInterrupt:
-        write_scaling_report(folder.root)
-        raise SweepInterrupted([t.run_id for t in tasks if t.run_id not in ran], folder.root) from None
+    record_results(
+        run(tasks, captures_dir, options, workers, memory_limit_bytes),
+        tasks,
+        folder,
+        facts["baselines"],
+        ran=ran,
+        total=total,
+        refresh=lambda: write_scaling_report(folder.root),  # the report follows every row
+        on_event=on_event,
+        extra=extra,
+    )
 
 
 # ----------------------------------------------------------------------------- tables

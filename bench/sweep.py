@@ -42,7 +42,7 @@ import json
 import os
 import re
 import time
-from collections.abc import Callable, Generator, Mapping, Sequence
+from collections.abc import Callable, Generator, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -384,16 +384,32 @@ def _todo(spec: SweepSpec, folder: SweepFolder, retry_failed: bool) -> tuple[lis
     """The runs still to do (as tasks) and the ids of those already finished (skipped)."""
     from repbench.bench.harness import PluginJob
 
+    return todo_tasks(
+        spec.points(),
+        folder,
+        retry_failed,
+        lambda point: PluginJob.from_class(spec.rep_cls, spec.params_for(point)),
+    )
+
+
+def todo_tasks(
+    points: Iterable[Mapping[str, Any]],
+    folder: SweepFolder,
+    retry_failed: bool,
+    job_of: Callable[[Mapping[str, Any]], Any],
+) -> tuple[list[Task], list[str]]:
+    """The tasks of the `points` (factor dicts) not finished in `folder`, and the ids of those
+    that are (a failed run counts as finished unless `retry_failed`); `job_of(point)` gives a
+    point's `PluginJob`. Every sweep kind resumes through this."""
     done_ids = folder.finished_ids(include_failed=not retry_failed)
     tasks: list[Task] = []
     skipped: list[str] = []
-    for point in spec.points():
+    for point in points:
         rid = run_id(point)
         if rid in done_ids:
             skipped.append(rid)
-            continue
-        job = PluginJob.from_class(spec.rep_cls, spec.params_for(point))
-        tasks.append(Task(rid, point, job, folder.run_dir(rid)))
+        else:
+            tasks.append(Task(rid, dict(point), job_of(point), folder.run_dir(rid)))
     return tasks, skipped
 
 
@@ -409,27 +425,56 @@ def _record(
     info: dict[str, Any],
     on_event: Event | None,
 ) -> list[str]:
-    """Write each finished run's row and the tables; returns the run ids written.
+    """Write each finished run's row and the tables; returns the run ids written."""
+    ran: list[str] = []
+    record_results(
+        results,
+        tasks,
+        folder,
+        info.get("baselines") or {},
+        ran=ran,
+        total=len(tasks),
+        refresh=lambda: write_tables(folder.root, info),
+        on_event=on_event,
+    )
+    write_tables(folder.root, info)
+    return ran
+
+
+def record_results(
+    results: Generator[tuple[Task, dict[str, Any]], None, None],
+    tasks: Sequence[Task],
+    folder: SweepFolder,
+    baselines: Mapping[str, float],
+    *,
+    ran: list[str],
+    total: int,
+    refresh: Callable[[], object],
+    on_event: Event | None,
+    extra: Mapping[str, Any] | None = None,
+) -> None:
+    """Write each finished run's row as it arrives, then `refresh()` the folder's tables.
+
+    Each row is the harness row plus `extra`, its run id, factors and `sweep_status` (judged
+    against the capture's constant `baselines`). `ran` grows with the run ids written;
+    `on_event("row", {"row", "done": len(ran), "total"})` follows each. Every sweep kind
+    (grid, noise, scaling) records through this.
 
     Raises:
-        SweepInterrupted: on KeyboardInterrupt, naming the runs left (the executor is closed,
-            which stops them).
+        SweepInterrupted: on KeyboardInterrupt, after a last refresh, naming the `tasks` left
+            (the executor's stream is closed, which stops its runs).
     """
-    baselines = info.get("baselines") or {}
-    ran: list[str] = []
     try:
         with contextlib.closing(results):
             for task, row in results:
-                row = {**row, "run_id": task.run_id, "factors": task.factors}
+                row = {**row, **(extra or {}), "run_id": task.run_id, "factors": task.factors}
                 row["sweep_status"] = run_status(row, baselines)
                 folder.write_row(row)
                 ran.append(task.run_id)
-                write_tables(folder.root, info)
+                refresh()
                 if on_event:
-                    on_event("row", {"row": row, "done": len(ran), "total": len(tasks)})
+                    on_event("row", {"row": row, "done": len(ran), "total": total})
     except KeyboardInterrupt:
+        refresh()
         finished = set(ran)
-        write_tables(folder.root, info)
         raise SweepInterrupted([t.run_id for t in tasks if t.run_id not in finished], folder.root) from None
-    write_tables(folder.root, info)
-    return ran

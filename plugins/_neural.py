@@ -2,7 +2,8 @@
 
 A plugin may not import another plugin, so their common pieces live here, a plugin-only
 kernel on `repbench.core` alone: device and bf16 resolution, the CPU-thread setting of a
-build, the safetensors load wrapper (a malformed file is an InputError naming it), the
+build, the safetensors reader and load wrapper (sizes checked before reading; a malformed file is an
+InputError naming it), the
 metadata checks of cameras and 3-vectors, JSON-safe floats, the training history's dict
 form, the health verdict, `build_info`'s common fields and the training-loop scaffolding
 (timing, divergence, progress, logging, callback, time limit).
@@ -11,6 +12,7 @@ form, the health verdict, `build_info`'s common fields and the training-loop sca
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import sys
 import time
@@ -96,6 +98,51 @@ def load_named(path: Path, kind: str, read: Callable[[Path], T]) -> T:
         raise InputError(msg if msg.startswith(path.name) else f"{path.name}: {msg}") from None
     except Exception as exc:  # safetensors, json and torch raise their own error types
         raise InputError(f"{path.name}: cannot read {kind} file: {exc}") from None
+
+
+#: a tensor's header entry: (shape, safetensors dtype name such as "F32")
+TensorSpec = tuple[tuple[int, ...], str]
+P = TypeVar("P")
+
+
+def read_checked(
+    path: Path,
+    fmt: str,
+    kind: str,
+    make_params: Callable[..., P],
+    expected: Callable[[dict[str, str], P], dict[str, TensorSpec]],
+) -> tuple[dict[str, str], P, dict[str, torch.Tensor]]:
+    """Open a safetensors file of format `fmt` and read its tensors only once their header
+    shapes and dtypes are exactly what its params call for.
+
+    Args:
+        path: the file. fmt: the metadata's "format". kind: the plugin's name, for messages.
+        make_params: the params class (its bounds are checked on the metadata's "params").
+        expected: (metadata, params) -> {tensor name: (shape, dtype)}; may raise InputError.
+
+    Returns:
+        (metadata, params, tensors on the CPU).
+
+    Raises:
+        InputError: a wrong format or tensors that do not match (call via `load_named`, which
+            adds the file's name and turns the parsers' own errors into InputError).
+    """
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+        if meta.get("format") != fmt:
+            raise InputError(f"not a {kind} file (format {meta.get('format')!r})")
+        params = make_params(**json.loads(meta["params"]))  # bounds checked here (ParamError)
+        want = expected(meta, params)
+        names = list(f.keys())
+        got = {k: (tuple(f.get_slice(k).get_shape()), f.get_slice(k).get_dtype()) for k in names}
+        if got != want:
+            bad = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
+            raise InputError(f"tensors {bad} do not match the params (got {got}, want {want})")
+        # only now is any tensor read: every size was checked against the params' bounds
+        tensors = {k: f.get_tensor(k) for k in names}
+    return meta, params, tensors
 
 
 def vec3(value: Any, field: str) -> NDArray[np.float64]:

@@ -357,24 +357,14 @@ class HashNeRFMap(Representation[HashNeRFParams]):
 
     @classmethod
     def _read(cls, path: Path) -> Self:
-        from safetensors import safe_open
-
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            if meta.get("format") != FORMAT:
-                raise InputError(f"not a hash_nerf file (format {meta.get('format')!r})")
-            params = cls.Params(**json.loads(meta["params"]))  # bounds checked here (ParamError)
-            want = _expected_shapes(params)
-            got = {k: (tuple(f.get_slice(k).get_shape()), f.get_slice(k).get_dtype()) for k in f.keys()}  # noqa: SIM118
-            if got != want:
-                bad = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
-                raise InputError(f"tensors {bad} do not match the params (got {got}, want {want})")
-            sc = json.loads(meta["scene"])
-            cams = json.loads(meta["cameras"])
-            if not isinstance(cams, list) or len(cams) > MAX_CAMERAS:
-                raise InputError(f"cameras must be a list of at most {MAX_CAMERAS}")
-            cameras = [N.camera_from_dict(c, MAX_IMAGE_SIDE) for c in cams]
-            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+        meta, params, tensors = N.read_checked(
+            path, FORMAT, "hash_nerf", cls.Params, lambda _, p: _expected_shapes(p)
+        )
+        sc = json.loads(meta["scene"])
+        cams = json.loads(meta["cameras"])
+        if not isinstance(cams, list) or len(cams) > MAX_CAMERAS:
+            raise InputError(f"cameras must be a list of at most {MAX_CAMERAS}")
+        cameras = [N.camera_from_dict(c, MAX_IMAGE_SIDE) for c in cams]
         return cls._assemble(params, sc, tensors, cameras, meta)
 
     @classmethod
@@ -413,7 +403,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         return rep
 
 
-def _expected_shapes(params: HashNeRFParams) -> dict[str, tuple[tuple[int, ...], str]]:
+def _expected_shapes(params: HashNeRFParams) -> dict[str, N.TensorSpec]:
     """Header (shape, dtype) of every tensor a file of these params holds; the network made
     here is small (the table is the only large tensor, and it is made on the meta device)."""
     with torch.device("meta"):

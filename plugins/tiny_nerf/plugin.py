@@ -346,29 +346,24 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
 
     @classmethod
     def _read(cls, path: Path) -> Self:
-        from safetensors import safe_open
-
-        with safe_open(str(path), framework="pt") as f:
-            meta = f.metadata() or {}
-            if meta.get("format") != FORMAT:
-                raise InputError(f"not a tiny_nerf file (format {meta.get('format')!r})")
-            params = cls.Params(**json.loads(meta["params"]))  # bounds checked here (ParamError)
+        def expected(meta: dict[str, str], params: TinyNeRFParams) -> dict[str, N.TensorSpec]:
             if int(meta["num_freqs"]) != params.num_freqs:
                 raise InputError(f"metadata num_freqs {meta['num_freqs']} != params {params.num_freqs}")
-            density_scale = float(meta["density_scale"])
-            if not (math.isfinite(density_scale) and density_scale > 0):
-                raise InputError(f"density_scale {meta['density_scale']!r} must be finite and > 0")
-            model = TinyNeRF(params.num_freqs, density_scale)  # small: num_freqs <= 32
-            sc = json.loads(meta["scene"])
-            shape = _grid_shape(sc["grid_shape"], params.hull_resolution)
-            want = {k: tuple(v.shape) for k, v in model.state_dict().items()}
+            shape = _grid_shape(json.loads(meta["scene"])["grid_shape"], params.hull_resolution)
+            with torch.device("meta"):  # shapes only: nothing is allocated
+                model = TinyNeRF(params.num_freqs)
+            want = {k: (tuple(v.shape), "F32") for k, v in model.state_dict().items()}
             if shape is not None:
-                want["hull_grid_bits"] = ((int(np.prod(shape)) + 7) // 8,)
-            got = {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}  # noqa: SIM118
-            if got != want:
-                bad = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
-                raise InputError(f"tensors {bad} do not match the config (shapes {got} vs {want})")
-            tensors = {k: f.get_tensor(k) for k in f.keys()}  # noqa: SIM118 (safe_open has no __iter__)
+                want["hull_grid_bits"] = (((int(np.prod(shape)) + 7) // 8,), "U8")
+            return want
+
+        meta, params, tensors = N.read_checked(path, FORMAT, "tiny_nerf", cls.Params, expected)
+        density_scale = float(meta["density_scale"])
+        if not (math.isfinite(density_scale) and density_scale > 0):
+            raise InputError(f"density_scale {meta['density_scale']!r} must be finite and > 0")
+        model = TinyNeRF(params.num_freqs, density_scale)  # small: num_freqs <= 32
+        sc = json.loads(meta["scene"])
+        shape = _grid_shape(sc["grid_shape"], params.hull_resolution)
         rep = cls(params)
         dev = N.resolve_device(params.device)
         grid = None

@@ -36,8 +36,8 @@ def _widen_first_layer(tensors: dict[str, torch.Tensor]) -> None:
         (set_json("scene", "grid_shape", [100_000, 100_000, 100_000]), None, "grid_shape"),
         (set_json("scene", "lo", [0, 0, "x"]), None, "tiny_nerf|lo"),
         (first_camera_width, None, "100000"),
-        (None, _widen_first_layer, "do not match the config"),
-        (None, lambda t: t.pop("hull_grid_bits"), "do not match the config"),
+        (None, _widen_first_layer, "do not match the params"),
+        (None, lambda t: t.pop("hull_grid_bits"), "do not match the params"),
     ],
 )
 def test_declared_sizes_refused(
