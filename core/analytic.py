@@ -8,6 +8,7 @@ checking the plugins' geometry (true volume, centre inside, outside free).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from typing import Literal
 
 import numpy as np
@@ -41,22 +42,14 @@ def analytic_captures(
     """
     poses = hemisphere_poses(views, radius, np.zeros(3), min_elevation_deg=-30.0, seed=seed)
     cams = [Camera.from_fov(fov_deg, width, height, p) for p in poses]
-    rgb = np.empty((views, height, width, 3), np.uint8)
-    depth = np.full((views, height, width), np.nan, np.float32)
-    mask = np.zeros((views, height, width), bool)
     light = np.array([0.4, 0.3, 0.87])
     light /= np.linalg.norm(light)
-    for i, cam in enumerate(cams):
-        o, d = cam.rays()
-        t, normal = _intersect(shape, size, o, d)
-        hit = np.isfinite(t)
-        p = o + d * np.where(hit, t, 0)[:, None]
-        albedo = 0.5 + 0.4 * np.sin(3.0 * p / size)
+
+    def colour(p: NDArray[np.float64], normal: NDArray[np.float64]) -> NDArray[np.float64]:
         shade = 0.35 + 0.65 * np.clip(normal @ light, 0, 1)
-        col = np.where(hit[:, None], albedo * shade[:, None], 1.0)
-        rgb[i] = np.round(np.clip(col, 0, 1) * 255).astype(np.uint8).reshape(height, width, 3)
-        depth[i] = np.where(hit, t, np.nan).reshape(height, width)
-        mask[i] = hit.reshape(height, width)
+        return (0.5 + 0.4 * np.sin(3.0 * p / size)) * shade[:, None]
+
+    rgb, depth, mask = render_views(cams, lambda o, d: _intersect(shape, size, o, d), colour)
     train, test = split_views(views, test_fraction, seed)
     half = size
     bounds = np.array([[-half] * 3, [half] * 3]) * 1.25
@@ -100,10 +93,7 @@ def analytic_ground_truth(
         pts = size * v / np.linalg.norm(v, axis=1, keepdims=True)
     else:
         pts, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
-    voxel = float((bounds[1] - bounds[0]).max() / grid)
-    origin = bounds[0].astype(np.float64)
-    idx = np.stack(np.meshgrid(*[np.arange(grid)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    c = origin + (idx + 0.5) * voxel
+    c, origin, voxel = cell_centres(bounds, grid)
     inside = np.linalg.norm(c, axis=1) <= size if shape == "sphere" else (np.abs(c) <= size).all(1)
     return GroundTruth(
         vertices=np.asarray(mesh.vertices, np.float64),
@@ -113,6 +103,44 @@ def analytic_ground_truth(
         occupancy_origin=origin,
         occupancy_voxel=voxel,
     )
+
+
+#: rays (R, 3) origins and directions -> (R,) first-hit t (NaN on a miss), (R, 3) unit normals
+HitFn = Callable[[NDArray[np.float64], NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]]
+#: (R, 3) hit points and unit normals -> (R, 3) linear colour in [0, 1]
+ColourFn = Callable[[NDArray[np.float64], NDArray[np.float64]], NDArray[np.float64]]
+
+
+def render_views(
+    cams: Sequence[Camera], hit: HitFn, colour: ColourFn
+) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]]:
+    """Exact images of a closed-form scene: rgb (V, H, W, 3) uint8 on a white background,
+    depth (V, H, W) float32 metres along the optical axis (NaN on a miss), mask (V, H, W)."""
+    h, w = cams[0].height, cams[0].width
+    rgb = np.empty((len(cams), h, w, 3), np.uint8)
+    depth = np.full((len(cams), h, w), np.nan, np.float32)
+    mask = np.zeros((len(cams), h, w), bool)
+    for i, cam in enumerate(cams):
+        o, d = cam.rays()
+        t, normal = hit(o, d)
+        ok = np.isfinite(t)
+        p = o + d * np.where(ok, t, 0)[:, None]
+        col = np.where(ok[:, None], colour(p, normal), 1.0)
+        rgb[i] = np.round(np.clip(col, 0, 1) * 255).astype(np.uint8).reshape(h, w, 3)
+        depth[i] = np.where(ok, t, np.nan).reshape(h, w)
+        mask[i] = ok.reshape(h, w)
+    return rgb, depth, mask
+
+
+def cell_centres(
+    bounds: NDArray[np.float64], grid: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """Centres (grid^3, 3) of a cubic occupancy grid of `grid` cells on the bounds' longest
+    side, C order from the bounds' low corner; with that corner (3,) and the cell size, metres."""
+    voxel = float((bounds[1] - bounds[0]).max() / grid)
+    origin = bounds[0].astype(np.float64)
+    idx = np.stack(np.meshgrid(*[np.arange(grid)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    return origin + (idx + 0.5) * voxel, origin, voxel
 
 
 def _intersect(

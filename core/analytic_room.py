@@ -14,6 +14,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from repbench.core.analytic import cell_centres, render_views
 from repbench.core.camera import Camera, look_at
 from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.poses import split_views
@@ -41,22 +42,20 @@ def room_captures(
     """
     t = wall * size
     cams = [Camera.from_fov(fov_deg, width, height, p) for p in _inside_poses(views, size, seed)]
-    rgb = np.empty((views, height, width, 3), np.uint8)
-    depth = np.empty((views, height, width), np.float32)
-    for i, cam in enumerate(cams):
-        o, d = cam.rays()
-        hit_t, normal = _exit_box(size, o, d)
-        p = o + d * hit_t[:, None]
-        shade = 0.4 + 0.6 * np.abs(normal @ np.array([0.3, 0.5, 0.81]))
-        col = (0.5 + 0.4 * np.sin(2.0 * p / size)) * shade[:, None]
-        rgb[i] = np.round(np.clip(col, 0, 1) * 255).astype(np.uint8).reshape(height, width, 3)
-        depth[i] = hit_t.reshape(height, width)
+    light = np.array([0.3, 0.5, 0.81])
+
+    def colour(p: NDArray[np.float64], normal: NDArray[np.float64]) -> NDArray[np.float64]:
+        shade = 0.4 + 0.6 * np.abs(normal @ light)
+        return (0.5 + 0.4 * np.sin(2.0 * p / size)) * shade[:, None]
+
+    # every ray leaves the closed room through a wall: the mask is the whole image
+    rgb, depth, mask = render_views(cams, lambda o, d: _exit_box(size, o, d), colour)
     train, test = split_views(views, test_fraction, seed)
     bounds = np.array([[-(size + t)] * 3, [size + t] * 3])
     return CaptureSet(
         rgb=rgb,
         depth=depth,
-        mask=np.ones((views, height, width), bool),  # the walls are the "object": every pixel
+        mask=mask,  # the walls are the "object": every pixel
         cameras=cams,
         near=0.05 * size,
         far=2 * math.sqrt(3) * (size + t),
@@ -110,10 +109,7 @@ def room_ground_truth(
     faces = np.concatenate([inner.faces, outer.faces + len(inner.vertices)])
     vertices = np.concatenate([inner.vertices, outer.vertices])
     pts, _ = trimesh.sample.sample_surface(inner, samples, seed=0)
-    voxel = float((bounds[1] - bounds[0]).max() / grid)
-    origin = bounds[0].astype(np.float64)
-    idx = np.stack(np.meshgrid(*[np.arange(grid)] * 3, indexing="ij"), -1).reshape(-1, 3)
-    c = origin + (idx + 0.5) * voxel
+    c, origin, voxel = cell_centres(bounds, grid)
     shell = (np.abs(c) <= size + wall).all(1) & ~(np.abs(c) < size).all(1)
     return GroundTruth(
         vertices=np.asarray(vertices, np.float64),
