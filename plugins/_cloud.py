@@ -15,6 +15,8 @@ from numpy.typing import NDArray
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.geometry import unproject_views
+from repbench.core.params import RepParams, param
+from repbench.plugins._grid import scene_length
 
 #: the seed of every deterministic sample this module draws
 SEED = 0
@@ -22,6 +24,33 @@ SEED = 0
 #: the default down-sampling voxel as a fraction of the scene bounds' longest side: R2D2's
 #: bounds are 1.02 m along z, so this is its former fixed 1 cm voxel (1.02 cm)
 VOXEL_FRACTION = 0.01
+
+
+@dataclass(frozen=True)
+class CloudParams(RepParams):
+    """The cloud's build parameters, shared by point_cloud and poisson_mesh (their params
+    classes extend this one)."""
+
+    voxel_size: float = param(
+        0.0, "Down-sampling voxel edge in metres; 0: voxel_fraction of the bounds' longest side.", ge=0.0
+    )
+    voxel_fraction: float = param(
+        VOXEL_FRACTION,
+        "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
+        "0 keeps every point.",
+        ge=0.0,
+        le=1.0,
+    )
+    nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
+    std_ratio: float = param(2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0)
+
+    def voxel(self, bounds: NDArray[np.float64]) -> float:
+        """The down-sampling voxel edge in metres for scene `bounds` (2, 3)."""
+        return scene_length(self.voxel_size, self.voxel_fraction, bounds)
+
+    def build_cloud(self, captures: CaptureSet) -> CloudData:
+        """`build_cloud` with these settings."""
+        return build_cloud(captures, self.voxel(captures.bounds), self.nb_neighbors, self.std_ratio)
 
 
 @dataclass(frozen=True)

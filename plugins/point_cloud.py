@@ -27,11 +27,10 @@ from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
-from repbench.core.params import RepParams, param
 from repbench.core.representation import RateDistortion, Representation, check_points
-from repbench.plugins._cloud import SEED, VOXEL_FRACTION, build_cloud, median_spacing
+from repbench.plugins._cloud import SEED, CloudParams, median_spacing
 from repbench.plugins._distance import SampledDistance, cached_field, node_budget, sampled_box
-from repbench.plugins._grid import grid_lookup, scene_length
+from repbench.plugins._grid import grid_lookup
 from repbench.plugins._ply import (
     background_comment,
     parse_background,
@@ -111,21 +110,8 @@ def splat_render(
 
 # ---------------------------------------------------------------------------------- plugin
 @dataclass(frozen=True)
-class PointCloudParams(RepParams):
-    """Build parameters of `PointCloud`."""
-
-    voxel_size: float = param(
-        0.0, "Down-sampling voxel edge in metres; 0: voxel_fraction of the bounds' longest side.", ge=0.0
-    )
-    voxel_fraction: float = param(
-        VOXEL_FRACTION,
-        "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
-        "0 keeps every point.",
-        ge=0.0,
-        le=1.0,
-    )
-    nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
-    std_ratio: float = param(2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0)
+class PointCloudParams(CloudParams):
+    """Build parameters of `PointCloud`: the cloud's (`_cloud.CloudParams`)."""
 
 
 class PointCloud(Representation[PointCloudParams]):
@@ -160,8 +146,7 @@ class PointCloud(Representation[PointCloudParams]):
     def build(self, captures: CaptureSet) -> None:
         """Unproject every train view, down-sample, remove outliers (see module docstring)."""
         p = self.params
-        voxel = scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
-        cloud = build_cloud(captures, voxel, p.nb_neighbors, p.std_ratio)
+        cloud = p.build_cloud(captures)
         self._set(cloud.points.astype(np.float32), np.round(cloud.colors * 255).astype(np.uint8))
         self.background = captures.background.astype(np.float32)
 

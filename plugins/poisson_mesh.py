@@ -32,10 +32,10 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.geometry import sample_surface
 from repbench.core.hookspecs import hookimpl
-from repbench.core.params import RepParams, param
+from repbench.core.params import param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.core.resources import Resources
-from repbench.plugins._cloud import SEED, VOXEL_FRACTION, CloudData, build_cloud, median_spacing
+from repbench.plugins._cloud import SEED, CloudData, CloudParams, median_spacing
 from repbench.plugins._distance import (
     NODES_PER_TRIANGLE,
     SampledDistance,
@@ -44,7 +44,6 @@ from repbench.plugins._distance import (
     node_budget,
     sampled_box,
 )
-from repbench.plugins._grid import scene_length
 from repbench.plugins._ply import (
     background_comment,
     parse_background,
@@ -171,27 +170,13 @@ def parity_occupancy(
 
 
 @dataclass(frozen=True)
-class PoissonMeshParams(RepParams):
-    """Build parameters of `PoissonMesh`."""
+class PoissonMeshParams(CloudParams):
+    """Build parameters of `PoissonMesh`: the cloud's (`_cloud.CloudParams`), then Poisson's."""
 
     depth: int = param(8, "Poisson octree depth (finest grid at most 2^depth per side).", ge=4, le=12)
     trim_quantile: float = param(
         0.02, "Drop vertices below this quantile of the Poisson density.", ge=0.0, lt=1.0
     )
-    voxel_size: float = param(
-        0.0,
-        "Down-sampling voxel edge in metres before meshing; 0: voxel_fraction of the bounds' longest side.",
-        ge=0.0,
-    )
-    voxel_fraction: float = param(
-        VOXEL_FRACTION,
-        "Voxel edge as a fraction of the scene bounds' longest side (when voxel_size is 0); "
-        "0 keeps every point.",
-        ge=0.0,
-        le=1.0,
-    )
-    nb_neighbors: int = param(20, "Neighbours for statistical outlier removal; 0 disables it.", ge=0)
-    std_ratio: float = param(2.0, "Outlier threshold in standard deviations of the mean distance.", gt=0.0)
 
 
 class PoissonMesh(Representation[PoissonMeshParams]):
@@ -231,8 +216,8 @@ class PoissonMesh(Representation[PoissonMeshParams]):
             InputError: no valid depth pixels, or too few points left to mesh.
         """
         p = self.params
-        voxel = scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
-        cloud = build_cloud(captures, voxel, p.nb_neighbors, p.std_ratio)
+        voxel = p.voxel(captures.bounds)
+        cloud = p.build_cloud(captures)
         if len(cloud.points) < 4:
             raise InputError(f"only {len(cloud.points)} points survive filtering: too few to mesh")
         spacing = max(voxel, median_spacing(cloud.points.astype(np.float32)))
