@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _golden import require_reference_machine
 from click.testing import CliRunner
 
 from repbench.cli.main import main
@@ -228,6 +229,7 @@ def test_the_default_hemisphere_capture_is_unchanged(tmp_path: Path) -> None:
     assert not {"timestamps", "extrapolation"} & set(doc["repbench"])
     # transforms.json of these options as 70c45d9 wrote it (poses, split, metadata, GT spec)
     digest = hashlib.sha256((folder / TRANSFORMS).read_bytes()).hexdigest()
+    require_reference_machine()
     assert digest == BASE_TRANSFORMS_SHA256, digest
 
 

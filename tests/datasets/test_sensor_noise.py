@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _golden import require_reference_machine
 from click.testing import CliRunner
 from numpy.typing import NDArray
 
@@ -291,13 +292,19 @@ def test_no_noise_is_mains_bytes(tmp_path: Path) -> None:
     captures = generate_captures(GOLDEN_OPTIONS)
     assert "noise" not in captures.metadata and "noise" not in captures.metadata["options"]
     save_captures(captures, tmp_path / "api")
+    require_reference_machine()
     assert file_hashes(tmp_path / "api") == GOLDEN_API
 
 
-def test_cli_noise_none_is_mains_bytes(tmp_path: Path) -> None:
-    args = ["capture", str(tmp_path / "cli"), "--views", "4", "--size", "32", "--noise", "none"]
-    res = CliRunner().invoke(main, args)
-    assert res.exit_code == 0, res.output
+def test_cli_noise_none_is_the_default_capture(tmp_path: Path) -> None:
+    """`--noise none` writes the bytes of a capture without the option (made now, on this
+    machine), and those of 70c45d9 where this machine reproduces the reference's floats."""
+    base = ["capture", "--views", "4", "--size", "32"]
+    for name, extra in (("cli", ["--noise", "none"]), ("plain", [])):
+        res = CliRunner().invoke(main, [base[0], str(tmp_path / name), *base[1:], *extra])
+        assert res.exit_code == 0, res.output
+    assert file_hashes(tmp_path / "cli") == file_hashes(tmp_path / "plain")
+    require_reference_machine()
     assert file_hashes(tmp_path / "cli") == GOLDEN_CLI
 
 
@@ -357,10 +364,13 @@ def test_noisy_captures_are_deterministic(tmp_path: Path) -> None:
     save_captures(generate_captures(opts), tmp_path / "b")
     a, b = file_hashes(tmp_path / "a"), file_hashes(tmp_path / "b")
     assert a == b
-    # the noise has its own stream: the ground truth and the masks are main's (4 views: all train)
-    same = {k for k in a if a[k] == GOLDEN_API.get(k)}
+    # the noise has its own stream: the ground truth and the masks are the noise-free capture's
+    # (4 views: all train)
+    save_captures(generate_captures(GOLDEN_OPTIONS), tmp_path / "clean")
+    clean = file_hashes(tmp_path / "clean")
+    same = {k for k in a if a[k] == clean.get(k)}
     assert {"ground_truth/mesh.ply", "ground_truth/surface_points.npy", "masks/frame_00000.png"} <= same
-    assert a["images/frame_00001.png"] != GOLDEN_API["images/frame_00001.png"]  # a train view
+    assert a["images/frame_00001.png"] != clean["images/frame_00001.png"]  # a train view
     doc = json.loads((tmp_path / "a" / "transforms.json").read_text())["repbench"]
     assert doc["metadata"]["noise"]["name"] == "high" and doc["metadata"]["noise"]["units"] == "relative"
     assert doc["metadata"]["noise"]["length_unit_m"] == pytest.approx(doc["metadata"]["radius"])
