@@ -64,6 +64,28 @@ MAX_CAMERAS = 10_000
 INIT_DENSITY_OVER_THRESHOLD = 0.5
 #: rays per render chunk
 RENDER_CHUNK = 4096
+#: the automatic finest resolution's cells per pixel footprint, and its cap (Instant-NGP's
+#: default finest resolution)
+CELLS_PER_PIXEL = 2.0
+AUTO_FINEST_MAX = 2048
+
+
+def auto_finest_resolution(train: CaptureSet, base_resolution: int) -> int:
+    """Cells per axis of the bounds' longest side that make a finest cell 1 / CELLS_PER_PIXEL
+    of a pixel's footprint: the bounds' longest side over the median, over the train views, of
+    (distance from the camera to the bounds' centre, at least a quarter of that side) / fy.
+
+    Finer cells than a pixel sees are fitted by no ray and only overfit; coarser ones blur
+    edges. Measured on the default capture (72 pixel footprints across the bounds): finest 128
+    gave 29.46 dB at 2000 steps against 29.26 for 256 (benchmarks/hash_nerf_steps.py).
+    Clamped to [base_resolution, AUTO_FINEST_MAX].
+    """
+    lo, hi = (np.asarray(b, np.float64) for b in train.bounds)
+    side = float((hi - lo).max())
+    centre = (lo + hi) / 2
+    foot = [max(float(np.linalg.norm(c.origin - centre)), side / 4) / c.fy for c in train.cameras]
+    cells = CELLS_PER_PIXEL * side / float(np.median(foot)) if foot else AUTO_FINEST_MAX
+    return int(min(max(round(cells), base_resolution), AUTO_FINEST_MAX))
 
 
 @dataclass(frozen=True)
@@ -72,7 +94,13 @@ class HashNeRFParams(RepParams):
     features: int = param(4, "F, features per level.", choices=(1, 2, 4, 8))
     log2_table: int = param(17, "T: at most 2^T table entries per level (the size lever).", ge=8, le=22)
     base_resolution: int = param(16, "Coarsest level's cells per axis of the bounds.", ge=2, le=1 << 12)
-    finest_resolution: int = param(256, "Finest level's cells per axis of the bounds.", ge=2, le=1 << 16)
+    finest_resolution: int = param(
+        0,
+        "Finest level's cells per axis of the bounds; 0: CELLS_PER_PIXEL (2) cells per pixel "
+        "footprint of the train views (`auto_finest_resolution`), at most AUTO_FINEST_MAX.",
+        ge=0,
+        le=1 << 16,
+    )
     lr: float = param(4e-2, "Adam learning rate (peak, after warm-up).", gt=0, le=1)
     lr_final: float = param(0.1, "Learning-rate factor reached at the last step.", gt=0, le=1)
     warmup_steps: int = param(50, "Learning-rate warm-up steps.", ge=0)
@@ -82,6 +110,13 @@ class HashNeRFParams(RepParams):
     rays_per_batch: int = param(1024, "Rays per step.", ge=1, le=1 << 20)
     march_steps: int = param(
         96, "Marching steps along the bounds' diagonal (step = diagonal / march_steps).", ge=4, le=4096
+    )
+    render_oversample: int = param(
+        2,
+        "Render (and surface_points) marching in steps this many times shorter than training's "
+        "(1: the training step).",
+        ge=1,
+        le=16,
     )
     occ_resolution: int = param(48, "Occupancy-grid cells per axis of the bounds.", ge=4, le=256)
     occ_every: int = param(8, "Steps between occupancy-grid updates.", ge=1)
@@ -111,7 +146,7 @@ class HashNeRFParams(RepParams):
     log_every: int = param(25, "Steps between history entries.", ge=1)
 
     def validate(self) -> None:
-        if self.finest_resolution < self.base_resolution:
+        if 0 < self.finest_resolution < self.base_resolution:
             raise ParamError(
                 f"HashNeRFParams.finest_resolution: must be >= base_resolution "
                 f"({self.base_resolution}), got {self.finest_resolution}"
@@ -120,7 +155,9 @@ class HashNeRFParams(RepParams):
             raise ParamError(f"HashNeRFParams.far: must be > near ({self.near}), got {self.far}")
 
     def spec(self) -> GridSpec:
-        """The hash grid these params describe."""
+        """The hash grid these params describe (a built map's params have a finest resolution)."""
+        if self.finest_resolution == 0:
+            raise ParamError("HashNeRFParams.finest_resolution: 0 (auto) is resolved by build(), not here")
         return GridSpec(
             self.levels, self.features, self.log2_table, self.base_resolution, self.finest_resolution
         )
@@ -190,8 +227,12 @@ class HashNeRFMap(Representation[HashNeRFParams]):
                 return True to stop. Its own time is not counted as training time.
             max_seconds: stop after this much training time.
         """
-        p = self.params
         train = captures.train_set()
+        if self.params.finest_resolution == 0:  # the file stores the resolved value
+            self.params = self.params.replace(
+                finest_resolution=auto_finest_resolution(train, self.params.base_resolution)
+            )
+        p = self.params
         dev = N.resolve_device(p.device)
         self.bf16 = p.precision == "bf16" or (p.precision == "auto" and N.bf16_supported(dev))
         with N.torch_threads(p.threads):
@@ -237,7 +278,8 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         "diverged"), train-view PSNR and its constant baselines, steps, seconds, the field
         samples of the last logged step (how much the occupancy grid skips), and the masks
         the build used: "none" (the grid comes from the field's own density) or "hull" (the
-        `hull` lever restricted the grid to the masks' visual hull)."""
+        `hull` lever restricted the grid to the masks' visual hull), and the finest resolution
+        used (the automatic one where the params asked for 0)."""
         h = self.history
         return {
             **N.build_info(h),
@@ -245,6 +287,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
             "occupied_fraction": self.occupied_fraction(),
             "bf16": self.bf16,
             "masks": "hull" if self.params.hull else "none",
+            "finest_resolution": self.params.finest_resolution,  # resolved when auto (0)
         }
 
     def occupied_fraction(self) -> float:
@@ -285,7 +328,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         """Full image: rgb (H, W, 3) float32 in [0, 1]; depth (H, W) float32 metres, NaN where
         the opacity is below 0.5. Deterministic (step midpoints)."""
         field, scene = self._ready()
-        return render_camera(field, scene, camera, self.bf16, RENDER_CHUNK)
+        return render_camera(field, scene, camera, self.bf16, RENDER_CHUNK, self.params.render_oversample)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """(n, 3) points unprojected from the rendered depth of up to 8 train cameras (spread

@@ -9,6 +9,7 @@ is depth along the optical axis (`Camera.rays()` scales the directions so).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -43,6 +44,12 @@ class Scene:
     def normalise(self, pts: torch.Tensor) -> torch.Tensor:
         """World points (..., 3) to the field's [0, 1]^3."""
         return (pts - self.lo) / (self.hi - self.lo)
+
+    def finer(self, factor: int) -> Scene:
+        """The same scene marched in steps `factor` times shorter (and as many more samples)."""
+        if factor == 1:
+            return self
+        return dataclasses.replace(self, step=self.step / factor, max_samples=self.max_samples * factor)
 
 
 def ray_box(
@@ -140,9 +147,14 @@ def render_rays(
 
 @torch.no_grad()
 def render_camera(
-    field: HashField, scene: Scene, camera: Camera, bf16: bool, chunk: int = 4096
+    field: HashField, scene: Scene, camera: Camera, bf16: bool, chunk: int = 4096, oversample: int = 1
 ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
-    """Full image in chunks of `chunk` rays, step-midpoint samples (deterministic).
+    """Full image in chunks of `chunk` rays, step-midpoint samples (deterministic), marched
+    in steps `oversample` times shorter than the training's.
+
+    Why finer than training: training's jittered samples fit the field to the continuous
+    volume-rendering integral, which midpoints on a finer step approximate more closely than
+    midpoints on the training step (measured by `HashNeRFParams.render_oversample`).
 
     Returns:
         rgb (H, W, 3) float32 in [0, 1], the background where empty; depth (H, W) float32
@@ -152,6 +164,7 @@ def render_camera(
     on, dn = camera.rays()
     o_all = torch.from_numpy(on.astype(np.float32)).to(dev)
     d_all = torch.from_numpy(dn.astype(np.float32)).to(dev)
+    scene = scene.finer(oversample)
     rgb, depth = [], []
     was = field.training
     field.eval()

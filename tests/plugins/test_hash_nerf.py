@@ -255,7 +255,7 @@ def test_build_info(built: HashNeRFMap) -> None:
     assert info["status"] == built.history.status and info["steps"] == built.params.iterations
     assert info["final_loss"] == built.history.loss[-1] and set(info["baselines"]) == {"background", "mean"}
     assert 0 < info["occupied_fraction"] <= 1 and info["samples_last_step"] > 0
-    assert info["masks"] == "none"
+    assert info["masks"] == "none" and info["finest_resolution"] == built.params.finest_resolution
     json.dumps(info)
 
 
@@ -269,6 +269,55 @@ def test_build_needs_no_masks(sphere_captures: CaptureSet) -> None:
     # the hull lever does read them, and says so
     hull = _build(sphere_captures, iterations=2, hull=True)
     assert hull.build_info()["masks"] == "hull"
+
+
+def test_auto_finest_resolution_follows_the_pixel_footprint() -> None:
+    from repbench.core.analytic import analytic_captures
+    from repbench.plugins.hash_nerf.plugin import AUTO_FINEST_MAX, auto_finest_resolution
+
+    # scale-free: a 2 cm sphere seen from 12 cm gets the grid of a 0.5 m one seen from 3 m
+    big = analytic_captures(size=0.5, radius=3.0, width=64, height=64)
+    small = analytic_captures(size=0.02, radius=0.12, width=64, height=64)
+    a = auto_finest_resolution(big.train_set(), 16)
+    assert a == auto_finest_resolution(small.train_set(), 16)
+    # two cells per pixel: bounds side / (distance / fy) * 2, from the cameras' own numbers
+    cam = big.cameras[0]
+    side = float((big.bounds[1] - big.bounds[0]).max())
+    assert a == round(2 * side / (3.0 / cam.fy))
+    # twice the pixels, twice the cells; clamped to [base, AUTO_FINEST_MAX]
+    wide = analytic_captures(size=0.5, radius=3.0, width=128, height=128)
+    assert auto_finest_resolution(wide.train_set(), 16) == round(2 * side / (3.0 / wide.cameras[0].fy))
+    assert auto_finest_resolution(big.train_set(), 4 * a) == 4 * a
+    far = analytic_captures(size=0.5, radius=3.0, width=64, height=64, fov_deg=0.2)
+    assert auto_finest_resolution(far.train_set(), 16) == AUTO_FINEST_MAX
+
+
+def test_build_resolves_the_auto_resolution(sphere_captures: CaptureSet, tmp_path: Path) -> None:
+    from repbench.plugins.hash_nerf.plugin import auto_finest_resolution
+
+    rep = _build(sphere_captures, iterations=2, finest_resolution=0, base_resolution=4)
+    want = auto_finest_resolution(sphere_captures.train_set(), 4)
+    assert rep.params.finest_resolution == want and rep.build_info()["finest_resolution"] == want
+    loaded = HashNeRFMap.load(rep.save(tmp_path / "m.safetensors"))
+    assert loaded.params.finest_resolution == want
+    with pytest.raises(ParamError, match="finest_resolution"):
+        HashNeRFParams().spec()
+    assert _build(sphere_captures, iterations=2).params.finest_resolution == 32  # explicit: kept
+
+
+def test_render_oversample_marches_finer(built: HashNeRFMap, sphere_captures: CaptureSet) -> None:
+    from repbench.plugins.hash_nerf.render import render_camera
+
+    field, scene = built._ready()
+    cam = sphere_captures.cameras[0]
+    coarse = render_camera(field, scene, cam, False, oversample=1)[0]
+    fine = render_camera(field, scene, cam, False, oversample=2)[0]
+    assert built.params.render_oversample == 2
+    np.testing.assert_array_equal(built.render(cam)[0], fine)
+    assert not np.array_equal(coarse, fine)
+    # the finer midpoints lie between the coarse ones: the same field, a closer quadrature
+    assert float(np.abs(coarse - fine).mean()) < 0.05
+    assert scene.finer(2).step == scene.step / 2 and scene.finer(2).max_samples == 2 * scene.max_samples
 
 
 # ------------------------------------------------------------------ files
@@ -317,6 +366,7 @@ def saved(built: HashNeRFMap, tmp_path_factory: pytest.TempPathFactory) -> Path:
         (set_json("params", "occ_resolution", 10**5), None, "occ_resolution"),
         (set_json("params", "log2_table", 20), None, "do not match the params"),
         (set_json("params", "fp16_tables", False), None, "do not match the params"),
+        (set_json("params", "finest_resolution", 0), None, "finest_resolution"),
         (set_json("scene", "step", -1.0), None, "step"),
         (set_json("scene", "lo", [0, 0, "x"]), None, "hash_nerf|lo"),
         (first_camera_width, None, "100000"),
