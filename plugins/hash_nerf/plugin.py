@@ -26,6 +26,23 @@ benchmarks/neural_training.py on the default 106-view capture (mean PSNR of the 
   dynamic, and the step's time is in the gather and scatter, which compiling does not fuse.
 - hull off: with the masks' hull (load ~5-6) 26 dB came at <= 76 s against <= 120 s
   without, but at 150 s both were at 28.0-28.3 dB; the default needs no masks.
+
+The 30 dB levers (4000-step schedules, held-out PSNR by step, benchmarks/hash_nerf_steps.py,
+2026-12-14; train-view PSNR beside it said the plateau was a generalisation gap, 29.7 dB held
+out against 33-34 dB on train views, its error on the edges of the silhouette and colours):
+- render_oversample 2: the same trained map (finest 128, 3000 steps) rendered its held-out views
+  at 29.72 dB marching the training step, 30.05 dB at half of it, 30.10 dB at a quarter.
+- finest resolution 2 cells per pixel footprint (143 on the default capture, 72 footprints
+  across the bounds) against the former fixed 256 (3.6 per footprint): on a 3000-step
+  schedule 30.03 / 30.20 dB at steps 2000 / 3000 against 29.93 / 30.08 (train views 33.6
+  against 34.1 dB: less overfit); at 2000 steps of the old settings 29.46 against 29.26 dB.
+  The cost: the quick profile's 400 steps end at 27.88 against 28.23 dB.
+- lr_final 0.03 (was 0.1), rendered at half the step: at steps 2000 / 3000 / 4000, 29.72 /
+  30.07 / 29.97 dB at 0.1 (finest 128), 29.88 / 30.26 / 30.13 at 0.03 and 29.96 / 30.09 / -
+  at 0.01 (3500: 30.17).
+- not taken: march_steps 128 or 192 (more per step, no more per second), 2048 rays a step (the
+  same PSNR for the same samples), a random background behind off-mask targets (Instant-NGP's
+  trick: 29.35 against 29.52 dB at step 2000).
 """
 
 from __future__ import annotations
@@ -76,9 +93,7 @@ def auto_finest_resolution(train: CaptureSet, base_resolution: int) -> int:
     (distance from the camera to the bounds' centre, at least a quarter of that side) / fy.
 
     Finer cells than a pixel sees are fitted by no ray and only overfit; coarser ones blur
-    edges. Measured on the default capture (72 pixel footprints across the bounds): finest 128
-    gave 29.46 dB at 2000 steps against 29.26 for 256 (benchmarks/hash_nerf_steps.py).
-    Clamped to [base_resolution, AUTO_FINEST_MAX].
+    edges (measured in the module docstring). Clamped to [base_resolution, AUTO_FINEST_MAX].
     """
     lo, hi = (np.asarray(b, np.float64) for b in train.bounds)
     side = float((hi - lo).max())
@@ -102,7 +117,7 @@ class HashNeRFParams(RepParams):
         le=1 << 16,
     )
     lr: float = param(4e-2, "Adam learning rate (peak, after warm-up).", gt=0, le=1)
-    lr_final: float = param(0.1, "Learning-rate factor reached at the last step.", gt=0, le=1)
+    lr_final: float = param(0.03, "Learning-rate factor reached at the last step.", gt=0, le=1)
     warmup_steps: int = param(50, "Learning-rate warm-up steps.", ge=0)
     weight_decay: float = param(1e-6, "Adam weight decay of the MLPs (not the tables).", ge=0)
     seed: int = param(0, "Seed of the init, ray batches, jitter and grid updates.", ge=0)
@@ -181,9 +196,9 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     #: `repbench sweep --rate-distortion`: the hash tables' size, log2 entries per level
     rate_distortion = RateDistortion("log2_table", (13, 15, 17, 19))
     #: smoke: a 4-level, 2^12 grid, 20 steps of 128 rays (seconds on a 32x32 capture).
-    #: quick: 400 steps of the defaults: 26 dB held out at about 160 steps, 28.3 dB at 400,
-    #: 39 CPU seconds in all (benchmarks/hash_nerf_steps.py; 2-5x that in wall time on the
-    #: shared 2-core machine at load 8-15).
+    #: quick: 400 steps of the defaults: 26 dB held out at about 190 steps, 27.9 dB at 400,
+    #: 29 CPU seconds in all (benchmarks/hash_nerf_steps.py at load 2; 2-5x that in wall time
+    #: on the shared 2-core machine at load 8-15).
     #: paper: the defaults, 2000 steps.
     profiles: ClassVar[Profiles] = {
         "smoke": {

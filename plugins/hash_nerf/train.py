@@ -41,7 +41,7 @@ class TrainConfig:
     rays_per_batch: int
     bf16: bool
     warmup_steps: int = 50
-    lr_final: float = 0.1
+    lr_final: float = 0.03
     weight_decay: float = 1e-6
     occ_every: int = 16
     occ_warmup: int = 256
