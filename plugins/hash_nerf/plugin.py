@@ -215,6 +215,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
             "occ_warmup": 8,
             "warmup_steps": 5,
             "lr": 2e-2,
+            "lr_final": 0.1,  # tens of steps: a shallower decay (the default's 0.03 is for thousands)
             "log_every": 10,
         },
         "quick": {"iterations": 400},
