@@ -11,7 +11,7 @@ would be) and the load. Writes `neural_training.json` and `neural_training.png` 
 and prints, per plugin, the wall and CPU seconds to 26 and 30 dB and each one's ratio of
 wall seconds to 26 dB over tiny_nerf's.
 
-    # the three in one run: 20 minutes of training plus about 7 of evaluations (quiet machine)
+    # the three in one run: 18 minutes of training plus about 6 of evaluations (quiet machine)
     .venv/bin/python benchmarks/neural_training.py --hash-seconds 300 --splat-seconds 300 --tiny-seconds 600
     .venv/bin/python benchmarks/neural_training.py --hash-seconds 60 --splat-seconds 0 --tiny-seconds 0 --set levels=8
 
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--splat-seconds", type=float, default=300.0, help="gaussian_splats budget (0 skips it)")
     ap.add_argument("--tiny-seconds", type=float, default=300.0, help="tiny_nerf budget (0 skips it)")
-    ap.add_argument("--iterations", type=int, default=4000, help="hash_nerf steps (its lr schedule's length)")
+    ap.add_argument("--iterations", type=int, default=3000, help="hash_nerf steps (its lr schedule's length)")
     ap.add_argument("--tiny-iterations", type=int, default=5000, help="tiny_nerf steps (its schedule)")
     ap.add_argument("--splat-iterations", type=int, default=1000, help="gaussian_splats steps (its schedule)")
     ap.add_argument("--eval-every", type=float, default=10.0, help="training seconds between evaluations")
