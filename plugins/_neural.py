@@ -2,11 +2,11 @@
 
 A plugin may not import another plugin, so their common pieces live here, a plugin-only
 kernel on `repbench.core` alone: device and bf16 resolution, the CPU-thread setting of a
-build, the safetensors reader and load wrapper (sizes checked before reading; a malformed file is an
-InputError naming it), the
-metadata checks of cameras and 3-vectors, JSON-safe floats, the training history's dict
-form, the health verdict, `build_info`'s common fields and the training-loop scaffolding
-(timing, divergence, progress, logging, callback, time limit).
+build, the safetensors reader (every size checked before a tensor is read) and load wrapper
+(a malformed file is an InputError naming it), the metadata checks of cameras and
+3-vectors, JSON-safe floats, the training history's dict form, the health verdict,
+`build_info`'s common fields and the training-loop scaffolding (timing, divergence,
+progress, logging, callback, time limit).
 """
 
 from __future__ import annotations

@@ -27,9 +27,10 @@ benchmarks/neural_training.py on the default 106-view capture (mean PSNR of the 
 - hull off: with the masks' hull (load ~5-6) 26 dB came at <= 76 s against <= 120 s
   without, but at 150 s both were at 28.0-28.3 dB; the default needs no masks.
 
-The 30 dB levers (4000-step schedules, held-out PSNR by step, benchmarks/hash_nerf_steps.py,
-2026-12-14; train-view PSNR beside it said the plateau was a generalisation gap, 29.7 dB held
-out against 33-34 dB on train views, its error on the edges of the silhouette and colours):
+The 30 dB levers (3000- and 4000-step schedules, held-out PSNR by step with
+benchmarks/hash_nerf_steps.py, 2026-12-14; its train-view PSNR said the former plateau was a
+generalisation gap, 29.7 dB held out against 33-34 dB on train views, the error on the edges
+of the silhouette and of the colours):
 - render_oversample 2: the same trained map (finest 128, 3000 steps) rendered its held-out views
   at 29.72 dB marching the training step, 30.05 dB at half of it, 30.10 dB at a quarter.
 - finest resolution 2 cells per pixel footprint (143 on the default capture, 72 footprints
@@ -92,8 +93,10 @@ def auto_finest_resolution(train: CaptureSet, base_resolution: int) -> int:
     of a pixel's footprint: the bounds' longest side over the median, over the train views, of
     (distance from the camera to the bounds' centre, at least a quarter of that side) / fy.
 
-    Finer cells than a pixel sees are fitted by no ray and only overfit; coarser ones blur
-    edges (measured in the module docstring). Clamped to [base_resolution, AUTO_FINEST_MAX].
+    Why tie it to the pixels: cells much finer than a pixel's footprint add entries no single
+    ray pins down (the train views overfit more: 34.1 against 33.6 dB at 3.6 and 2 cells per
+    footprint, the held-out views within 0.12 dB; the module docstring), and a fixed count
+    would be too coarse for larger images. Clamped to [base_resolution, AUTO_FINEST_MAX].
     """
     lo, hi = (np.asarray(b, np.float64) for b in train.bounds)
     side = float((hi - lo).max())
