@@ -83,6 +83,18 @@ class SweepSettings:
     def measure_options(self) -> MeasureOptions:
         return MeasureOptions.for_profile(self.profile, self.timeout, query_points=SWEEP_QUERY_POINTS)
 
+    def run_args(self, label: str, workers: int | None = None) -> dict[str, Any]:
+        """The keyword arguments every sweep runner (grid, noise, scaling) takes from these
+        settings, with progress printed under `label`; `workers` replaces `--workers`."""
+        return {
+            "executor": self.executor,
+            "workers": self.workers if workers is None else workers,
+            "address": self.address,
+            "retry_failed": self.retry_failed,
+            "on_event": ProgressPrinter(label),
+            "memory_limit_bytes": self.memory_limit_bytes,
+        }
+
 
 @click.command("sweep")
 @click.argument("plugins", nargs=-1, metavar="[PLUGIN]...")
@@ -284,12 +296,7 @@ def _run(spec: SweepSpec, captures_dir: Path, out: Path | None, settings: SweepS
             captures_dir,
             out,
             settings.measure_options(),
-            executor=settings.executor,
-            workers=settings.workers,
-            address=settings.address,
-            retry_failed=settings.retry_failed,
-            on_event=ProgressPrinter(label),
-            memory_limit_bytes=settings.memory_limit_bytes,
+            **settings.run_args(label),
         )
     except SweepInterrupted as exc:
         write_sweep_report(exc.folder)
@@ -369,12 +376,8 @@ def _scaling(
             options,
             config=config,
             budgeted=[n for n, (_, b) in made.items() if b],
-            executor=settings.executor,
-            address=settings.address,
-            workers=settings.workers or 1,  # one at a time: timings must not share the CPU
-            retry_failed=settings.retry_failed,
-            on_event=ProgressPrinter("scaling"),
-            memory_limit_bytes=settings.memory_limit_bytes,
+            # one at a time by default: timings must not share the CPU
+            **settings.run_args("scaling", workers=settings.workers or 1),
         )
     except SweepInterrupted as exc:
         click.echo(
@@ -444,12 +447,7 @@ def _noise_sweep(
             captures_dir,
             out,
             settings.measure_options(),
-            executor=settings.executor,
-            workers=settings.workers,
-            address=settings.address,
-            retry_failed=settings.retry_failed,
-            on_event=ProgressPrinter("noise"),
-            memory_limit_bytes=settings.memory_limit_bytes,
+            **settings.run_args("noise"),
         )
     except SweepInterrupted as exc:
         write_noise_report(exc.folder)
