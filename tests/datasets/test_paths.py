@@ -11,13 +11,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _depth_on_gt import footprint_distances
 from _golden import require_reference_machine
 from click.testing import CliRunner
 
 from repbench.cli.main import main
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import CaptureError, InputError
-from repbench.core.geometry import unproject_views
 from repbench.core.poses import interval_split
 from repbench.datasets.formats import TRANSFORMS, load_captures, save_captures
 from repbench.datasets.paths import PathOptions, PathScene, camera_path, is_room, path_info, path_kind
@@ -60,23 +60,9 @@ def test_each_path_gives_the_same_bytes(tmp_path: Path, kind: str) -> None:
 def test_depth_through_the_stored_cameras_lands_on_the_surface(
     stored: dict[str, CaptureSet], kind: str
 ) -> None:
-    import open3d as o3d
-
     cs = stored[kind]
-    gt = cs.ground_truth
-    assert gt is not None
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(gt.vertices.astype(np.float32)), o3d.core.Tensor(gt.faces.astype(np.uint32))
-    )
-    pts = unproject_views(cs)
-    dist = scene.compute_distance(o3d.core.Tensor(pts.points.astype(np.float32))).numpy()
-    for i, sl in enumerate(pts.view_slices(cs.num_views)):
-        if sl.stop == sl.start:
-            continue  # a view that turned away from the object
-        # the width one pixel covers at that view's depth: the tolerance of a rasteriser
-        footprint = float(np.nanmean(cs.depth[i])) / cs.cameras[i].fx
-        d = dist[sl] / footprint  # in pixel footprints; measured: medians <= 0.07, p95 <= 0.39
+    for i, d in footprint_distances(cs).items():  # a view that turned away is left out
+        # measured: medians <= 0.07, p95 <= 0.39 pixel footprints
         assert np.median(d) < 0.1 and d.mean() < 0.25 and np.percentile(d, 95) < 1.0, (kind, i)
     assert (cs.mask.sum((1, 2)) > 0)[: cs.num_views - cs.extrapolation.size].all(), "every path frame sees it"
 

@@ -7,9 +7,9 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from _depth_on_gt import footprint_distances
 
 from repbench.core.captures import CaptureSet
-from repbench.core.geometry import unproject_views
 from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
 
 TINY = CaptureOptions(views=8, width=32, height=32, test_fraction=0.25, gt_samples=5000, gt_grid=16)
@@ -18,22 +18,7 @@ TINY = CaptureOptions(views=8, width=32, height=32, test_fraction=0.25, gt_sampl
 def _median_footprints(cs: CaptureSet) -> list[float]:
     """Per view with depth: the median distance of its unprojected depth to the ground-truth
     mesh, in pixel footprints (the width one pixel covers at that view's mean depth)."""
-    import open3d as o3d
-
-    gt = cs.ground_truth
-    assert gt is not None
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(gt.vertices.astype(np.float32)), o3d.core.Tensor(gt.faces.astype(np.uint32))
-    )
-    pts = unproject_views(cs)
-    dist = scene.compute_distance(o3d.core.Tensor(pts.points.astype(np.float32))).numpy()
-    out = []
-    for i, sl in enumerate(pts.view_slices(cs.num_views)):
-        if sl.stop > sl.start:
-            footprint = float(np.nanmean(cs.depth[i])) / cs.cameras[i].fx
-            out.append(float(np.median(dist[sl])) / footprint)
-    return out
+    return [float(np.median(d)) for d in footprint_distances(cs).values()]
 
 
 def test_a_room_is_captured_from_inside_by_default() -> None:
