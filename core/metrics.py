@@ -151,8 +151,14 @@ def _filter_valid(x: NDArray[np.float64], g: NDArray[np.float64]) -> NDArray[np.
     """
     k = g.size
     h, w = x.shape[-2], x.shape[-1]
-    rows = sum(g[i] * x[..., i : h - k + 1 + i, :] for i in range(k))
-    return sum(g[i] * rows[..., :, i : w - k + 1 + i] for i in range(k))
+    # explicit accumulation (not sum()): sum's start value 0 would type the result as int
+    rows = np.zeros((*x.shape[:-2], h - k + 1, w), dtype=np.float64)
+    for i in range(k):
+        rows += g[i] * x[..., i : h - k + 1 + i, :]
+    out = np.zeros((*x.shape[:-2], h - k + 1, w - k + 1), dtype=np.float64)
+    for i in range(k):
+        out += g[i] * rows[..., :, i : w - k + 1 + i]
+    return out
 
 
 def ssim(pred: NDArray[np.floating], target: NDArray[np.floating]) -> float:

@@ -133,7 +133,7 @@ def trim(
         keep (V,) bool of kept vertices, faces (F', 3) int64 re-indexed into the kept ones.
     """
     keep = np.ones(len(vertices), bool) if quantile <= 0 else densities >= np.quantile(densities, quantile)
-    remap = np.cumsum(keep) - 1
+    remap = (np.cumsum(keep) - 1).astype(np.int64)
     faces = faces[keep[faces].all(1)]
     return keep, remap[faces]
 
