@@ -1,6 +1,16 @@
 #!/usr/bin/env bash
 # Set up repbench from a fresh clone: system libraries, a virtual environment in .venv,
 # PyTorch, and the package with its dev tools. Safe to run again; it only adds what is missing.
+#
+# Versions: every Python package is installed at the version in constraints.txt (what CI
+# tested; refreshed on purpose by scripts/lock.sh), so a clone gives the same tools next month.
+# REPBENCH_LATEST=1 (what `scripts/test.sh --latest` sets) ignores the file and upgrades
+# everything to the newest release instead, to see upstream breakage on purpose.
+#
+# The package is installed editable in setuptools' strict mode: a tree of links under
+# build/__editable__.* that mypy, an IDE and an outside plugin's type checker follow like an
+# installed package (the default mode's import hook is invisible to them). A new module in the
+# checkout appears there when this script runs again (scripts/test.sh always runs it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,7 +32,13 @@ fi
 
 PY="${PYTHON:-python3}"
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
-.venv/bin/python -m pip install -q --upgrade pip
+if [ "${REPBENCH_LATEST:-0}" = 1 ]; then
+  echo "setup: REPBENCH_LATEST=1: the newest release of every package, not constraints.txt" >&2
+  PINS=(--upgrade --upgrade-strategy eager)
+else
+  PINS=(-c constraints.txt --build-constraint constraints.txt)
+fi
+.venv/bin/python -m pip install -q --upgrade "${PINS[@]}" pip
 # The CPU build of torch. pyproject asks only for torch>=2.2 so that a user elsewhere gets the
 # normal (CUDA) build; here 2.13.0 is the CPU wheel on disk, and a range alone would pull a
 # CUDA build of several GB. Set REPBENCH_TORCH to choose another pin, or "" to skip.
@@ -30,5 +46,9 @@ TORCH_PIN="${REPBENCH_TORCH-2.13.0}"
 if [ -n "$TORCH_PIN" ] && ! .venv/bin/python -c "import torch" 2>/dev/null; then
   .venv/bin/python -m pip install -q "torch==$TORCH_PIN"
 fi
-.venv/bin/python -m pip install -q -e ".[dev,ray]"
+# the torch that is installed stays (in --latest too: an eager upgrade would swap the CPU build
+# for a CUDA one of several GB)
+keep_torch="$(mktemp)"; trap 'rm -f "$keep_torch"' EXIT
+.venv/bin/python -c 'import torch; print("torch==" + torch.__version__)' > "$keep_torch" 2>/dev/null || true
+.venv/bin/python -m pip install -q "${PINS[@]}" -c "$keep_torch" --config-settings editable_mode=strict -e ".[dev,ray]"
 echo "setup: done ($(.venv/bin/python -c 'import torch, open3d, pybullet; print("torch", torch.__version__, "open3d", open3d.__version__)' 2>/dev/null | tail -1))" >&2

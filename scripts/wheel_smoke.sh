@@ -16,21 +16,34 @@ fi
 WORK="$(cd "$WORK" && pwd)"
 step() { echo "wheel_smoke: [${SECONDS}s] $*" >&2; }
 
-step "building the wheel"
-rm -rf "$WORK/dist" "$WORK/venv"
-"$PY" -m pip wheel -q --no-deps "$SRC" -w "$WORK/dist"
-WHEEL="$(ls "$WORK"/dist/repbench-*.whl)"
+# the tested versions (constraints.txt), as scripts/setup.sh installs them; REPBENCH_LATEST=1:
+# the newest releases, but torch stays the CPU build pinned below (not a CUDA build of several GB)
+TORCH_PIN="${REPBENCH_TORCH-2.13.0}"
+if [ "${REPBENCH_LATEST:-0}" = 1 ]; then
+  keep_torch="$WORK/keep-torch.txt"
+  if [ -n "$TORCH_PIN" ]; then echo "torch==$TORCH_PIN" > "$keep_torch"; else : > "$keep_torch"; fi
+  PINS=(--upgrade --upgrade-strategy eager -c "$keep_torch")
+else
+  PINS=(-c "$SRC/constraints.txt" --build-constraint "$SRC/constraints.txt")
+fi
 
-step "installing $(basename "$WHEEL") into a fresh venv"
+step "creating a fresh venv"
+rm -rf "$WORK/dist" "$WORK/venv"
 "$PY" -m venv "$WORK/venv"
 VPY="$WORK/venv/bin/python"
-"$VPY" -m pip install -q --upgrade pip
+"$VPY" -m pip install -q --upgrade "${PINS[@]}" pip
+
+step "building the wheel"
+# with the venv's pip: the one that knows --build-constraint (pinned setuptools and wheel)
+"$VPY" -m pip wheel -q --no-deps "${PINS[@]}" "$SRC" -w "$WORK/dist"
+WHEEL="$(ls "$WORK"/dist/repbench-*.whl)"
+
+step "installing $(basename "$WHEEL") into the venv"
 # the CPU build of torch first, as scripts/setup.sh does (a range alone would pull CUDA's)
-TORCH_PIN="${REPBENCH_TORCH-2.13.0}"
 if [ -n "$TORCH_PIN" ]; then
   "$VPY" -m pip install -q "torch==$TORCH_PIN"
 fi
-"$VPY" -m pip install -q "$WHEEL"
+"$VPY" -m pip install -q "${PINS[@]}" "$WHEEL"
 
 # run from outside the source tree, so nothing imports the checkout's folders by accident
 cd "$WORK"

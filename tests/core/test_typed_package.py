@@ -42,17 +42,15 @@ def test_every_package_of_the_wheel_has_the_marker_and_package_data_ships_it() -
 
 
 @pytest.mark.slow
-def test_an_outside_plugin_type_checks_against_the_installed_layout(tmp_path: Path) -> None:
-    # The installed layout (repbench/core/..., each with its py.typed) as a tree of links on
-    # the interpreter's path: mypy treats it as an installed package, so without the markers
-    # every repbench name would be Any and strict mode fails (subclassing Any, untyped hook).
-    site = tmp_path / "site" / "repbench"
-    site.mkdir(parents=True)
-    for part in ("core", "datasets", "bench", "cli", "plugins"):
-        (site / part).symlink_to(ROOT / part, target_is_directory=True)
+def test_an_outside_plugin_type_checks_strictly_in_this_venv(tmp_path: Path) -> None:
+    # mypy --strict on the example plugin, in the interpreter's own environment as
+    # scripts/setup.sh made it (the strict editable install's tree of links) or as a wheel
+    # installs it: no PYTHONPATH and no tree of our own, so an install mode whose import hook
+    # mypy cannot follow fails here ("Class cannot subclass RepParams (has type Any)",
+    # "Cannot find implementation or library stub for module named repbench.core").
     (tmp_path / "mypy.ini").write_text(MYPY_INI)
     assert "type: ignore" not in HULL.read_text()  # clean without ignores
-    env = {**os.environ, "PYTHONPATH": str(tmp_path / "site")}
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "MYPYPATH")}
     cmd = [sys.executable, "-m", "mypy", "--config-file", "mypy.ini", "--cache-dir", os.devnull, str(HULL)]
     done = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, check=False)
     assert done.returncode == 0, done.stdout + done.stderr
