@@ -713,8 +713,8 @@ def image_metrics(
     """PSNR (whole and object pixels), SSIM and LPIPS on the held-out views of a `Renderable`.
 
     Keys (dB for PSNR): "psnr" is the mean over test views of each view's PSNR (the headline,
-    as nerfstudio and NerfBaselines report it), "psnr_std" its spread over views (population
-    standard deviation; None when a view is perfect, inf), "psnr_views" the per-view values,
+    as nerfstudio and NerfBaselines report it), "psnr_std" its spread over views (sample
+    standard deviation, ddof 1; None when a view is perfect, inf), "psnr_views" the per-view values,
     "psnr_pooled" the PSNR of the MSE pooled over all views. "psnr_object" and
     "psnr_object_pooled" are the same on object pixels only (views without object pixels left
     out of the mean). "collapsed" compares the pooled PSNR with the pooled constant baselines

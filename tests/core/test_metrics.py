@@ -290,6 +290,22 @@ def test_occupancy_iou() -> None:
     assert metrics.occupancy_iou(empty, grid) == 0.0
 
 
+@pytest.mark.parametrize(
+    ("pred", "gt", "iou"),
+    [
+        ([1, 1, 0], [1, 0, 0], 0.5),  # a false positive: the union, not the truth, is the denominator
+        ([1, 1, 1, 1], [1, 0, 0, 0], 0.25),
+        ([1, 0, 1, 0], [1, 1, 0, 0], 1 / 3),  # one hit, one miss, one false positive
+        ([0, 1, 1], [1, 0, 0], 0.0),
+    ],
+)
+def test_occupancy_iou_counts_false_positives(pred: list[int], gt: list[int], iou: float) -> None:
+    got = metrics.occupancy_iou(np.array(pred, bool), np.array(gt, bool))
+    assert got == pytest.approx(iou)
+    # symmetric: swapping prediction and truth swaps false positives and misses
+    assert metrics.occupancy_iou(np.array(gt, bool), np.array(pred, bool)) == pytest.approx(iou)
+
+
 # ----------------------------------------------------------------------------- baselines
 def test_constant_baselines() -> None:
     bg = np.ones(3, np.float32)
