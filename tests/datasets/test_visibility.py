@@ -49,6 +49,27 @@ def test_points_outside_the_image_or_behind_are_not_seen() -> None:
     assert not visible_mask(pts, mesh.vertices, mesh.faces, [away]).any()
 
 
+def test_a_wide_image_sees_twice_as_far_sideways_as_up_and_down() -> None:
+    # a 64x32 camera (width twice the height) faces a wall: u runs to the width, v to the height
+    d, fov = 3.0, 30.0
+    cam = Camera.from_fov(fov, 64, 32, look_at(np.array([d, 0.0, 0.0]), np.zeros(3), UP))
+    half_h = d * math.tan(math.radians(fov / 2))  # 0.80 m up and down
+    half_w = 2 * half_h  # 1.61 m sideways
+    e = 2.0
+    wall = np.array([[0, -e, -e], [0, e, -e], [0, e, e], [0, -e, e]], np.float64)
+    faces = np.array([[0, 1, 2], [0, 2, 3]], np.int64)
+    g = np.linspace(-e + 0.01, e - 0.01, 121)
+    y, z = (a.ravel() for a in np.meshgrid(g, g))
+    pts = np.stack([np.zeros_like(y), y, z], axis=1)
+    seen = visible_mask(pts, wall, faces, [cam])
+    margin = 0.02
+    inside = (np.abs(y) < half_w - margin) & (np.abs(z) < half_h - margin)
+    outside = (np.abs(y) > half_w + margin) | (np.abs(z) > half_h + margin)
+    assert inside.sum() > 1000 and outside.sum() > 1000
+    assert seen[inside].all()
+    assert not seen[outside].any()
+
+
 def _box_on_ground(h: float = 0.4, n: int = 30000) -> tuple[np.ndarray, trimesh.Trimesh]:
     mesh = trimesh.creation.box(extents=[2 * h] * 3)
     mesh.apply_translation([0, 0, h])
