@@ -125,6 +125,21 @@ def test_errors_by_hand() -> None:
     )
 
 
+def test_the_bands_follow_the_true_distance_not_the_map_s() -> None:
+    # each pair is on opposite sides of a band: the truth, not the answer, decides the band
+    truth = np.array([0.03, 0.08, 0.30, 0.20])
+    pred = np.array([0.20, 0.15, 0.02, 0.01])
+    err = np.abs(pred - truth)
+    out = distance_errors(pred, truth)
+    # near (< 10 cm) are the first two, which the map puts beyond 10 cm
+    assert out["distance_near_points"] == 2
+    assert out["distance_mae_near"] == pytest.approx(err[:2].mean())
+    # within 5 cm is only the first, which the map calls free: all unsafe, though the map
+    # puts the last two within 5 cm
+    assert out["distance_collision_points"] == 1
+    assert out["distance_unsafe_free"] == 1.0
+
+
 def test_errors_when_nothing_is_near() -> None:
     out = distance_errors(np.array([1.0, 2.0]), np.array([1.5, 2.0]))
     assert out["distance_mae"] == pytest.approx(0.25)
