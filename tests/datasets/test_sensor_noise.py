@@ -7,6 +7,7 @@ import hashlib
 import json
 import math
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 import pytest
@@ -15,7 +16,7 @@ from click.testing import CliRunner
 from numpy.typing import NDArray
 
 from repbench.cli.main import main
-from repbench.core.camera import Camera
+from repbench.core.camera import Camera, look_at
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.datasets import sensor_noise as N
@@ -176,6 +177,49 @@ def test_pose_noise_magnitudes() -> None:
     np.testing.assert_allclose(
         N.rotation_vector(N.rotation_matrix(np.array([0.1, -0.2, 0.3]))), [0.1, -0.2, 0.3]
     )
+
+
+class _Draws:
+    """A stand-in generator whose standard normal draws are given: the rotation vector's, then
+    the translation's (the order `noisy_camera` draws them in)."""
+
+    def __init__(self, *draws: list[float]) -> None:
+        self._draws = [np.asarray(d, np.float64) for d in draws]
+
+    def standard_normal(self, size: int) -> NDArray[np.float64]:
+        out = self._draws.pop(0)
+        assert out.shape == (size,)
+        return out
+
+
+def _tilted_camera() -> Camera:
+    # away from the world origin and rotated, so that the world and camera frames differ
+    c2w = look_at(np.array([2.0, -1.0, 1.5]), np.array([0.1, 0.2, 0.3]), np.array([0.0, 0.0, 1.0]))
+    return Camera.from_fov(40.0, 24, 16, c2w)
+
+
+def test_rotation_noise_turns_the_camera_about_its_own_centre() -> None:
+    model = dataclasses.replace(OFF, pose_rot_deg=5.0)
+    cam = _tilted_camera()
+    for i in range(20):
+        noisy = N.noisy_camera(model, cam, N.noise_rng(0, i, N.POSE_STREAM))
+        np.testing.assert_allclose(noisy.origin, cam.origin, atol=1e-12)  # it stays where it is
+        delta = np.linalg.inv(cam.c2w) @ noisy.c2w
+        assert 0 < np.degrees(np.linalg.norm(N.rotation_vector(delta[:3, :3]))) < 30
+
+
+def test_translation_noise_is_along_the_camera_s_axes() -> None:
+    """t ~ N(0, pose_trans^2) per camera axis: a draw t moves the centre by c2w's R @ t."""
+    model = dataclasses.replace(OFF, pose_trans=0.01)
+    cam = _tilted_camera()
+    t = np.array([1.0, -2.0, 0.5])
+    noisy = N.noisy_camera(model, cam, cast(np.random.Generator, _Draws([0, 0, 0], list(t))))
+    np.testing.assert_allclose(noisy.origin, cam.origin + cam.c2w[:3, :3] @ (0.01 * t), atol=1e-12)
+    np.testing.assert_allclose(noisy.c2w[:3, :3], cam.c2w[:3, :3], atol=1e-12)
+    # along the optical axis: a draw (0, 0, 1) moves the camera backwards (OpenGL: it looks along -z)
+    back = N.noisy_camera(model, cam, cast(np.random.Generator, _Draws([0, 0, 0], [0, 0, 1])))
+    forward = -cam.c2w[:3, 2]
+    assert np.dot(back.origin - cam.origin, forward) == pytest.approx(-0.01)
 
 
 def test_relative_units_are_scale_free() -> None:
