@@ -47,6 +47,33 @@ def test_clipped_rays_match_insert_point_cloud(built: Octree, sphere16: CaptureS
     assert agree >= 0.99, agree
 
 
+@pytest.mark.parametrize("free_space", ["clipped", "full"])
+@pytest.mark.parametrize("view", [0, 5, 11])
+def test_a_single_view_s_endpoint_cells_are_all_occupied(
+    sphere16: CaptureSet, view: int, free_space: str
+) -> None:
+    """OctoMap's per-scan rule: a cell holding an endpoint is not also updated as free.
+
+    With prob_hit 0.55 one hit (+0.20 log-odds) does not outweigh one miss (-0.41), so an
+    endpoint cell also marked free would end free: the seen surface must stay occupied.
+    """
+    one = sphere16.subset([view])
+    rep = Octree(Octree.Params(resolution=RES, prob_hit=0.55, free_space=free_space))
+    rep.build(one)
+    cam = one.cameras[0]
+    pts, _ = cam.unproject(one.depth[0])
+    lo, hi = one.bounds
+    pts = pts[((pts >= lo) & (pts <= hi)).all(1)]
+    assert len(pts) > 100
+    q = rep.query(pts)
+    assert (q == 1.0).all(), f"{int((q != 1.0).sum())} of {len(q)} endpoints not in an occupied cell"
+    # and the cells a few leaves before them, towards the camera, are free
+    back = cam.origin - pts
+    before = pts + 3 * RES * back / np.linalg.norm(back, axis=1, keepdims=True)
+    before = before[((before >= lo) & (before <= hi)).all(1)]  # the clipped fusion's domain
+    assert len(before) > 100 and (rep.query(before) == 0.0).mean() >= 0.9
+
+
 def test_centre_unknown_surface_occupied_outside_free(built: Octree, sphere16: CaptureSet) -> None:
     # the inside of a solid is never reached by a depth ray: unknown, not free
     assert built.query(np.zeros((1, 3)))[0] == UNKNOWN
