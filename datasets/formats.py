@@ -46,6 +46,8 @@ from repbench.core.atomic import atomic_dir, file_in_the_way
 from repbench.core.camera import Camera, pose_problem
 from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.errors import CaptureError, InputError
+from repbench.core.schema import validate
+from repbench.datasets import capture_schema as schema
 from repbench.datasets.safe_read import ply_element_counts, read_json, read_npy, read_npz
 
 TRANSFORMS = "transforms.json"
@@ -54,8 +56,12 @@ TRANSFORMS = "transforms.json"
 FORMAT_VERSION = 2
 STALE_TEMP_AGE_S = 600.0  # a save's temp folder without a live owner this old is abandoned
 # what a capture may declare before anything is read (repbench capture has the same caps)
-MAX_IMAGE_SIDE = 4096
-MAX_VIEWS = 10_000
+MAX_IMAGE_SIDE = schema.MAX_IMAGE_SIDE
+MAX_VIEWS = schema.MAX_VIEWS
+#: metres: the smallest extent of the bounds along any axis (a micron)
+MIN_BOUNDS_EXTENT_M = 1e-6
+#: metres: depth beyond this is not a measurement (the schema's farthest extent)
+MAX_DEPTH_M = schema.MAX_EXTENT_M
 MAX_TOTAL_PIXELS = 2**27  # about 1.1 GB of rgb, depth and masks in memory
 
 
@@ -272,8 +278,11 @@ def resolve_inside(root: Path, rel: Any, where: str) -> Path:
         raise CaptureError(f"{where}: expected a relative path string, got {rel!r}")
     if os.path.isabs(rel):
         raise CaptureError(f"{where}: absolute path {rel!r} is not allowed; paths stay inside {root}")
-    root_real = root.resolve()
-    full = (root / rel).resolve()
+    try:
+        root_real = root.resolve()
+        full = (root / rel).resolve()
+    except (RuntimeError, OSError, ValueError) as exc:  # a symlink loop, a NUL byte, ENAMETOOLONG
+        raise CaptureError(f"{where}: path {rel!r} cannot be resolved ({exc})") from None
     if full != root_real and root_real not in full.parents:
         raise CaptureError(f"{where}: path {rel!r} escapes the capture folder {root}")
     return full
@@ -422,7 +431,14 @@ def _read_depth_npy(path: Path, where: str, hw: tuple[int, int]) -> NDArray[np.f
         d = read_npy(path, kinds="f", ndim=2, expect=hw)
     except CaptureError as exc:
         raise CaptureError(f"{where}: {exc}") from None
-    return d.astype(np.float32)
+    d = d.astype(np.float32)
+    seen = d[~np.isnan(d)]
+    if seen.size and not (np.isfinite(seen).all() and seen.min() > 0 and seen.max() <= MAX_DEPTH_M):
+        raise CaptureError(
+            f"{where}: depth {path.name} must be NaN (nothing seen) or in (0, {MAX_DEPTH_M:g}] metres, "
+            f"got values in [{seen.min():g}, {seen.max():g}]"
+        )
+    return d
 
 
 def _frame_list(doc: dict[str, Any], tpath: Path) -> list[dict[str, Any]]:
@@ -441,6 +457,8 @@ def load_transforms(folder: Path) -> CaptureSet:
     """Read the transforms.json layout written by `save_captures` (or by nerfstudio tools)."""
     tpath = folder / TRANSFORMS
     doc = _read_json(tpath)
+    # types, ranges, list lengths and path strings of every field, before any file is opened
+    validate(schema.Transforms, doc, tpath, error=CaptureError)
     frames = _frame_list(doc, tpath)
     intrinsics = [_intrinsics(fr, doc, f"{tpath}: frames[{i}]") for i, fr in enumerate(frames)]
     sizes = {(it[5], it[4]) for it in intrinsics}
@@ -479,6 +497,8 @@ def load_transforms(folder: Path) -> CaptureSet:
     gt = _load_ground_truth(folder, extra.get("ground_truth"), tpath) if "ground_truth" in extra else None
     if train.size + test.size == 0:
         train = np.setdiff1d(np.arange(n), extrapolation)
+    if train.size == 0:
+        raise CaptureError(f"{tpath}: the train split is empty; a map needs at least one train view")
     return CaptureSet(
         rgb=np.stack(rgbs),
         depth=depth,
@@ -610,8 +630,11 @@ def _bounds(
             b = np.asarray(extra["bounds"], np.float64)
         except (TypeError, ValueError):  # e.g. "" or a ragged list: refused below by shape
             b = np.zeros(0)
-        if b.shape != (2, 3) or not np.isfinite(b).all() or (b[1] <= b[0]).any():
-            raise CaptureError(f"{where}: repbench.bounds must be [[xmin,ymin,zmin],[xmax,ymax,zmax]]")
+        if b.shape != (2, 3) or not np.isfinite(b).all() or (b[1] - b[0] < MIN_BOUNDS_EXTENT_M).any():
+            raise CaptureError(
+                f"{where}: repbench.bounds must be [[xmin,ymin,zmin],[xmax,ymax,zmax]] with each max "
+                f"at least {MIN_BOUNDS_EXTENT_M:g} m above its min, got {extra['bounds']!r}"
+            )
         return b
     pts = [cam.unproject(depth[i])[0] for i, cam in enumerate(cams)]
     allp = np.concatenate(pts) if pts else np.zeros((0, 3))
@@ -731,6 +754,7 @@ def load_blender(folder: Path) -> CaptureSet:
                 raise CaptureError(f"{jpath}: missing")
             continue
         doc = _read_json(jpath)
+        validate(schema.Blender, doc, jpath, error=CaptureError)
         angle = _field(doc, "camera_angle_x", str(jpath))
         if not 0 < angle < math.pi:
             raise CaptureError(f"{jpath}: camera_angle_x must be in (0, pi) radians, got {angle}")
@@ -800,6 +824,8 @@ def load_tiny_nerf_npz(path: Path, test_views: int = 5) -> CaptureSet:
     if not (math.isfinite(focal) and focal > 0):
         raise CaptureError(f"{path}: focal must be a finite number > 0, got {focal}")
     n, h, w = images.shape[:3]
+    if n < 2 or min(h, w) < 1:
+        raise CaptureError(f"{path}: images {images.shape} hold {n} view(s); train and test need at least 2")
     rgb = images if images.dtype == np.uint8 else np.round(np.clip(images, 0, 1) * 255).astype(np.uint8)
     for i in range(n):
         problem = pose_problem(poses[i])

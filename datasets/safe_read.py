@@ -8,7 +8,6 @@ caller expects and with the file's own length, and raise `CaptureError` naming t
 
 from __future__ import annotations
 
-import json
 import math
 import zipfile
 from pathlib import Path
@@ -17,7 +16,8 @@ from typing import IO, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from repbench.core.errors import CaptureError
+from repbench.core.errors import CaptureError, InputError
+from repbench.core.schema import parse_json
 
 MAX_JSON_BYTES = 64 * 2**20  # transforms.json of 10000 frames is about 10 MB
 MAX_ARRAY_BYTES = 2 * 2**30  # no single array of a capture is larger (ground truth included)
@@ -28,7 +28,8 @@ def read_json(path: Path) -> Any:
     """The parsed JSON document in `path` (UTF-8, at most `MAX_JSON_BYTES`).
 
     Raises:
-        CaptureError: unreadable, too large, not UTF-8, not JSON, or nested too deeply.
+        CaptureError: unreadable, too large, not UTF-8, not JSON, nested too deeply, or an
+            integer of more than 4300 digits.
     """
     try:
         size = path.stat().st_size
@@ -42,11 +43,10 @@ def read_json(path: Path) -> Any:
     except OSError as exc:
         raise CaptureError(f"{path}: cannot read ({exc.strerror})") from None
     try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise CaptureError(f"{path}: not valid JSON ({exc})") from None
-    except RecursionError:
-        raise CaptureError(f"{path}: JSON nested too deeply to read") from None
+        # jiter (repbench.core.schema): bounded nesting, no integer of over 4300 digits
+        return parse_json(text, path)
+    except InputError as exc:
+        raise CaptureError(str(exc)) from None
 
 
 def _npy_header(f: IO[bytes], where: str) -> tuple[tuple[int, ...], np.dtype[Any], int]:

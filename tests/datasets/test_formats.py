@@ -82,10 +82,10 @@ def _edit(folder: Path, fn) -> Path:  # type: ignore[no-untyped-def]
         ),
         (
             lambda d: d["frames"][0].update(transform_matrix=[[1, 2]]),
-            r"frames\[0\]: transform_matrix must be a finite 4x4",
+            r"frames\[0\]\.transform_matrix\[0\]: list should have at least 4 items",
         ),
         (lambda d: d.pop("fl_x"), r"frames\[0\]: camera field 'fl_x' missing"),
-        (lambda d: d.update(frames=[]), r"field 'frames' must be a non-empty list"),
+        (lambda d: d.update(frames=[]), r"frames: list should have at least 1 item"),
         (lambda d: d["repbench"].update(near=5.0, far=1.0), r"repbench\.near/far must satisfy"),
         (lambda d: d["repbench"].update(test=[999]), r"repbench\.test has an index outside"),
         (

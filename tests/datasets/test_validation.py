@@ -61,8 +61,8 @@ def _rotated(deg: float) -> list[list[float]]:
         ),
         (lambda d: d["frames"][2].update(transform_matrix=_pose(det=-1.0)), r"frames\[2\]: .*determinant -1"),
         (lambda d: d["frames"][0].update(transform_matrix=_pose(scale=1.001)), r"not orthonormal"),
-        (lambda d: d.update(w=32.5), r"camera field 'w' must be a whole number"),
-        (lambda d: d.update(h="32"), r"camera field 'h' missing or invalid"),
+        (lambda d: d.update(w=32.5), r"transforms\.json: w: input should be a valid integer \(got 32\.5\)"),
+        (lambda d: d.update(h="32"), r"transforms\.json: h: input should be a valid integer \(got '32'\)"),
         (lambda d: d["repbench"].update(test=d["repbench"]["train"][:1]), r"train and test splits share"),
         (
             lambda d: (
@@ -74,14 +74,26 @@ def _rotated(deg: float) -> list[list[float]]:
         ),
         (
             lambda d: d["repbench"].update(background="white"),
-            r"repbench\.background must be 3 numbers in \[0, 1\]",
+            r"repbench\.background: input should be a valid list \(got 'white'\)",
         ),
-        (lambda d: d["repbench"].update(background=[2, 0, 0]), r"repbench\.background must be 3 numbers"),
-        (lambda d: d["repbench"].update(metadata=[1, 2]), r"repbench\.metadata' must be an object"),
+        (
+            lambda d: d["repbench"].update(background=[2, 0, 0]),
+            r"repbench\.background\[0\]: input should be less than or equal to 1 \(got 2\)",
+        ),
+        (
+            lambda d: d["repbench"].update(metadata=[1, 2]),
+            r"repbench\.metadata: input should be a valid dictionary",
+        ),
         (lambda d: d["repbench"].update(train=[0, 0, 1]), r"repbench\.train lists a view more than once"),
-        (lambda d: d["repbench"].update(train=["0"]), r"repbench\.train must be a list of view indices"),
-        (lambda d: d.update(frames=[d["frames"][0]] * 10001), r"over the 10000 view limit"),
-        (lambda d: d.update(w=5000), r"camera field 'w' = 5000 is over the 4096 pixel limit"),
+        (
+            lambda d: d["repbench"].update(train=["0"]),
+            r"repbench\.train\[0\]: input should be a valid integer \(got '0'\)",
+        ),
+        (
+            lambda d: d.update(frames=[d["frames"][0]] * 10001),
+            r"frames: list should have at most 10000 items .*\(got a list of 10001 items\)",
+        ),
+        (lambda d: d.update(w=5000), r"w: input should be less than or equal to 4096 \(got 5000\)"),
     ],
 )
 def test_meaningless_transforms_are_refused(saved: Path, edit: Any, message: str) -> None:
