@@ -365,27 +365,27 @@ def main(argv: list[str] | None = None) -> int:
     for md in markdown_files(root):
         if not md.is_file():
             continue
+        rel = md.relative_to(root).as_posix()
         old = md.read_text(encoding="utf-8")
         missing: list[str] = []
         new = rewrite(old, md, root, missing)
-        for name in missing:
-            rel = md.relative_to(root)
+        for name in dict.fromkeys(missing):
+            refused = args.check and name not in args.allow_missing
+            what = "error" if refused else "warning"
             print(
-                f"warning: {rel}: {RESULTS}/{name}.json is missing; its table is left as it is",
+                f"{what}: {rel}: {RESULTS}/{name}.json is missing; its table is left as it is",
                 file=sys.stderr,
             )
-            failed |= args.check and name not in args.allow_missing
+            failed |= refused
         if new == old:
             continue
         if args.check:
-            rel = str(md.relative_to(root))
-            sys.stdout.writelines(
-                difflib.unified_diff(old.splitlines(True), new.splitlines(True), rel, rel + " (generated)")
-            )
+            diff = difflib.unified_diff(old.splitlines(True), new.splitlines(True), rel, f"{rel} (generated)")
+            sys.stdout.writelines(diff)
             failed = True
         else:
             md.write_text(new, encoding="utf-8")
-            print(f"rewrote {md.relative_to(root)}")
+            print(f"rewrote {rel}")
     return 1 if failed else 0
 
 
