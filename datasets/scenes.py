@@ -21,7 +21,6 @@ on it; `room` is a floor, four walls and furniture, with the recommended camera 
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import tomllib
 from dataclasses import dataclass, replace
@@ -29,19 +28,21 @@ from pathlib import Path
 from typing import Any
 
 from repbench.core.errors import InputError
+from repbench.core.schema import parse_json, validate
+from repbench.datasets import scene_schema
 
 SCENE_KINDS = ("object", "tabletop", "room")
 PRIMITIVES = ("box", "sphere", "cylinder")
 BODY_SUFFIXES = (".urdf", ".obj", ".stl", ".ply")
 SCENE_SUFFIXES = (".json", ".toml")
-MAX_BODIES = 256
 MAX_SCENE_FILE_BYTES = 1 << 20  # a scene file is a short list of poses, not data
-# the sanity box: no coordinate of a body's position or of its placed geometry beyond 1 km of
-# the origin, and no scale or primitive size outside 0.1 mm .. 1 km (objects are 5 cm to 3 m;
-# these only catch a unit slip or a typo, they do not tune anything to one object)
-MAX_COORD_M = 1000.0
-MIN_SIZE_M, MAX_SIZE_M = 1e-4, 1000.0
-MIN_SCALE, MAX_SCALE = 1e-3, 1e3
+# the sanity box (declared in scene_schema): no coordinate of a body's position or of its placed
+# geometry beyond 1 km of the origin, and no scale or primitive size outside 0.1 mm .. 1 km
+# (objects are 5 cm to 3 m; these only catch a unit slip or a typo, they tune nothing to one object)
+MAX_BODIES = scene_schema.MAX_BODIES
+MAX_COORD_M = scene_schema.MAX_COORD_M
+MIN_SIZE_M, MAX_SIZE_M = scene_schema.MIN_SIZE_M, scene_schema.MAX_SIZE_M
+MIN_SCALE, MAX_SCALE = scene_schema.MIN_SCALE, scene_schema.MAX_SCALE
 # |q| may differ from 1 by this much (a hand-written 0.7071 is fine); it is then normalised
 UNIT_QUATERNION_TOLERANCE = 1e-3
 GROUND = "ground"  # the `rest_on` value that puts a body on z = 0
@@ -195,17 +196,23 @@ def _decode(raw: bytes, path: Path) -> dict[str, Any]:
     where = f"scene file {str(path)!r}"
     try:
         text = raw.decode("utf-8")
-        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+        # JSON through the schema layer's parser (bounded nesting and integer size)
+        data = tomllib.loads(text) if path.suffix.lower() == ".toml" else parse_json(text, where)
     except UnicodeDecodeError as exc:
         raise InputError(f"{where}: not UTF-8 text ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(
-            f"{where}: malformed JSON at line {exc.lineno} column {exc.colno}: {exc.msg}"
-        ) from None
     except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"{where}: malformed TOML: {exc}") from None
+    except InputError:  # parse_json's own message
+        raise
+    except RecursionError:  # TOML nested deeper than the interpreter's stack
+        raise InputError(f"{where}: nested too deeply to read") from None
+    except ValueError as exc:  # TOML: an integer over Python's 4300-digit conversion limit
         raise InputError(f"{where}: malformed TOML: {exc}") from None
     if not isinstance(data, dict):
         raise InputError(f"{where}: the top level must be an object (a table), got {type(data).__name__}")
+    # types and ranges of every field, declared once (scene_schema); the checks below add the
+    # rules between fields
+    validate(scene_schema.SceneDoc, data, where)
     return data
 
 

@@ -43,7 +43,6 @@ key), so adding noise never shifts the poses, split or ground-truth samples.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields
@@ -55,12 +54,15 @@ from numpy.typing import NDArray
 
 from repbench.core.camera import Camera
 from repbench.core.errors import InputError
+from repbench.core.schema import parse_json, validate
+from repbench.datasets.scene_schema import NoiseDoc
 
 # the seed sequence's first spawn key: noise draws never share a stream with other draws
 NOISE_KEY = 0x6E6F6973  # "nois"
 DEPTH_STREAM, RGB_STREAM, POSE_STREAM = 0, 1, 2
 MAX_THETA_DEG = 80.0  # Nguyen et al. fit theta up to about 80 degrees; beyond, the term diverges
 UNITS = ("m", "relative")
+MAX_NOISE_FILE_BYTES = 1 << 16  # a noise file is a preset and a few numbers
 # fields that are standard deviations (or a variance gain) and grow with `scale`
 _AMPLITUDES = ("axial_base", "axial_quad", "axial_angle", "lateral_px", "lateral_angle_px")
 _AMPLITUDES_MORE = ("rgb_read", "pose_rot_deg", "pose_trans")
@@ -358,13 +360,19 @@ def _from_json(path: Path) -> SensorNoise:
     """The model of a JSON file (see `parse_noise`)."""
     where = f"--noise {path}"
     try:
-        doc = json.loads(path.read_text())
+        if path.exists() and not path.is_file():  # a FIFO would block read_bytes forever
+            raise InputError(f"{where}: not a regular file")
+        if path.stat().st_size > MAX_NOISE_FILE_BYTES:
+            raise InputError(f"{where}: over {MAX_NOISE_FILE_BYTES} bytes; a noise file is a few fields")
+        doc = parse_json(path.read_bytes().decode("utf-8"), where)
     except FileNotFoundError:
         raise InputError(f"{where}: no such file") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{where}: cannot read it as JSON ({exc})") from None
     if not isinstance(doc, dict):
         raise InputError(f"{where}: expected a JSON object of noise fields, got {type(doc).__name__}")
+    # every field a finite number in range, the preset and name short strings (scene_schema)
+    validate(NoiseDoc, doc, where)
     doc = dict(doc)
     preset = doc.pop("preset", None)
     base = SensorNoise() if preset is None else _preset(str(preset), f"{where}: field 'preset'")

@@ -279,17 +279,17 @@ BAD_DOCS: list[tuple[Any, str]] = [
     ({"bodies": [{"source": "notes.txt"}]}, r"body 0: field 'source' = 'notes.txt': expected a \.urdf"),
     (
         {"bodies": [_body(), _body(position=[0, 1])]},
-        r"body 1: field 'position' = \[0, 1\]: must be a list of 3",
+        r"bodies\[1\]\.position: list should have at least 3 items .*\(got \[0, 1\]\)",
     ),
-    ({"bodies": [_body(position=[0, float("nan"), 0])]}, r"body 0: field 'position' = nan: must be finite"),
+    ({"bodies": [_body(position=[0, float("nan"), 0])]}, r"bodies\[0\]\.position\[1\]: input should be a finite number \(got nan\)"),
     ({"bodies": [_body(orientation=[0, 0, 0, 2])]}, r"body 0: field 'orientation' .*not a unit quaternion"),
-    ({"bodies": [_body(orientation=[0, 0, 1])]}, r"body 0: field 'orientation' .*list of 4 numbers"),
+    ({"bodies": [_body(orientation=[0, 0, 1])]}, r"bodies\[0\]\.orientation: list should have at least 4 items"),
     (
         {"bodies": [_body(position=[5000, 0, 0])]},
-        r"body 0: field 'position' = \[5000.0, 0.0, 0.0\]: beyond 1000 m",
+        r"bodies\[0\]\.position\[0\]: input should be less than or equal to 1000 \(got 5000",
     ),
-    ({"bodies": [_body(radius=-1)]}, r"body 0: field 'radius' = -1: sizes must be in"),
-    ({"bodies": [_body(scale=0)]}, r"body 0: field 'scale' = 0: must be in"),
+    ({"bodies": [_body(radius=-1)]}, r"bodies\[0\]\.radius: input should be greater than or equal to 0\.0001 \(got -1\)"),
+    ({"bodies": [_body(scale=0)]}, r"bodies\[0\]\.scale: input should be greater than or equal to 0\.001 \(got 0\)"),
     (
         {"bodies": [_body(name="a"), _body(name="a", position=[1, 0, 0])]},
         r"body 1: field 'name' = 'a': duplicate",
@@ -299,7 +299,7 @@ BAD_DOCS: list[tuple[Any, str]] = [
     ({"bodies": [{"shape": "cone"}]}, r"body 0: field 'shape' = 'cone'"),
     ({"bodies": [{"radius": 0.1}]}, r"body 0: give exactly one of field 'source'"),
     ({"bodies": [_body(colour=[1, 0, 0, 1])]}, r"body 0: unknown field 'colour'"),
-    ({"bodies": []}, r"field 'bodies' must be a non-empty list"),
+    ({"bodies": []}, r"bodies: list should have at least 1 item"),
     ({"kind": "garden", "bodies": [SPHERE]}, r"field 'kind' = 'garden'"),
     ({"bodies": [SPHERE], "camera": 1}, r"unknown field 'camera'"),
     ([SPHERE], r"the top level must be an object"),
@@ -321,12 +321,12 @@ def test_bad_scene_files_name_file_body_and_field(tmp_path: Path, doc: Any, mess
 @pytest.mark.parametrize(
     ("name", "text", "message"),
     [
-        ("scene.json", '{"bodies": [', r"malformed JSON at line 1 column 13"),
+        ("scene.json", '{"bodies": [', r"not valid JSON \(EOF while parsing a list at line 1 column 12\)"),
         ("scene.toml", "bodies = [\n", r"malformed TOML"),
         (
             "scene.toml",
             '[[bodies]]\nshape = "sphere"\nradius = inf\n',
-            r"body 0: field 'radius' = inf: must be finite",
+            r"bodies\[0\]\.radius: input should be a finite number \(got inf\)",
         ),
         ("scene.yaml", "bodies: []", r"not a preset \(r2d2, tabletop, room\) and not a scene file"),
     ],
@@ -355,7 +355,7 @@ def test_a_body_outside_the_scene_bounds_is_refused(tmp_path: Path) -> None:
         (["--scene", "nowhere.json"], r"scene file 'nowhere.json': no such file"),
         (["--scene", "attic"], r"scene 'attic': not a preset"),
         (["--scene", "tabletop", "--object", "r2d2.urdf"], r"give one of them, not both"),
-        (["--scene", "BAD"], r"body 0: field 'position' = \[0, 1\]"),
+        (["--scene", "BAD"], r"bodies\[0\]\.position: list should have at least 3 items"),
         (["--scene", "OUTSIDE"], r"body 0 \('sphere_0'\): field 'position': the body spans"),
     ],
 )

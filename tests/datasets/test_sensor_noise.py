@@ -269,7 +269,7 @@ def test_parse_errors_name_the_field(text: str, message: str) -> None:
 
 
 def test_bad_json_files_are_named(tmp_path: Path) -> None:
-    for content, message in (("[1]", "expected a JSON object"), ("{", "cannot read it as JSON")):
+    for content, message in (("[1]", "expected a JSON object"), ("{", "not valid JSON")):
         f = tmp_path / "bad.json"
         f.write_text(content)
         with pytest.raises(InputError, match=f"--noise {f}: {message}"):
