@@ -281,15 +281,27 @@ BAD_DOCS: list[tuple[Any, str]] = [
         {"bodies": [_body(), _body(position=[0, 1])]},
         r"bodies\[1\]\.position: list should have at least 3 items .*\(got \[0, 1\]\)",
     ),
-    ({"bodies": [_body(position=[0, float("nan"), 0])]}, r"bodies\[0\]\.position\[1\]: input should be a finite number \(got nan\)"),
+    (
+        {"bodies": [_body(position=[0, float("nan"), 0])]},
+        r"bodies\[0\]\.position\[1\]: input should be a finite number \(got nan\)",
+    ),
     ({"bodies": [_body(orientation=[0, 0, 0, 2])]}, r"body 0: field 'orientation' .*not a unit quaternion"),
-    ({"bodies": [_body(orientation=[0, 0, 1])]}, r"bodies\[0\]\.orientation: list should have at least 4 items"),
+    (
+        {"bodies": [_body(orientation=[0, 0, 1])]},
+        r"bodies\[0\]\.orientation: list should have at least 4 items",
+    ),
     (
         {"bodies": [_body(position=[5000, 0, 0])]},
         r"bodies\[0\]\.position\[0\]: input should be less than or equal to 1000 \(got 5000",
     ),
-    ({"bodies": [_body(radius=-1)]}, r"bodies\[0\]\.radius: input should be greater than or equal to 0\.0001 \(got -1\)"),
-    ({"bodies": [_body(scale=0)]}, r"bodies\[0\]\.scale: input should be greater than or equal to 0\.001 \(got 0\)"),
+    (
+        {"bodies": [_body(radius=-1)]},
+        r"bodies\[0\]\.radius: input should be greater than or equal to 0\.0001 \(got -1\)",
+    ),
+    (
+        {"bodies": [_body(scale=0)]},
+        r"bodies\[0\]\.scale: input should be greater than or equal to 0\.001 \(got 0\)",
+    ),
     (
         {"bodies": [_body(name="a"), _body(name="a", position=[1, 0, 0])]},
         r"body 1: field 'name' = 'a': duplicate",
