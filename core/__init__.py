@@ -20,6 +20,7 @@ from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.errors import CaptureError, InputError, ParamError
 from repbench.core.geometry import DepthPoints, ray_box, sample_surface, slab_intervals, unproject_views
 from repbench.core.hookspecs import hookimpl
+from repbench.core.outputs import PluginOutputError, check_render, check_saved
 from repbench.core.params import ParamInfo, RepParams, param
 from repbench.core.registry import LoadError, Registry, load_registry
 from repbench.core.representation import (
@@ -56,6 +57,7 @@ __all__ = [
     "LoadError",
     "ParamError",
     "ParamInfo",
+    "PluginOutputError",
     "Profiles",
     "RateDistortion",
     "Registry",
@@ -68,6 +70,8 @@ __all__ = [
     "atomic_path",
     "capabilities",
     "check_points",
+    "check_render",
+    "check_saved",
     "contract_problems",
     "distance_is_signed",
     "file_in_the_way",

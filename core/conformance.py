@@ -9,11 +9,15 @@ A third-party author runs it on their own plugin::
         representation = MyMap          # the class
         profile = "smoke"               # Params from MyMap.profiles["smoke"]
 
-Each test builds on a tiny analytic capture (a sphere, 12 views of 32x32) made in memory.
+Each test builds on a tiny analytic capture made in memory: a sphere, 12 views 32 pixels wide
+and 24 high (not square, so a render with height and width swapped fails). Renders are checked
+by `repbench.core.outputs.check_render` and saves by `check_saved`, the checks `repbench run`
+applies, so a failure here reads as it would in a run's row.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import re
 import typing
@@ -26,6 +30,7 @@ import pytest
 from repbench.core.camera import Camera, look_at
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
+from repbench.core.outputs import PluginOutputError, check_render, check_saved
 from repbench.core.params import RepParams
 from repbench.core.representation import (
     Distance,
@@ -36,12 +41,16 @@ from repbench.core.representation import (
     distance_is_signed,
 )
 
+#: the fixture's image size, (height, width): not square, so swapped axes show
+TINY_SIZE = (24, 32)
+
 
 def tiny_captures() -> CaptureSet:
-    """The conformance fixture: an analytic sphere, 12 views of 32x32 (9 train, 3 test)."""
+    """The conformance fixture: an analytic sphere, 12 views of `TINY_SIZE` (9 train, 3 test)."""
     from repbench.core.analytic import analytic_captures
 
-    return analytic_captures("sphere", size=0.5, views=12, width=32, height=32)
+    h, w = TINY_SIZE
+    return analytic_captures("sphere", size=0.5, views=12, width=w, height=h)
 
 
 #: the background colour of `grey_captures`
@@ -72,6 +81,51 @@ def query_points(captures: CaptureSet, n: int = 2000, seed: int = 0) -> np.ndarr
     pts[0] = (lo + hi) / 2
     pts[1] = hi + 10 * (hi - lo)  # far outside the bounds: must still answer
     return pts
+
+
+def save_alone(rep: Representation, folder: Path) -> Path:
+    """`rep.save(folder/save/maps/map<suffix>)`, checked by `check_saved`, and the saved path.
+
+    `folder` must be empty. Anything but the map that appears under `folder/save` (a sidecar
+    beside the map, a file one folder up) or in `folder/cwd`, the working directory during
+    the call, fails with the names of the stray files.
+    """
+    root, cwd = folder / "save", folder / "cwd"
+    given = root / "maps" / f"map{rep.suffix}"
+    given.parent.mkdir(parents=True)
+    cwd.mkdir()
+    with contextlib.chdir(cwd):
+        returned = rep.save(given)
+    stray = sorted(p.name for p in cwd.iterdir())
+    if stray:
+        raise PluginOutputError(
+            f"save({given}) also wrote {', '.join(stray)} in the working directory: a map is the "
+            "one file (or one directory) at the path save() is given"
+        )
+    return check_saved(returned, given, root)
+
+
+def render_checked(rep: Representation, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """`rep.render(camera)` checked by `check_render` (dtype, shape, range, depth's NaN rule)."""
+    assert isinstance(rep, Renderable)
+    rgb, depth = rep.render(camera)
+    return check_render(rgb, depth, camera)
+
+
+def assert_load_refuses(rep_cls: type[Representation], path: Path, what: str) -> None:
+    """`rep_cls.load(path)` raises an `InputError` whose message names the file."""
+    try:
+        rep_cls.load(path)
+    except InputError as exc:
+        if path.name not in str(exc):
+            pytest.fail(f"load() of {what} raised an InputError that does not name {path.name}: {exc}")
+        return
+    except Exception as exc:
+        pytest.fail(
+            f"load() of {what} raised {type(exc).__name__}: {exc}; expected an InputError naming "
+            f"{path.name} (a bad file is an InputError, never a crash)"
+        )
+    pytest.fail(f"load() of {what} returned a map; expected an InputError naming {path.name}")
 
 
 def bad_values(params_cls: type[RepParams]) -> list[tuple[str, Any]]:
@@ -158,12 +212,10 @@ class ConformanceSuite:
 
     # ------------------------------------------------------------------ files
     def test_save_load_round_trip(self, built: Representation, captures: CaptureSet, tmp_path: Path) -> None:
-        path = built.save(tmp_path / f"map{built.suffix}")
-        assert path.is_file()
+        # save_alone fails on anything written beside the map (sidecars, temp files)
+        path = save_alone(built, tmp_path)
+        assert path.is_file(), f"save() must write a file at the path it is given, {path}"
         assert built.size() == path.stat().st_size, "size() must equal the saved file's bytes"
-        assert sorted(p.name for p in tmp_path.iterdir()) == [path.name], (
-            "save leaves one file, no temp files"
-        )
         loaded = type(built).load(path)
         pts = query_points(captures)
         np.testing.assert_array_equal(loaded.query(pts), built.query(pts))
@@ -174,36 +226,39 @@ class ConformanceSuite:
     ) -> None:
         if not isinstance(built, Renderable):
             pytest.skip(f"{built.name} does not render")
-        loaded = type(built).load(built.save(tmp_path / f"map{built.suffix}"))
+        loaded = type(built).load(save_alone(built, tmp_path))
         assert isinstance(loaded, Renderable)
         cam = captures.cameras[int(captures.test[0])]
-        (rgb, depth), (rgb_l, depth_l) = built.render(cam), loaded.render(cam)
+        (rgb, depth), (rgb_l, depth_l) = render_checked(built, cam), render_checked(loaded, cam)
         np.testing.assert_array_equal(_nan0(rgb_l), _nan0(rgb), err_msg="a loaded map renders other colours")
         np.testing.assert_array_equal(
             _nan0(depth_l), _nan0(depth), err_msg="a loaded map renders other depths"
         )
 
     def test_load_rejects_garbage(self, rep_cls: type[Representation], tmp_path: Path) -> None:
-        bad = tmp_path / f"garbage{rep_cls.suffix}"
-        bad.write_bytes(b"this is not a " + rep_cls.name.encode() + b" file\x00\x01")
-        with pytest.raises(Exception) as info:
-            rep_cls.load(bad)
-        assert not isinstance(info.value, (SystemExit, KeyboardInterrupt))
+        files = {"garbage": b"this is not a " + rep_cls.name.encode() + b" file\x00\x01", "empty": b""}
+        for what, data in files.items():
+            bad = tmp_path / f"{what}{rep_cls.suffix}"
+            bad.write_bytes(data)
+            assert_load_refuses(rep_cls, bad, f"a file of {what} bytes")
         with pytest.raises((InputError, FileNotFoundError)):
             rep_cls.load(tmp_path / f"missing{rep_cls.suffix}")
+
+    def test_load_rejects_a_truncated_file(self, built: Representation, tmp_path: Path) -> None:
+        # a map cut short (a full disk, a copy interrupted) is bad input, not a crash
+        data = save_alone(built, tmp_path / "saved").read_bytes()
+        for keep in sorted({len(data) // 2, min(16, len(data) - 1)}):
+            cut = tmp_path / f"truncated{keep}{built.suffix}"
+            cut.write_bytes(data[:keep])
+            assert_load_refuses(type(built), cut, f"the saved map cut to {keep} of its {len(data)} bytes")
 
     # ------------------------------------------------------------------ capabilities
     def test_render(self, built: Representation, captures: CaptureSet) -> None:
         if not isinstance(built, Renderable):
             pytest.skip(f"{built.name} does not render")
         cam = captures.cameras[int(captures.test[0])]
-        rgb, depth = built.render(cam)
-        h, w = cam.height, cam.width
-        assert rgb.shape == (h, w, 3) and rgb.dtype == np.float32
-        assert np.isfinite(rgb).all() and (rgb >= 0).all() and (rgb <= 1).all()
-        assert depth.shape == (h, w) and depth.dtype == np.float32
-        finite = depth[np.isfinite(depth)]
-        assert (finite > 0).all(), "depth is metres in front of the camera, NaN where nothing is hit"
+        # float32 (H, W, 3) in [0, 1] and (H, W) depth > 0 or NaN, with what came instead
+        render_checked(built, cam)
 
     @pytest.fixture
     def grey_built(self, rep_cls: type[Representation]) -> Representation:
@@ -224,7 +279,7 @@ class ConformanceSuite:
         # the background is part of the map: the file keeps it
         if not isinstance(grey_built, Renderable):
             pytest.skip(f"{grey_built.name} does not render")
-        loaded = type(grey_built).load(grey_built.save(tmp_path / f"map{grey_built.suffix}"))
+        loaded = type(grey_built).load(save_alone(grey_built, tmp_path))
         _assert_empty_view(loaded, "loaded")
 
     def test_surface_points(self, built: Representation) -> None:
@@ -261,8 +316,7 @@ class ConformanceSuite:
     ) -> None:
         if not isinstance(built, Distance):
             pytest.skip(f"{built.name} has no distance")
-        path = built.save(tmp_path / f"map{built.suffix}")
-        loaded = type(built).load(path)
+        loaded = type(built).load(save_alone(built, tmp_path))
         assert isinstance(loaded, Distance)
         pts = query_points(captures)
         np.testing.assert_array_equal(loaded.distance(pts), built.distance(pts))
@@ -274,7 +328,6 @@ def _nan0(a: np.ndarray) -> np.ndarray:
 
 def _assert_empty_view(rep: Representation, what: str) -> None:
     """`rep`, built on `grey_captures`, renders `looking_away` as all background, depth NaN."""
-    assert isinstance(rep, Renderable)
-    rgb, depth = rep.render(looking_away(grey_captures()))
+    rgb, depth = render_checked(rep, looking_away(grey_captures()))
     assert (rgb == GREY).all(), f"{what}: pixels where nothing is hit must be the capture's background"
     assert np.isnan(depth).all(), f"{what}: depth must be NaN where nothing is hit"
