@@ -636,9 +636,8 @@ def measure(
     out["build_info"] = rep.build_info()
 
     enter("save")
-    map_path = run_dir / "maps" / f"{rep_cls.name}{rep_cls.suffix}"
-    saved = Path(rep.save(map_path))
-    out["map_file"] = str(saved.relative_to(run_dir)) if saved.is_relative_to(run_dir) else str(saved)
+    saved = save_alone(rep, run_dir / "maps", f"{rep_cls.name}{rep_cls.suffix}")
+    out["map_file"] = str(saved.relative_to(run_dir))
     out["file_bytes"] = saved.stat().st_size
     out["size_bytes"] = int(rep.size())
 
@@ -678,6 +677,37 @@ def measure(
         n = options.query_points if options.distance_points is None else options.distance_points
         # seed + 2: the query points and the geometry subsets use seed and seed + 1
         out.update(score_distance(rep, captures, n, options.seed + 2))
+
+
+def save_alone(rep: Representation, maps: Path, name: str) -> Path:
+    """Save `rep` in a private folder, check it (`core.outputs.check_saved`), move it to `maps/name`.
+
+    The plugin is given `maps/.<name>.saving-*/map/<name>`: a sidecar written beside that
+    path, or one folder above it, lands in the private folder, where `check_saved` sees it and
+    fails the row at stage "save" naming it, rather than in the run folder that the other
+    plugins' maps share. The private folder is removed either way.
+
+    Raises:
+        PluginOutputError: `save` returned another path or wrote anything beside the map.
+    """
+    import shutil
+    import tempfile
+
+    from repbench.core.outputs import check_saved
+
+    maps.mkdir(parents=True, exist_ok=True)
+    private = Path(tempfile.mkdtemp(prefix=f".{name}.saving-", dir=maps))
+    try:
+        given = private / "map" / name
+        given.parent.mkdir()
+        saved = check_saved(rep.save(given), given, private)
+        final = maps / name
+        if final.is_dir() and not final.is_symlink():
+            shutil.rmtree(final)  # a map directory of an earlier run in the same folder
+        os.replace(saved, final)
+        return final
+    finally:
+        shutil.rmtree(private, ignore_errors=True)
 
 
 def applicability(rep_cls: type[Representation], train: Any) -> str | None:
@@ -721,20 +751,25 @@ def image_metrics(
     (like with like). SSIM and LPIPS are means over views. The first `options.saved_renders`
     renders are saved as `run_dir/renders/<name>/view_<index>.png`. `views` are the view
     indices scored (default: the test views).
+
+    Raises:
+        PluginOutputError: a render is not float32 (H, W, 3) in [0, 1] with (H, W) depth
+            (`core.outputs.check_render`; the row fails at stage "render" with its message).
     """
     from PIL import Image
+
+    from repbench.core.outputs import check_render
 
     preds, targets, masks, seconds = [], [], [], []
     for k, i in enumerate((captures.test if views is None else views).tolist()):
         t = time.perf_counter()
-        rgb, _depth = rep.render(captures.cameras[i])
+        rgb, depth = rep.render(captures.cameras[i])
         seconds.append(time.perf_counter() - t)
-        rgb = np.asarray(rgb, np.float32)
-        target = captures.target_rgb(i)
-        if rgb.shape != target.shape:
-            raise ValueError(f"render returned shape {rgb.shape}, expected {target.shape}")
-        preds.append(np.clip(rgb, 0, 1))
-        targets.append(target)
+        # the conformance suite's check: 0-255 colours or float64 fail the row with what came
+        # instead of being cast or clipped into a wrong score
+        rgb, _depth = check_render(rgb, depth, captures.cameras[i])
+        preds.append(rgb)
+        targets.append(captures.target_rgb(i))
         masks.append(captures.mask[i])
         if k < options.saved_renders:
             path = run_dir / "renders" / name / f"view_{i:03d}.png"
