@@ -21,7 +21,7 @@ from repbench.core.errors import CaptureError, InputError, ParamError
 from repbench.core.geometry import DepthPoints, ray_box, sample_surface, slab_intervals, unproject_views
 from repbench.core.hookspecs import hookimpl
 from repbench.core.outputs import PluginOutputError, check_render, check_saved
-from repbench.core.params import ParamInfo, RepParams, param
+from repbench.core.params import ParamInfo, RepParams, declaration_problems, param
 from repbench.core.registry import LoadError, Registry, load_registry
 from repbench.core.representation import (
     CAPABILITIES,
@@ -73,6 +73,7 @@ __all__ = [
     "check_render",
     "check_saved",
     "contract_problems",
+    "declaration_problems",
     "distance_is_signed",
     "file_in_the_way",
     "geometry",

@@ -1,8 +1,10 @@
 """Typed, documented, validated build parameters.
 
 A plugin's `Params` is a frozen dataclass whose fields are declared with `param(...)`, which
-records a one-line doc and optional bounds. Values are checked in `__post_init__`, so a bad
-value fails when the parameters are made, with a message naming the field:
+records a one-line doc and bounds. Values are checked in `__post_init__`, so a bad value fails
+when the parameters are made, with a message naming the field. An int or float field must
+declare bounds (`declaration_problems`, which the registry applies), so that `--set k=0` fails
+here rather than deep inside a build:
 
     @dataclass(frozen=True)
     class Params(RepParams):
@@ -37,9 +39,10 @@ def param(
     """A dataclass field with a doc line and bounds, for `RepParams` subclasses.
 
     Args:
-        default: the default value (a bool, int, float or str).
+        default: the default value (a bool, int, float or str); it must satisfy the bounds.
         doc: one line shown by `repbench list`.
-        ge, gt, le, lt: inclusive/exclusive numeric bounds.
+        ge, gt, le, lt: inclusive/exclusive numeric bounds; an int or float field needs at
+            least one of them (or `choices`).
         choices: the allowed values, for str fields.
     """
     meta = {"doc": doc, "ge": ge, "gt": gt, "le": le, "lt": lt, "choices": choices}
@@ -134,38 +137,114 @@ def _constraint_text(f: dataclasses.Field[Any]) -> str:
     return ", ".join(parts)
 
 
-def _check_type(owner: str, name: str, tp: Any, value: Any) -> None:
+def _type_problem(tp: Any, value: Any) -> str | None:
+    """Why `value` does not fit the field type `tp` ("expected int, got 'x'"), or None."""
     if typing.get_origin(tp) is typing.Literal:
         if value not in typing.get_args(tp):
             allowed = ", ".join(map(repr, typing.get_args(tp)))
-            raise ParamError(f"{owner}.{name}: {value!r} is not one of {allowed}")
-        return
+            return f"{value!r} is not one of {allowed}"
+        return None
     if tp not in _SCALARS:
-        return
+        return None
     ok = isinstance(value, tp) and not (tp is int and isinstance(value, bool))
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         ok = True  # an int where a float is wanted is fine (lr=1)
     if not ok:
-        raise ParamError(f"{owner}.{name}: expected {tp.__name__}, got {value!r}")
+        return f"expected {tp.__name__}, got {value!r}"
     if tp is float and not math.isfinite(float(value)):
-        raise ParamError(f"{owner}.{name}: must be finite, got {value!r}")
+        return f"must be finite, got {value!r}"
+    return None
+
+
+_BOUNDS = (
+    ("ge", operator.ge, ">="),
+    ("gt", operator.gt, ">"),
+    ("le", operator.le, "<="),
+    ("lt", operator.lt, "<"),
+)
+
+
+def _broken_bound(f: dataclasses.Field[Any], value: Any) -> str | None:
+    """The numeric bound of the field that `value` breaks ("must be >= 1"), or None."""
+    for key, ok, sym in _BOUNDS:
+        bound = f.metadata.get(key)
+        if bound is not None and not ok(value, bound):
+            return f"must be {sym} {bound}"
+    return None
+
+
+def _broken_choice(f: dataclasses.Field[Any], value: Any) -> str | None:
+    """The allowed values ("one of a, b") when `value` is not among the field's choices, or None."""
+    choices = f.metadata.get("choices")
+    if choices and value not in choices:
+        return f"one of {', '.join(map(str, choices))}"
+    return None
+
+
+def _check_type(owner: str, name: str, tp: Any, value: Any) -> None:
+    problem = _type_problem(tp, value)
+    if problem:
+        raise ParamError(f"{owner}.{name}: {problem}")
 
 
 def _check_bounds(owner: str, f: dataclasses.Field[Any], value: Any) -> None:
-    m = f.metadata
-    checks = (
-        ("ge", operator.ge, ">="),
-        ("gt", operator.gt, ">"),
-        ("le", operator.le, "<="),
-        ("lt", operator.lt, "<"),
-    )
-    for key, ok, sym in checks:
-        bound = m.get(key)
-        if bound is not None and not ok(value, bound):
-            raise ParamError(f"{owner}.{f.name}: must be {sym} {bound}, got {value!r}")
-    choices = m.get("choices")
-    if choices and value not in choices:
-        raise ParamError(f"{owner}.{f.name}: {value!r} is not one of {', '.join(map(str, choices))}")
+    rule = _broken_bound(f, value)
+    if rule:
+        raise ParamError(f"{owner}.{f.name}: {rule}, got {value!r}")
+    allowed = _broken_choice(f, value)
+    if allowed:
+        raise ParamError(f"{owner}.{f.name}: {value!r} is not {allowed}")
+
+
+def _default_problem(tp: Any, f: dataclasses.Field[Any]) -> str | None:
+    """How the field's default breaks its own declaration ("is outside its own bounds (must be
+    >= 1)"), or None."""
+    wrong_type = _type_problem(tp, f.default)
+    if wrong_type:
+        return f"does not fit its type ({wrong_type})"
+    rule = _broken_bound(f, f.default)
+    if rule:
+        return f"is outside its own bounds ({rule})"
+    allowed = _broken_choice(f, f.default)
+    return f"is not among its choices ({allowed})" if allowed else None
+
+
+def declaration_problems(cls: type[RepParams], owner: str) -> list[str]:
+    """What is wrong with how `cls` declares its fields, one message each, `owner` first.
+
+    An int or float field without any of ge, gt, le, lt or choices (a value the plugin cannot
+    take, such as `neighbours=0`, would reach the build), and a default that breaks its own
+    type or bounds (named once, here, rather than by every profile that uses it). When every
+    field is sound, the defaults must also pass `validate()`.
+
+    Args:
+        cls: a `RepParams` dataclass.
+        owner: how messages name it, e.g. "SurfelMap.Params".
+    """
+    hints = typing.get_type_hints(cls)
+    out = []
+    for f in dataclasses.fields(cls):
+        tp = hints[f.name]
+        bounded = any(f.metadata.get(key) is not None for key, _, _ in _BOUNDS) or f.metadata.get("choices")
+        if tp in (int, float) and not bounded:
+            article = "an" if tp is int else "a"
+            out.append(
+                f"{owner}.{f.name}: {article} {tp.__name__} parameter needs bounds, e.g. "
+                f"param({f.default!r}, ..., ge=...) (any of ge, gt, le, lt), so that a value the "
+                "plugin cannot take fails with a message naming the field, not inside the build"
+            )
+        if f.default is dataclasses.MISSING:
+            out.append(f"{owner}.{f.name} has no default")
+            continue
+        problem = _default_problem(tp, f)
+        if problem:
+            out.append(f"{owner}.{f.name}: the default {f.default!r} {problem}")
+    if not out:
+        try:
+            cls()
+        except ParamError as exc:
+            out.append(f"{owner}: the defaults fail validate(): {exc}")
+    return out
 
 
 def _parse(name: str, tp: Any, text: str) -> Any:

@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
-from repbench.core.params import RepParams
+from repbench.core.params import RepParams, declaration_problems
 from repbench.core.resources import Resources
 
 PROFILES = ("smoke", "quick", "paper")
@@ -158,8 +158,9 @@ class Representation(ABC, Generic[P]):
     def profile_params(cls, profile: str) -> P:
         """Parameters for a named profile: `Params(**profiles[profile])`.
 
-        Profiles: "smoke" (seconds on a 32x32 fixture: the conformance suite), "quick" (the
-        whole `repbench run` in minutes on a 2-core CPU) and "paper" (the paper's protocol).
+        Profiles: "smoke" (seconds on the conformance suite's tiny fixture, 32 pixels wide and
+        24 high), "quick" (the whole `repbench run` in minutes on a 2-core CPU) and "paper" (the
+        paper's protocol).
         A profile the class's `profiles` does not name uses the defaults.
 
         Raises:
@@ -326,9 +327,10 @@ def contract_problems(cls: object) -> list[str]:
 
     `Registry.add` refuses a class with problems, and the conformance suite's `test_metadata`
     asserts there are none, so both say the same thing: name snake_case, description one line,
-    suffix a file extension, `Params` a frozen `RepParams` dataclass with a doc line per field
-    (and the `P` of `Representation[P]`), profiles and the rate-distortion preset valid for
-    `Params`, every abstract method implemented.
+    suffix a file extension, `Params` a frozen `RepParams` dataclass with a doc line per field,
+    bounds on every int and float field and defaults within them (and the `P` of
+    `Representation[P]`), profiles and the rate-distortion preset valid for `Params`, every
+    abstract method implemented.
     """
     if not (isinstance(cls, type) and issubclass(cls, Representation)):
         return [f"{cls!r} is not a Representation subclass"]
@@ -375,11 +377,14 @@ def _params_problems(cls: type[Representation[Any]]) -> list[str]:
     declared = _declared_params(cls)
     if declared is not None and declared is not params:
         return [f"{q}.Params is {_label(params)} but the class is Representation[{_label(declared)}]"]
-    return [
+    undocumented = [
         f"{q}.Params.{info.name} has no doc line (declare it with param(default, 'doc'))"
         for info in params.describe()
         if not info.doc
     ]
+    # unbounded numbers and defaults outside their own bounds, each said once: a bad default
+    # would otherwise fail every profile and every rate-distortion value that uses it
+    return undocumented + declaration_problems(params, f"{q}.Params")
 
 
 def _declared_params(cls: type[Representation[Any]]) -> type[RepParams] | None:

@@ -11,7 +11,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Self, TypeVar
+from typing import ClassVar, Self, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,6 +20,8 @@ from repbench.core import (
     Camera,
     CaptureSet,
     InputError,
+    Profiles,
+    RateDistortion,
     RepParams,
     Representation,
     atomic_path,
@@ -156,3 +158,29 @@ class BareLoad(GoodBall):
         rep = cls()
         rep.ball = np.load(path, allow_pickle=False).reshape(10)
         return rep
+
+
+@dataclass(frozen=True)
+class UnboundedParams(RepParams):
+    neighbours: int = param(8, "Points averaged per surfel.")
+
+
+class UnboundedParam(_Ball[UnboundedParams]):
+    """Mistake: an int parameter with no bounds, so `--set neighbours=0` reaches the build."""
+
+    name = "unbounded_param"
+
+
+@dataclass(frozen=True)
+class BadDefaultParams(RepParams):
+    neighbours: int = param(0, "Points averaged per surfel.", ge=1)
+    scale: float = param(1.0, "Factor on the fitted radius.", gt=0, le=10)
+
+
+class BadDefault(_Ball[BadDefaultParams]):
+    """Mistake: a default outside its own bounds, under a profile and a rate-distortion preset
+    that never set it (each of which used to report it again)."""
+
+    name = "bad_default"
+    profiles: ClassVar[Profiles] = {"quick": {"scale": 2.0}}
+    rate_distortion = RateDistortion("scale", (0.5, 1.0, 2.0, 4.0))

@@ -31,7 +31,7 @@ class Sleepy(Representation):
     @dataclass(frozen=True)
     class Params(RepParams):
         value: int = param(0, "The factor.", ge=0)
-        hang_value: int = param(-1, "The value whose build hangs while hang_flag exists.")
+        hang_value: int = param(-1, "The value whose build hangs while hang_flag exists (-1: none).", ge=-1)
         hang_flag: str = param("", "A file: while it exists, build hang_value hangs.")
         threads: int = param(0, "Threads (asks the Ray executor for that many CPUs).", ge=0)
 

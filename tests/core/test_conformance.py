@@ -8,12 +8,14 @@ from pathlib import Path
 
 import pytest
 from _mistake_plugins import (
+    BadDefault,
     BareLoad,
     Float64Render,
     GoodBall,
     SidecarSave,
     SwappedRender,
     Uint8Render,
+    UnboundedParam,
 )
 
 from repbench.core.conformance import TINY_SIZE, ConformanceSuite, save_alone, tiny_captures
@@ -138,3 +140,16 @@ def test_a_bare_exception_from_load_fails(tmp_path: Path) -> None:
         pytest.fail.Exception, match=r"load\(\) of the saved map cut to \d+ of its \d+ bytes raised \w+Error"
     ):
         SUITE.test_load_rejects_a_truncated_file(_built(BareLoad), truncated)
+
+
+def test_an_unbounded_number_and_a_bad_default_fail_the_metadata_test() -> None:
+    with pytest.raises(
+        AssertionError, match=r"UnboundedParam\.Params\.neighbours: an int parameter needs bounds"
+    ):
+        SUITE.test_metadata(UnboundedParam)
+    with pytest.raises(AssertionError) as info:
+        SUITE.test_metadata(BadDefault)
+    # once, naming the field, the default and the bound; not once per profile and preset value
+    assert str(info.value).splitlines()[0] == (
+        "BadDefault.Params.neighbours: the default 0 is outside its own bounds (must be >= 1)"
+    )

@@ -179,7 +179,7 @@ def _variant(qualname: str, **attrs: Any) -> type[Representation[Any]]:
 
 @dataclass(frozen=True)
 class UndocParams(RepParams):
-    cells: int = param(8, "")
+    cells: int = param(8, "", ge=1)
 
 
 class NotADataclass(RepParams):
