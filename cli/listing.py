@@ -1,10 +1,14 @@
-"""What `repbench list` prints: every plugin, its parameters and capabilities, and load errors."""
+"""What `repbench list` prints: every plugin, its parameters and capabilities, and load errors.
+
+A load error names the entry point, its value and distribution, and, for an entry point found
+in a group spelt like `repbench` but not `repbench` (never loaded), that group.
+"""
 
 from __future__ import annotations
 
 from typing import Any
 
-from repbench.core.registry import Registry
+from repbench.core.registry import ENTRY_POINT_GROUP, LoadError, Registry
 from repbench.core.representation import capabilities
 
 
@@ -33,7 +37,13 @@ def describe_registry(registry: Registry) -> dict[str, Any]:
             }
         )
     errors = [
-        {"entry_point": e.entry_point, "value": e.value, "distribution": e.distribution, "error": e.error}
+        {
+            "entry_point": e.entry_point,
+            "value": e.value,
+            "distribution": e.distribution,
+            "group": e.group,
+            "error": e.error,
+        }
         for e in registry.errors
     ]
     return {"plugins": plugins, "errors": errors}
@@ -58,9 +68,8 @@ def format_registry(registry: Registry, *, show_errors: bool = True) -> str:
         lines.append("")
     if show_errors and desc["errors"]:
         lines.append("plugins that failed to load:")
-        for e in desc["errors"]:
-            dist = f" from {e['distribution']}" if e["distribution"] else ""
-            lines.append(f"  {e['entry_point']} ({e['value']}{dist}): {e['error']}")
+        for e in registry.errors:
+            lines.append(f"  {_error_line(e)}")
         lines.append("")
     return "\n".join(lines)
 
@@ -73,7 +82,13 @@ def load_errors_text(registry: Registry) -> str:
     """
     n = len(registry.errors)
     lines = [f"error: {n} plugin{'s' if n != 1 else ''} failed to load (exit 1; --allow-errors to exit 0):"]
-    for e in registry.errors:
-        dist = f" from {e.distribution}" if e.distribution else ""
-        lines.append(f"  {e.entry_point} ({e.value}{dist}): {e.error}")
+    lines += [f"  {_error_line(e)}" for e in registry.errors]
     return "\n".join(lines)
+
+
+def _error_line(e: LoadError) -> str:
+    """`name (value from dist, group 'repbnech'): error`; the group only when it is not repbench."""
+    where = [e.value + (f" from {e.distribution}" if e.distribution else "")]
+    if e.group != ENTRY_POINT_GROUP:
+        where.append(f"group {e.group!r}")
+    return f"{e.entry_point} ({', '.join(where)}): {e.error}"

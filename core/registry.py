@@ -2,10 +2,15 @@
 
 Built-in plugins are registered through the project's own entry points, exactly like third
 party ones. Nothing is loaded at import time: call `load_registry()`.
+
+The usual slips of a plugin author become load errors that say what to fix: an entry-point
+group spelt close to `repbench` (its plugins would vanish silently), a hook function without
+`@hookimpl`, and a misspelled hook name (with the name it resembles).
 """
 
 from __future__ import annotations
 
+import difflib
 import importlib.metadata
 import traceback
 from dataclasses import dataclass, field
@@ -18,22 +23,88 @@ from repbench.core.errors import InputError
 from repbench.core.representation import Representation, contract_problems
 
 ENTRY_POINT_GROUP = "repbench"
+#: the one hook a plugin implements
+HOOK_NAME = "repbench_register_representations"
+#: how alike (difflib's ratio) a name must be to be reported as a misspelling
+SIMILAR = 0.8
 
 
 @dataclass(frozen=True)
 class LoadError:
-    """An entry point that could not be imported or registered."""
+    """An entry point that could not be imported or registered.
+
+    `group` is the entry point's group: `repbench`, or a misspelling of it, whose entry points
+    are reported rather than loaded.
+    """
 
     entry_point: str
     value: str
     distribution: str
     error: str
     detail: str
+    group: str = ENTRY_POINT_GROUP
 
 
 class EmptyPluginError(Exception):
     """An entry point loaded but registered no representation (often the wrong module: a
     source folder of the same name imported as an empty namespace package)."""
+
+
+def _similar(name: str, known: list[str]) -> str | None:
+    """The name in `known` that `name` most resembles (difflib ratio >= `SIMILAR`), or None."""
+    close = difflib.get_close_matches(name, known, n=1, cutoff=SIMILAR)
+    return close[0] if close else None
+
+
+def misspelled_groups() -> list[LoadError]:
+    """One `LoadError` per installed entry point in a group that resembles `repbench`.
+
+    A distribution that declares `[project.entry-points.repbnech]` installs fine and its plugin
+    is simply never found; naming it in `repbench list` turns that silence into an error.
+    Groups are compared case-insensitively, so `Repbench` is reported too (groups are
+    case-sensitive).
+    """
+    out = []
+    everything = importlib.metadata.entry_points()
+    for group in sorted(everything.groups):
+        if group == ENTRY_POINT_GROUP or _similar(group.lower(), [ENTRY_POINT_GROUP]) is None:
+            continue
+        # a distribution seen twice on sys.path lists its entry points twice
+        unique = {(e.name, e.value): e for e in everything.select(group=group)}
+        for _, e in sorted(unique.items()):
+            dist = (e.dist.name if e.dist is not None else "") or ""
+            message = (
+                f"MisspelledGroup: entry-point group {group!r} is not {ENTRY_POINT_GROUP!r}, so this "
+                f"plugin is not loaded; rename [project.entry-points.{group}] to "
+                f"[project.entry-points.{ENTRY_POINT_GROUP}] and reinstall"
+            )
+            out.append(LoadError(e.name, e.value, dist, message, message, group=group))
+    return out
+
+
+def _hook_hint(plugin: object) -> str:
+    """Why a plugin that loaded may have registered nothing: a hook function without
+    `@hookimpl`, or one under a name close to `HOOK_NAME` without the marker; else a reminder."""
+    marker = f"{hookspecs.PROJECT}_impl"  # the attribute pluggy's HookimplMarker sets
+    fn = getattr(plugin, HOOK_NAME, None)
+    if callable(fn) and not hasattr(fn, marker):
+        return f"{HOOK_NAME} is not decorated with @hookimpl (from repbench.core import hookimpl)"
+    names = [n for n in dir(plugin) if callable(getattr(plugin, n, None)) and not n.startswith("__")]
+    close = difflib.get_close_matches(HOOK_NAME, names, n=1, cutoff=SIMILAR)
+    if close and close[0] != HOOK_NAME:
+        return f"it defines {close[0]!r}: is that meant to be the hook {HOOK_NAME!r}, with @hookimpl?"
+    if callable(fn):
+        return f"its {HOOK_NAME} ran but called registry.add for nothing"
+    return f"is its hook function decorated with @hookimpl and named {HOOK_NAME}?"
+
+
+def _with_hook_suggestion(exc: pluggy.PluginValidationError, plugin: object) -> pluggy.PluginValidationError:
+    """pluggy's "unknown hook" error, with the hook's right name when the unknown one is close."""
+    marker = f"{hookspecs.PROJECT}_impl"
+    unknown = [n for n in dir(plugin) if n != HOOK_NAME and hasattr(getattr(plugin, n, None), marker)]
+    if not any(_similar(n, [HOOK_NAME]) for n in unknown):
+        return exc
+    return pluggy.PluginValidationError(plugin, f"{exc}; did you mean {HOOK_NAME!r}?")
 
 
 def _where(module: object) -> str:
@@ -112,7 +183,8 @@ def load_registry(extra_plugins: list[object] | None = None, *, entry_points: bo
 
     Each entry point of the group `repbench` is imported and registered on its own: one that
     fails (import error, misspelled hook, bad class, or no representation registered at all)
-    becomes a `LoadError` and the others load.
+    becomes a `LoadError` and the others load. Entry points in a group spelt like `repbench`
+    (`misspelled_groups`) are load errors too, not loaded.
 
     Args:
         extra_plugins: plugin objects (modules or instances with hook impls) to add directly,
@@ -135,12 +207,17 @@ def load_registry(extra_plugins: list[object] | None = None, *, entry_points: bo
             if entry is not None:
                 plugin = entry.load()
             pm.register(plugin, name=name)
-            pm.check_pending()
+            try:
+                pm.check_pending()
+            except pluggy.PluginValidationError as exc:
+                raise _with_hook_suggestion(exc, plugin) from None
             registry._current_source = f"{name} ({dist})" if dist else name
             before = registry._adds
             pm.hook.repbench_register_representations(registry=registry)
             if entry is not None and registry._adds == before:
-                raise EmptyPluginError(f"{entry.value} registered no representation ({_where(plugin)})")
+                raise EmptyPluginError(
+                    f"{entry.value} registered no representation ({_where(plugin)}): {_hook_hint(plugin)}"
+                )
         except Exception as exc:
             registry.errors.append(
                 LoadError(
@@ -153,4 +230,6 @@ def load_registry(extra_plugins: list[object] | None = None, *, entry_points: bo
             )
         finally:
             registry._current_source = "(direct)"
+    if entry_points:
+        registry.errors.extend(misspelled_groups())
     return registry

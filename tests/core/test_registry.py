@@ -9,34 +9,35 @@ import types
 from pathlib import Path
 
 import pytest
+from _mistake_plugins import BadDefault, GoodBall, UnboundedParam
 from click.testing import CliRunner
 
 from repbench.cli.main import main
 from repbench.core.conformance import ConformanceSuite
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
-from repbench.core.registry import ENTRY_POINT_GROUP, Registry, load_registry
+from repbench.core.registry import ENTRY_POINT_GROUP, Registry, load_registry, misspelled_groups
 
 THIRDPARTY = Path(__file__).parents[1] / "thirdparty" / "repbench_hull" / "src"
 
 
 @pytest.fixture
 def fake_entry_points(monkeypatch: pytest.MonkeyPatch):
-    """Add entry points to the `repbench` group, as an installed distribution would."""
+    """Add entry points (to the `repbench` group unless told), as an installed distribution would."""
     monkeypatch.syspath_prepend(str(THIRDPARTY))
     extra: list[importlib.metadata.EntryPoint] = []
     real = importlib.metadata.entry_points
 
     def entry_points(**kw):  # type: ignore[no-untyped-def]
-        eps = real(**kw)
-        if kw.get("group") == ENTRY_POINT_GROUP:
-            return importlib.metadata.EntryPoints([*eps, *extra])
-        return eps
+        # with no selection Python 3.11 returns its deprecated dict of groups: flatten it
+        eps = real(**kw) if kw else [e for d in importlib.metadata.distributions() for e in d.entry_points]
+        mine = [e for e in extra if "group" not in kw or e.group == kw["group"]]
+        return importlib.metadata.EntryPoints([*eps, *mine])
 
     monkeypatch.setattr(importlib.metadata, "entry_points", entry_points)
 
-    def add(name: str, value: str) -> None:
-        extra.append(importlib.metadata.EntryPoint(name=name, value=value, group=ENTRY_POINT_GROUP))
+    def add(name: str, value: str, group: str = ENTRY_POINT_GROUP) -> None:
+        extra.append(importlib.metadata.EntryPoint(name=name, value=value, group=group))
 
     return add
 
@@ -104,7 +105,87 @@ def test_misspelled_hook_is_rejected() -> None:
     typo.repbench_register_representation = repbench_register_representation  # type: ignore[attr-defined]
     registry = load_registry([typo], entry_points=False)
     [err] = registry.errors
-    assert "repbench_register_representation" in err.error and err.error.startswith("PluginValidationError")
+    assert err.error.startswith("PluginValidationError: unknown hook 'repbench_register_representation'")
+    assert err.error.endswith("; did you mean 'repbench_register_representations'?")
+
+
+@pytest.mark.parametrize("group", ["repbnech", "Repbench", "repbench_"])
+def test_a_group_spelt_like_repbench_is_a_load_error(fake_entry_points, group: str) -> None:
+    fake_entry_points("convex_hull", "repbench_hull", group=group)
+    fake_entry_points("far", "repbench_hull", group="repository")  # not close: not ours to judge
+    registry = load_registry()
+    assert "convex_hull" not in registry.names()  # never loaded from the wrong group
+    [err] = [e for e in registry.errors if e.group != ENTRY_POINT_GROUP]
+    assert (err.entry_point, err.value, err.group) == ("convex_hull", "repbench_hull", group)
+    assert err.error == (
+        f"MisspelledGroup: entry-point group {group!r} is not 'repbench', so this plugin is not "
+        f"loaded; rename [project.entry-points.{group}] to [project.entry-points.repbench] and reinstall"
+    )
+    out = CliRunner().invoke(main, ["list"])
+    assert out.exit_code == 1
+    assert f"convex_hull (repbench_hull, group {group!r}): MisspelledGroup: " in out.output
+    data = json.loads(CliRunner().invoke(main, ["list", "--json", "--allow-errors"]).output)
+    assert [e["group"] for e in data["errors"]] == [group]
+
+
+def test_no_installed_group_is_taken_for_a_misspelling() -> None:
+    # this environment's own groups (pytest11, console_scripts, ...) are all unlike repbench
+    assert misspelled_groups() == []
+
+
+@pytest.mark.parametrize(
+    ("source", "hint"),
+    [
+        (
+            "def repbench_register_representations(registry):\n    registry.add(object)\n",
+            "repbench_register_representations is not decorated with @hookimpl "
+            "(from repbench.core import hookimpl)",
+        ),
+        (
+            "from repbench.core import hookimpl\n\n"
+            "def repbench_register_representation(registry):\n    pass\n",
+            "it defines 'repbench_register_representation': is that meant to be the hook "
+            "'repbench_register_representations', with @hookimpl?",
+        ),
+        (
+            "from repbench.core import hookimpl\n\n"
+            "@hookimpl\ndef repbench_register_representations(registry):\n    pass\n",
+            "its repbench_register_representations ran but called registry.add for nothing",
+        ),
+    ],
+    ids=["no_hookimpl", "unmarked_typo", "adds_nothing"],
+)
+def test_a_plugin_that_registers_nothing_is_told_why(
+    fake_entry_points, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, source: str, hint: str
+) -> None:
+    (tmp_path / "repbench_silent.py").write_text(source)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(sys.modules, "repbench_silent", raising=False)
+    fake_entry_points("silent", "repbench_silent")
+    [err] = [e for e in load_registry().errors if e.entry_point == "silent"]
+    assert err.error.startswith(
+        "EmptyPluginError: repbench_silent registered no representation (imported from "
+    )
+    assert err.error.endswith(f"): {hint}")
+
+
+def test_unbounded_numbers_and_bad_defaults_are_load_errors_naming_the_field() -> None:
+    plugin = types.SimpleNamespace(
+        repbench_register_representations=hookimpl(
+            lambda registry: [registry.add(cls) for cls in (GoodBall, UnboundedParam, BadDefault)]
+        )
+    )
+    registry = load_registry([plugin], entry_points=False)
+    assert registry.names() == ["good_ball"]  # add stops at the first bad class
+    [err] = registry.errors
+    assert err.error.startswith("TypeError: UnboundedParam.Params.neighbours: an int parameter needs bounds")
+    with pytest.raises(TypeError) as info:
+        Registry().add(BadDefault)
+    # said once: before, each of 3 profiles and 4 preset values repeated it
+    assert (
+        str(info.value)
+        == "BadDefault.Params.neighbours: the default 0 is outside its own bounds (must be >= 1)"
+    )
 
 
 def test_duplicate_names_and_bad_classes_are_errors(monkeypatch: pytest.MonkeyPatch) -> None:
