@@ -63,6 +63,7 @@ MIN_BOUNDS_EXTENT_M = 1e-6
 #: metres: depth beyond this is not a measurement (the schema's farthest extent)
 MAX_DEPTH_M = schema.MAX_EXTENT_M
 MAX_TOTAL_PIXELS = 2**27  # about 1.1 GB of rgb, depth and masks in memory
+MAX_GT_GRID = 512  # the ground-truth occupancy grid's largest side (the generator's own cap)
 
 
 # ----------------------------------------------------------------------------- writing
@@ -689,7 +690,8 @@ def _gt_occupancy(path: Path) -> tuple[NDArray[np.bool_], NDArray[np.float64], f
     z = read_npz(
         path,
         {
-            "occupancy": {"kinds": "bui", "ndim": 3, "expect": None},
+            # the generator writes at most MAX_GT_GRID^3 (512^3): refused before inflating
+            "occupancy": {"kinds": "bui", "ndim": 3, "expect": None, "max_elements": MAX_GT_GRID**3},
             "origin": {"kinds": "f", "ndim": 1, "expect": (3,)},
             "voxel": {"kinds": "f", "ndim": 0, "expect": ()},
         },
@@ -811,7 +813,8 @@ def load_tiny_nerf_npz(path: Path, test_views: int = 5) -> CaptureSet:
     z = read_npz(
         path,
         {
-            "images": {"kinds": "fu", "ndim": 4, "expect": None},
+            # the capture's pixel cap, three channels: refused from the header, before inflating
+            "images": {"kinds": "fu", "ndim": 4, "expect": None, "max_elements": 3 * MAX_TOTAL_PIXELS},
             "poses": {"kinds": "f", "ndim": 3, "expect": None},
             "focal": {"kinds": "fiu", "ndim": 0, "expect": ()},
         },
@@ -826,7 +829,13 @@ def load_tiny_nerf_npz(path: Path, test_views: int = 5) -> CaptureSet:
     n, h, w = images.shape[:3]
     if n < 2 or min(h, w) < 1:
         raise CaptureError(f"{path}: images {images.shape} hold {n} view(s); train and test need at least 2")
-    rgb = images if images.dtype == np.uint8 else np.round(np.clip(images, 0, 1) * 255).astype(np.uint8)
+    if images.dtype == np.uint8:
+        rgb = images
+    else:  # view by view: a whole-array clip and scale would hold two more float copies
+        rgb = np.empty(images.shape, np.uint8)
+        for i in range(n):
+            rgb[i] = np.round(np.clip(images[i], 0, 1) * 255)
+        del images
     for i in range(n):
         problem = pose_problem(poses[i])
         if problem:

@@ -33,6 +33,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.poses import interval_split, split_views
 from repbench.core.visibility import visible_points
+from repbench.datasets.formats import MAX_GT_GRID as formats_MAX_GT_GRID
 from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEWS
 from repbench.datasets.ground_truth import Part, body_parts, parts_ground_truth, parts_mesh, scene_parts
 from repbench.datasets.paths import PATHS, CameraPath, PathOptions, PathScene, camera_path, is_room, path_kind
@@ -53,7 +54,7 @@ RENDER_FAR = 50.0
 LIGHT_DIRECTION = (0.4, -0.5, 1.0)
 LIGHT_AMBIENT, LIGHT_DIFFUSE, LIGHT_SPECULAR = 0.6, 0.45, 0.0
 MESH_RGBA = (0.85, 0.55, 0.3, 1.0)  # colour of mesh-file objects, so they stand out on white
-MAX_GT_GRID = 512  # 512^3 bool is 128 MB
+MAX_GT_GRID = formats_MAX_GT_GRID  # 512^3 bool is 128 MB; the readers refuse more
 MAX_GT_SAMPLES = 10_000_000
 FRAME_MARGIN = 1.15  # default radius: the bounding sphere fills 1/1.15 of the half height
 # near plane of cameras inside the scene's bounding sphere (a room seen from within), as a

@@ -79,8 +79,13 @@ def _check_declared(
     kinds: str,
     ndim: int,
     expect: tuple[int | None, ...] | None,
+    max_elements: int | None = None,
 ) -> None:
-    """Refuse a header whose dtype, shape or byte count is not what the caller and file allow."""
+    """Refuse a header whose dtype, shape or byte count is not what the caller and file allow.
+
+    `max_elements`: the most elements the format can legitimately hold for this array (e.g. the
+    writer's 512^3 occupancy grid), checked from the header before anything is read or inflated.
+    """
     if dtype.kind not in kinds:
         raise CaptureError(f"{where}: dtype {dtype} is not allowed here (kinds {kinds!r})")
     if len(shape) != ndim:
@@ -88,7 +93,12 @@ def _check_declared(
     if expect is not None and any(e is not None and e != s for e, s in zip(expect, shape, strict=True)):
         want = tuple("*" if e is None else e for e in expect)
         raise CaptureError(f"{where}: array has shape {shape}, expected {want}")
-    nbytes = math.prod(shape) * dtype.itemsize
+    elements = math.prod(shape)
+    if max_elements is not None and elements > max_elements:
+        raise CaptureError(
+            f"{where}: array of shape {shape} has {elements} elements, over the {max_elements} this file may hold"
+        )
+    nbytes = elements * dtype.itemsize
     if nbytes > MAX_ARRAY_BYTES:
         raise CaptureError(
             f"{where}: array of shape {shape} would need {nbytes} bytes (limit {MAX_ARRAY_BYTES})"
@@ -134,7 +144,8 @@ def read_npy(
 def read_npz(path: Path, specs: dict[str, dict[str, Any]]) -> dict[str, NDArray[Any]]:
     """The named arrays of the .npz file `path`, each checked as `read_npy` checks one.
 
-    `specs` maps an array name to `read_npy`'s keyword arguments (kinds, ndim, expect). The
+    `specs` maps an array name to `read_npy`'s keyword arguments (kinds, ndim, expect) and
+    optionally `max_elements` (an absolute cap from what the format holds). The
     zip directory's uncompressed sizes are checked before anything is inflated, so a zip bomb
     is refused.
 

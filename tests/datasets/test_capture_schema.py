@@ -159,3 +159,24 @@ def test_the_cli_exits_2_with_the_field(saved: Path, tmp_path: Path) -> None:
     assert res.exit_code == 2, res.output
     assert "fl_x" in res.output and "Traceback" not in res.output
     assert not (tmp_path / "r").exists()
+
+
+def test_an_occupancy_grid_larger_than_the_generator_writes_is_refused_before_inflating(saved: Path) -> None:
+    # 600^3 voxels (the generator writes at most 512^3): refused from the npy header in the zip
+    import zipfile
+
+    path = saved / "ground_truth" / "occupancy.npz"
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as z:
+        with z.open("occupancy.npy", "w", force_zip64=True) as f:
+            np.lib.format.write_array_header_1_0(
+                f, {"descr": "|b1", "fortran_order": False, "shape": (600, 600, 600)}
+            )
+            chunk = bytes(1 << 24)
+            for _ in range(600**3 // len(chunk)):
+                f.write(chunk)
+            f.write(bytes(600**3 % len(chunk)))
+        for name, arr in (("origin", np.zeros(3)), ("voxel", np.float64(0.01))):
+            with z.open(f"{name}.npy", "w") as f:
+                np.lib.format.write_array(f, np.asarray(arr))
+    with pytest.raises(CaptureError, match=r"occupancy.* 216000000 elements, over the 134217728"):
+        load_captures(saved)

@@ -238,7 +238,7 @@ def test_tiny_nerf_npz_declaring_a_huge_array_is_refused_unread(tmp_path: Path) 
         z.writestr("images.npy", header.getvalue())  # 1.2 TB declared, no data
         z.writestr("poses.npy", b"")
         z.writestr("focal.npy", b"")
-    with pytest.raises(CaptureError, match=r"array 'images'.* would need 1200000000000 bytes"):
+    with pytest.raises(CaptureError, match=r"array 'images'.* has 300000000000 elements, over the 402653184"):
         load_captures(tmp_path)
 
 
