@@ -34,7 +34,7 @@ from repbench.bench.capture_pack import pack_folder, unpack
 from repbench.bench.sweep_tasks import Executor, Task, failed_row, import_ray
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
-from repbench.core.resources import GIB, Resources
+from repbench.core.resources import GIB, Resources, build_cpus
 
 # seconds the driver waits for every node's version answer (a worker start on a busy node)
 VERSION_PROBE_TIMEOUT_S = 300.0
@@ -61,8 +61,9 @@ def task_options(
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """Ray options of one run, and its params as the task runs them.
 
-    `num_cpus`: the plugin's `threads` param when it has one above 0 (the build runs that many
-    threads, so a `--set threads=4` reserves 4 cores); else `resources.cpus` (the task then sets
+    `num_cpus` (`build_cpus`, the count the harness's time limit divides CPU seconds by): the
+    plugin's `threads` param when it has one above 0 (the build runs that many threads, so a
+    `--set threads=4` reserves 4 cores); else `resources.cpus` (the task then sets
     OMP_NUM_THREADS to it, so "0 = torch's default" uses what was reserved). `num_gpus`: 1 when
     the plugin can use a GPU (`resources.gpu`, or `device=cuda` asked for), its `device` is not
     "cpu" and the cluster has a GPU; its `device` "auto" then becomes "cuda". `memory`: the
@@ -82,9 +83,7 @@ def task_options(
     res = rep_cls.resources
     if not isinstance(res, Resources):
         raise InputError(f"{rep_cls.name}.resources must be a repbench.core.Resources, got {res!r}")
-    threads = params.get("threads")
-    use_threads = isinstance(threads, int) and not isinstance(threads, bool) and threads > 0
-    num_cpus = int(threads) if use_threads else res.cpus  # type: ignore[arg-type]
+    num_cpus = build_cpus(res, params)
     device = params.get("device")
     if device == "cuda" and cluster_gpus < 1:
         raise InputError(f"{rep_cls.name}: device=cuda, but the Ray cluster has no GPU")

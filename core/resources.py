@@ -1,14 +1,17 @@
 """What one build of a plugin needs from the machine it runs on: CPUs, a GPU, memory.
 
 A plugin states it with the class attribute `resources: ClassVar[Resources]` (default
-`Resources()`: one CPU, no GPU, no memory estimate). The local executor ignores it; the Ray
-executor (`repbench.bench.ray_executor`) turns it into each task's `num_cpus`, `num_gpus` and
-`memory`, so Ray places a build only on a node that can hold it.
+`Resources()`: one CPU, no GPU, no memory estimate). The Ray executor
+(`repbench.bench.ray_executor`) turns it into each task's `num_cpus`, `num_gpus` and `memory`,
+so Ray places a build only on a node that can hold it; the harness divides a run's CPU seconds
+by the same `build_cpus` to count its time limit.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 GIB = 1 << 30
 
@@ -39,3 +42,16 @@ class Resources:
         mem = self.memory_bytes
         if mem is not None and (isinstance(mem, bool) or not isinstance(mem, int) or mem < 1):
             raise ValueError(f"Resources.memory_bytes must be a positive int or None, got {mem!r}")
+
+
+def build_cpus(resources: Resources, params: Mapping[str, Any]) -> int:
+    """The CPU threads one build with `params` ({field: value}) may keep busy (>= 1).
+
+    The plugin's `threads` param when it has one above 0 (the build runs that many threads);
+    else `resources.cpus`. The Ray executor reserves this many cores, and the harness counts a
+    run's CPU seconds per this many threads against its time limit.
+    """
+    threads = params.get("threads")
+    if isinstance(threads, int) and not isinstance(threads, bool) and threads > 0:
+        return threads
+    return resources.cpus
