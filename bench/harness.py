@@ -8,9 +8,15 @@ held-out view quality and geometry against the ground truth. It sends the row ba
 pipe and exits; while it builds, `repbench.core.progress.report` calls reach the parent's
 progress line through the same pipe. The parent stays light: it polls the child's memory and
 CPU time with psutil, kills it at the time limit or the memory limit, and turns a crash
-(non-zero exit, a signal), a hang (timeout), a runaway allocation (memory limit) or an
-exception (traceback) into a failed row with the reason. On Linux the child dies with its
-parent (`PR_SET_PDEATHSIG`), so a killed `repbench run` leaves no orphan behind.
+(non-zero exit, a signal), a run over its time (timeout), a runaway allocation (memory limit)
+or an exception (traceback) into a failed row with the reason. On Linux the child dies with
+its parent (`PR_SET_PDEATHSIG`), so a killed `repbench run` leaves no orphan behind.
+
+The time limit (`TimeLimit`) counts what the child consumed, not how long it waited for a
+core: its CPU seconds (the child and its own children) per thread it may use, so a build on a
+loaded machine, which gets a fraction of a core, is not killed for the machine's load. A
+wall-clock backstop `WALL_BACKSTOP_FACTOR` times the CPU limit ends a run that sleeps or hangs
+(and so uses no CPU).
 """
 
 from __future__ import annotations
@@ -26,8 +32,8 @@ import signal
 import sys
 import time
 import traceback
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +42,9 @@ from numpy.typing import NDArray
 
 from repbench.bench.results import NOT_APPLICABLE_KEY, STATUS_NOT_APPLICABLE
 from repbench.core import metrics
-from repbench.core.representation import Representation
+from repbench.core.errors import InputError
+from repbench.core.representation import PROFILES, Representation
+from repbench.core.resources import Resources, build_cpus
 
 # how often the parent looks at the child: memory peaks shorter than this can be missed by the
 # parent's poll (and so overshoot the memory limit briefly), but the child's own VmHWM
@@ -48,10 +56,20 @@ PROGRESS_MAX_PER_S = 4.0
 # the fraction of physical memory a plugin child may use when no limit is given
 DEFAULT_MEMORY_FRACTION = 0.75
 GIB = 2**30  # memory limits are in binary units, as `--memory-limit 8G` means 8 GiB
-# seconds a child may take to start Python and import the harness before its clock starts
+# seconds (wall and CPU) a child may take to start Python and import the harness before its
+# clocks start
 STARTUP_GRACE_S = 60.0
-# each plugin's time limit by profile when none is given (--timeout): generous, a hang still ends
+# each plugin's time limit by profile when none is given (--timeout), in CPU seconds per
+# thread the plugin may use: generous, a build that computes without end still ends
 DEFAULT_TIMEOUT_S = {"smoke": 300.0, "quick": 900.0, "paper": 86400.0}
+# without --timeout, a plugin's limit is at least this many times its declared cost
+# (`Representation.expected_cpu_s`, per thread): an honest cost fits in a third of its limit
+EXPECTED_COST_FACTOR = 3.0
+# the wall-clock backstop, as a multiple of the CPU limit. 4: a single-thread build at load
+# average 8 on 2 cores gets a quarter of a core, so below that load only the CPU limit ends a
+# build that computes; a build within its declared cost (a third of the limit) survives a
+# 12x slowdown; one that sleeps or hangs ends after 4x its limit (an hour for quick's 900 s)
+WALL_BACKSTOP_FACTOR = 4.0
 
 
 @dataclass(frozen=True)
@@ -65,6 +83,10 @@ class PluginJob:
         params: the fields of its `Params`, JSON-ready scalars.
         source_file: the module's file, used when `module` is not importable in the child
             (a test module that pytest put on `sys.path`).
+        threads: the threads the build may use (`build_cpus`): the time limit counts the
+            child's CPU seconds divided by this.
+        expected_cpu_s: the plugin's declared cost per profile (`Representation.expected_cpu_s`,
+            total CPU seconds of one run), which raises the default time limit.
     """
 
     name: str
@@ -72,15 +94,56 @@ class PluginJob:
     qualname: str
     params: dict[str, Any]
     source_file: str | None = None
+    threads: int = 1
+    expected_cpu_s: Mapping[str, float] = field(default_factory=dict)
 
     @classmethod
     def from_class(cls, rep_cls: type[Representation], params: Any) -> PluginJob:
-        """A job for `rep_cls` with `params` (a `RepParams` instance)."""
+        """A job for `rep_cls` with `params` (a `RepParams` instance).
+
+        Raises:
+            InputError: the class's `resources` is not a `Resources`, or its `expected_cpu_s`
+                is not {profile: CPU seconds > 0}.
+        """
         try:
             source = inspect.getsourcefile(rep_cls)
         except TypeError:
             source = None
-        return cls(rep_cls.name, rep_cls.__module__, rep_cls.__qualname__, params.to_dict(), source)
+        values = params.to_dict()
+        res = rep_cls.resources
+        if not isinstance(res, Resources):
+            raise InputError(f"{rep_cls.name}.resources must be a repbench.core.Resources, got {res!r}")
+        return cls(
+            rep_cls.name,
+            rep_cls.__module__,
+            rep_cls.__qualname__,
+            values,
+            source,
+            threads=build_cpus(res, values),
+            expected_cpu_s=expected_costs(rep_cls),
+        )
+
+
+def expected_costs(rep_cls: type[Representation]) -> dict[str, float]:
+    """`rep_cls.expected_cpu_s`, checked: {profile: total CPU seconds of one run, finite > 0}.
+
+    Raises:
+        InputError: not a mapping, a key that is not a profile, or a value that is not a
+            finite number > 0 (the message names the plugin, the key and the value).
+    """
+    costs = getattr(rep_cls, "expected_cpu_s", {})
+    where = f"{rep_cls.name}.expected_cpu_s"
+    if not isinstance(costs, Mapping):
+        raise InputError(f"{where} must be a mapping {{profile: CPU seconds}}, got {costs!r}")
+    out: dict[str, float] = {}
+    for key, value in costs.items():
+        if key not in PROFILES:
+            raise InputError(f"{where}: unknown profile {key!r}; known: {', '.join(PROFILES)}")
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+        if not (ok and math.isfinite(value) and value > 0):
+            raise InputError(f"{where}[{key!r}] must be a finite number of CPU seconds > 0, got {value!r}")
+        out[key] = float(value)
+    return out
 
 
 @dataclass(frozen=True)
@@ -88,10 +151,15 @@ class MeasureOptions:
     """How each plugin is measured.
 
     Attributes:
-        timeout_s: wall seconds the plugin may take in all (import, build and measurements),
-            counted from the child's first message, so a slow interpreter start on a loaded
-            machine does not eat into it (the start itself gets `STARTUP_GRACE_S` more); None:
-            no limit.
+        timeout_s: the time limit of each plugin in all (import, build and measurements), in
+            CPU seconds per thread it may use (`PluginJob.threads`), counted from the child's
+            first message, so a slow interpreter start on a loaded machine does not eat into
+            it (the start itself gets `STARTUP_GRACE_S` more); None: no limit (nor backstop).
+            See `time_limit` for the wall-clock backstop and the declared costs.
+        limit_profile: the profile whose declared cost (`PluginJob.expected_cpu_s`) may raise
+            each plugin's limit above `timeout_s`; None (a `--timeout` given): `timeout_s`
+            holds for every plugin as it is.
+        backstop_factor: the wall-clock backstop as a multiple of the CPU limit.
         query_points: points uniform in the capture bounds for the query rate.
         surface_points: points asked of `surface_points(n)` for Chamfer and F-score.
         gt_points: ground-truth surface points used (a fixed random subset when there are more).
@@ -104,6 +172,8 @@ class MeasureOptions:
     """
 
     timeout_s: float | None = 900.0
+    limit_profile: str | None = None
+    backstop_factor: float = WALL_BACKSTOP_FACTOR
     query_points: int = 1_000_000
     surface_points: int = 100_000
     gt_points: int = 100_000
@@ -114,8 +184,56 @@ class MeasureOptions:
 
     @classmethod
     def for_profile(cls, profile: str, timeout_s: float | None = None, **fields: Any) -> MeasureOptions:
-        """The options of a run in `profile`: `timeout_s` seconds, else `DEFAULT_TIMEOUT_S[profile]`."""
-        return cls(timeout_s=timeout_s if timeout_s is not None else DEFAULT_TIMEOUT_S[profile], **fields)
+        """The options of a run in `profile`: a limit of `timeout_s` CPU seconds (per thread)
+        for every plugin; None: `DEFAULT_TIMEOUT_S[profile]`, raised per plugin to
+        `EXPECTED_COST_FACTOR` times its declared cost in `profile`."""
+        if timeout_s is not None:
+            return cls(timeout_s=timeout_s, **fields)
+        return cls(timeout_s=DEFAULT_TIMEOUT_S[profile], limit_profile=profile, **fields)
+
+
+# the options that bound a run rather than decide its result: a sweep's config key leaves
+# them out, so a rerun with another --timeout resumes the same sweep
+LIMIT_OPTIONS = ("timeout_s", "limit_profile", "backstop_factor")
+
+
+def result_options(options: MeasureOptions) -> dict[str, Any]:
+    """`options` as a dict without the time limits (`LIMIT_OPTIONS`): what decides a result."""
+    return {k: v for k, v in asdict(options).items() if k not in LIMIT_OPTIONS}
+
+
+@dataclass(frozen=True)
+class TimeLimit:
+    """One run's time limits.
+
+    Attributes:
+        cpu_s: the CPU limit: the child's CPU seconds (it and its own children) divided by
+            `threads`, counted from its first message.
+        threads: the threads the run may use (`PluginJob.threads`).
+        wall_s: the wall-clock backstop, seconds from the child's first message: a run that
+            sleeps or hangs uses no CPU and would never reach `cpu_s`.
+    """
+
+    cpu_s: float
+    threads: int
+    wall_s: float
+
+
+def time_limit(job: PluginJob, options: MeasureOptions) -> TimeLimit | None:
+    """The limits `job` runs under: None when `options.timeout_s` is None.
+
+    The CPU limit is `options.timeout_s`, raised (when `options.limit_profile` is set, i.e. no
+    --timeout was given) to `EXPECTED_COST_FACTOR` x the job's declared cost in that profile
+    per thread; the backstop is `options.backstop_factor` x the CPU limit.
+    """
+    if options.timeout_s is None:
+        return None
+    threads = max(1, int(job.threads))
+    cpu = float(options.timeout_s)
+    expected = job.expected_cpu_s.get(options.limit_profile) if options.limit_profile else None
+    if expected is not None:
+        cpu = max(cpu, EXPECTED_COST_FACTOR * expected / threads)
+    return TimeLimit(cpu_s=cpu, threads=threads, wall_s=cpu * options.backstop_factor)
 
 
 @dataclass
@@ -126,7 +244,8 @@ class _ChildWatch:
     started: float | None = None  # perf_counter of the child's first message
     peak_rss: int = 0
     rss: int = 0  # the latest sample
-    cpu_s: float = 0.0
+    cpu_s: float = 0.0  # the child's and its children's CPU seconds, user + system
+    cpu_at_start: float = 0.0  # cpu_s at the child's first message (its interpreter start)
     messages: list[tuple[str, Any]] = field(default_factory=list)
 
 
@@ -161,7 +280,8 @@ def run_plugin(
         job: the plugin to build.
         captures_dir: a capture folder `load_captures` reads.
         run_dir: the run folder (the child writes maps/ and renders/ there).
-        options: measurement settings and the time limit.
+        options: measurement settings and the time limit (`time_limit` turns them into this
+            job's CPU limit and wall-clock backstop).
         progress: called as `progress(name, text, elapsed_s)` when the stage changes and when
             the plugin reports its own progress; `text` is the stage ("build") or the stage
             with the plugin's report ("build 1200/3000 loss 0.004 psnr 24.1").
@@ -178,22 +298,25 @@ def run_plugin(
     Returns:
         The row: status "ok", "not_applicable" (the plugin's `not_applicable` gave the
         "reason"; nothing was built or measured) or "failed" with "error" (the reason) and
-        "stage" (where it failed), and "child_pid" (the child's process id, gone when this returns).
+        "stage" (where it failed), "child_pid" (the child's process id, gone when this
+        returns), and the limits it ran under: "limit_cpu_s" (CPU seconds per thread),
+        "limit_threads", "limit_wall_s" (the backstop; all None without a limit).
     """
+    limit = time_limit(job, options)
     t0 = time.perf_counter()
     proc, recv = _start_child(job, captures_dir, run_dir, options)
     watch = _ChildWatch()
     ps = _ps_process(proc.pid)
     outcome: tuple[str, Any] | None = None
     try:
-        outcome = _watch_child(proc, ps, recv, watch, job.name, t0, options, progress, memory_limit_bytes)
+        outcome = _watch_child(proc, ps, recv, watch, job.name, t0, limit, progress, memory_limit_bytes)
     finally:
         if outcome is not None and outcome[0] in ("result", "failure"):
             proc.join(timeout=5.0)
         _kill_tree(ps, proc)
         recv.close()
     row: dict[str, Any] = {"name": job.name, "params": job.params}
-    row.update(_outcome_row(outcome, watch, proc.exitcode, options, memory_limit_bytes))
+    row.update(_outcome_row(outcome, watch, proc.exitcode, limit, t0, memory_limit_bytes))
     row.update(
         child_wall_s=time.perf_counter() - t0,
         child_peak_rss_bytes=watch.peak_rss or None,
@@ -201,6 +324,9 @@ def run_plugin(
         exitcode=proc.exitcode,
         child_pid=proc.pid,
         memory_limit_bytes=memory_limit_bytes,
+        limit_cpu_s=limit.cpu_s if limit else None,
+        limit_threads=limit.threads if limit else None,
+        limit_wall_s=limit.wall_s if limit else None,
     )
     return row
 
@@ -231,12 +357,13 @@ def _watch_child(
     watch: _ChildWatch,
     name: str,
     t0: float,
-    options: MeasureOptions,
+    limit: TimeLimit | None,
     progress: Progress | None,
     memory_limit: int | None,
 ) -> tuple[str, Any] | None:
-    """Wait for the child's end; returns ("result" | "failure", payload), ("timeout", None),
-    ("memory", None) or None (the child died without a word)."""
+    """Wait for the child's end; returns ("result" | "failure", payload), ("timeout", None)
+    (over its CPU limit), ("backstop", None) (over its wall-clock backstop), ("memory", None)
+    or None (the child died without a word)."""
     while True:
         _sample(ps, watch)
         if memory_limit is not None and watch.rss > memory_limit:
@@ -246,15 +373,17 @@ def _watch_child(
             return got
         if not proc.is_alive():
             return _drain(recv, watch, name, t0, progress)
-        if _over_time(watch, t0, options.timeout_s):
-            return ("timeout", None)
+        over = _over_time(watch, t0, limit)
+        if over is not None:
+            return (over, None)
 
 
 def _outcome_row(
     outcome: tuple[str, Any] | None,
     watch: _ChildWatch,
     exitcode: int | None,
-    options: MeasureOptions,
+    limit: TimeLimit | None,
+    t0: float,
     memory_limit: int | None,
 ) -> dict[str, Any]:
     """The status, stage and error of a row (and the measurements the child sent)."""
@@ -272,8 +401,8 @@ def _outcome_row(
             "error": payload["error"],
             "traceback": payload.get("traceback"),
         }
-    if kind == "timeout":
-        error = f"timeout: killed after {options.timeout_s:g} s (during {watch.stage})"
+    if kind in ("timeout", "backstop") and limit is not None:
+        error = _time_error(kind, limit, watch, t0)
     elif kind == "memory":
         error = (
             f"memory limit of {(memory_limit or 0) / GIB:.3g} GiB exceeded: killed at "
@@ -294,7 +423,13 @@ def _ps_process(pid: int | None) -> Any:
 
 
 def _sample(ps: Any, watch: _ChildWatch) -> None:
-    """Add the child's (and its own children's) RSS and CPU time to the watch."""
+    """Add the child's (and its own children's) RSS and CPU time to the watch.
+
+    CPU time: each live process's own user + system seconds, plus what each has reaped of its
+    ended children (children_user + children_system), so every process counts once whether
+    it still runs or not. `watch.cpu_s` only grows (a child that ended but is not yet reaped
+    drops out of both for a moment).
+    """
     import psutil
 
     if ps is None:
@@ -302,16 +437,21 @@ def _sample(ps: Any, watch: _ChildWatch) -> None:
     try:
         with ps.oneshot():
             rss = ps.memory_info().rss
-            t = ps.cpu_times()
-            cpu = t.user + t.system + t.children_user + t.children_system
+            cpu = _cpu_total(ps.cpu_times())
         for sub in ps.children(recursive=True):
-            with contextlib.suppress(psutil.Error):
+            with contextlib.suppress(psutil.Error), sub.oneshot():
                 rss += sub.memory_info().rss
+                cpu += _cpu_total(sub.cpu_times())
     except psutil.Error:
         return
     watch.rss = rss
     watch.peak_rss = max(watch.peak_rss, rss)
     watch.cpu_s = max(watch.cpu_s, cpu)
+
+
+def _cpu_total(t: Any) -> float:
+    """User + system seconds of a psutil `cpu_times()`, its reaped children's included."""
+    return float(t.user + t.system + getattr(t, "children_user", 0.0) + getattr(t, "children_system", 0.0))
 
 
 def _drain(
@@ -334,6 +474,7 @@ def _drain(
             return None
         if watch.started is None:
             watch.started = time.perf_counter()
+            watch.cpu_at_start = watch.cpu_s  # sampled within the last POLL_S
         if kind == "stage":
             watch.stage = payload
             if progress is not None:
@@ -361,13 +502,50 @@ def format_report(done: int, total: int, info: dict[str, Any]) -> str:
     return " ".join(parts)
 
 
-def _over_time(watch: _ChildWatch, t0: float, timeout_s: float | None) -> bool:
-    if timeout_s is None:
-        return False
-    now = time.perf_counter()
+def _over_time(watch: _ChildWatch, t0: float, limit: TimeLimit | None) -> str | None:
+    """Which limit the child is over: "timeout" (CPU), "backstop" (wall clock) or None.
+
+    Both count from the child's first message; before it (Python still starting) both get
+    `STARTUP_GRACE_S` more, counted from the start `t0`.
+    """
+    if limit is None:
+        return None
+    cpu, wall = _counted(watch, t0)
+    grace = STARTUP_GRACE_S if watch.started is None else 0.0
+    if cpu / limit.threads > limit.cpu_s + grace:
+        return "timeout"
+    if wall > limit.wall_s + grace:
+        return "backstop"
+    return None
+
+
+def _counted(watch: _ChildWatch, t0: float) -> tuple[float, float]:
+    """(CPU seconds, wall seconds) counted against the limits: since the child's first
+    message, or since `t0` while it has sent none."""
     if watch.started is None:
-        return now - t0 > timeout_s + STARTUP_GRACE_S
-    return now - watch.started > timeout_s
+        return watch.cpu_s, time.perf_counter() - t0
+    return watch.cpu_s - watch.cpu_at_start, time.perf_counter() - watch.started
+
+
+def _time_error(kind: str, limit: TimeLimit, watch: _ChildWatch, t0: float) -> str:
+    """The row's error of a run over its CPU limit ("timeout") or its backstop ("backstop")."""
+    cpu, wall = _counted(watch, t0)
+    per = f"CPU seconds / {limit.threads} thread{'s' if limit.threads != 1 else ''}"
+    if kind == "timeout":
+        return (
+            f"timeout: {_secs(cpu / limit.threads)} CPU s used of its {limit.cpu_s:g} s limit ({per}), "
+            f"wall {_secs(wall)} s (during {watch.stage})"
+        )
+    return (
+        f"wall-clock backstop: killed after {_secs(wall)} s wall, {_secs(cpu / limit.threads)} CPU s "
+        f"(during {watch.stage}): it sleeps or hangs (its limits: {limit.cpu_s:g} s CPU ({per}), "
+        f"{limit.wall_s:g} s wall)"
+    )
+
+
+def _secs(x: float) -> str:
+    """Seconds for a message: one decimal below 100 s ("2.1"), whole above ("1312")."""
+    return f"{x:.1f}" if x < 100 else f"{x:.0f}"
 
 
 def _kill_tree(ps: Any, proc: Any) -> None:

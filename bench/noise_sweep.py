@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from repbench.bench.executors import Task, executor_for
+from repbench.bench.harness import result_options
 from repbench.bench.run import capture_baselines, plugin_params
 from repbench.bench.sweep import (
     FORMAT_VERSION,
@@ -185,7 +186,7 @@ def make_noise_sweep(
 
 def noise_config(sweep: NoiseSweep, captures_dir: Path, options: Any) -> dict[str, Any]:
     """What decides every run's result besides its plugin and level (hashed into the key)."""
-    opts = {k: v for k, v in dataclasses.asdict(options).items() if k != "timeout_s"}
+    opts = result_options(options)
     return {
         "kind": KIND,
         "profile": sweep.profile,

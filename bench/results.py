@@ -24,7 +24,8 @@ surface ("whole") when the capture does not say what was seen; the "*_whole" key
 compare with the whole surface. Distance (`bench.distance`, maps with `distance` only):
 "distance_mae", "distance_p95", "distance_mae_near" (metres), "distance_unsafe_free" (a
 fraction), "distance_rate" (points/s). "peak_rss_bytes" is the build's own high-water mark, measured
-as "rss_method" says, beside "baseline_rss_bytes" (RSS just before the build). JSON has no infinity: an infinite value (the PSNR of a
+as "rss_method" says, beside "baseline_rss_bytes" (RSS just before the build). "limit_cpu_s" (CPU seconds per "limit_threads") and "limit_wall_s" (the
+wall-clock backstop) are the time limits the run had. JSON has no infinity: an infinite value (the PSNR of a
 perfect image) is written as null and its key listed in the row's "infinite" list, from which
 `read_rows` restores `math.inf`.
 """
@@ -60,6 +61,9 @@ COLUMNS = (
     "rss_method",
     "child_peak_rss_bytes",
     "memory_limit_bytes",
+    "limit_cpu_s",
+    "limit_threads",
+    "limit_wall_s",
     "child_wall_s",
     "query_rate",
     "query_points",

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from repbench.bench.executors import Executor, Task, executor_for
-from repbench.bench.harness import PluginJob
+from repbench.bench.harness import PluginJob, result_options
 from repbench.bench.run import capture_baselines, plugin_params
 from repbench.bench.sweep import record_results
 from repbench.bench.sweep_folder import SweepFolder, check_out_path, run_status
@@ -290,7 +290,7 @@ def scaling_config(
     The plugins and the series' values are left out, so a sweep can be extended in place
     with more plugins or settings; the base setting is in, since every series hangs on it.
     """
-    opts = {k: v for k, v in dataclasses.asdict(options).items() if k != "timeout_s"}
+    opts = result_options(options)
     return {
         "kind": KIND,
         "captures": source_label,

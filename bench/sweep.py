@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any
 
 from repbench.bench.executors import Executor, Task, executor_for
+from repbench.bench.harness import result_options
 from repbench.bench.paper import PAPER_GRID
 from repbench.bench.run import capture_baselines, plugin_params
 from repbench.bench.sweep_folder import (
@@ -234,7 +235,7 @@ def captures_fingerprint(captures_dir: Path) -> str:
 
 def config_of(spec: SweepSpec, captures_dir: Path, options: Any) -> dict[str, Any]:
     """What decides a run's result besides its factor values (hashed into the config key)."""
-    opts = {k: v for k, v in dataclasses.asdict(options).items() if k != "timeout_s"}
+    opts = result_options(options)
     return {
         "plugin": spec.plugin,
         "class": f"{spec.rep_cls.__module__}.{spec.rep_cls.__qualname__}",

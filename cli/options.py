@@ -237,6 +237,20 @@ def set_option(func: F) -> F:
     )(func)
 
 
+def timeout_help(what: str) -> str:
+    """The `--timeout` help of each `what`: both time limits, with the harness's numbers."""
+    from repbench.bench.harness import DEFAULT_TIMEOUT_S, EXPECTED_COST_FACTOR, WALL_BACKSTOP_FACTOR
+
+    defaults = ", ".join(f"{v:g} {k}" for k, v in DEFAULT_TIMEOUT_S.items())
+    return (
+        f"CPU seconds each {what} may use, per thread it may use (its threads param when above 0, "
+        f"else its resources.cpus), so a loaded machine does not kill it; default: {defaults}, or "
+        f"{EXPECTED_COST_FACTOR:g}x the plugin's declared expected_cpu_s per thread when more. A "
+        f"wall-clock backstop of {WALL_BACKSTOP_FACTOR:g}x this limit ends a {what} that sleeps or "
+        "hangs. Over either, the row fails and says which."
+    )
+
+
 def limit_options(what: str) -> Callable[[F], F]:
     """`--timeout SECONDS` and `--memory-limit SIZE` of each `what` ("plugin", "run")."""
 
@@ -248,8 +262,9 @@ def limit_options(what: str) -> Callable[[F], F]:
                 "timeout",
                 type=float,
                 default=None,
+                metavar="SECONDS",
                 callback=check_timeout,
-                help=f"Seconds each {what} may take (default: 300 smoke, 900 quick, 86400 paper).",
+                help=timeout_help(what),
             ),
             click.option(
                 "--memory-limit",

@@ -62,7 +62,8 @@ class SweepSettings:
         captures, obj: `--captures` / `--object` (`options.resolve_captures`, once the grid is valid).
         profile: the base params' profile.
         sets: the `--set` texts.
-        timeout: seconds each run may take; None: the profile's default.
+        timeout: CPU seconds (per thread) each run may use; None: the profile's default
+            (raised to 3x a plugin's declared cost), each with a wall-clock backstop.
         memory_limit_bytes: each run's memory limit (the harness default when not given).
         executor, workers, address, retry_failed: as `run_sweep` takes them.
         as_json: print JSON instead of the tables.

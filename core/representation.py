@@ -95,6 +95,12 @@ class Representation(ABC, Generic[P]):
         distance_signed: whether `distance` (the `Distance` protocol) is signed.
         resources: what one build needs (`Resources`: CPUs, can use a GPU, memory estimate);
             the Ray executor reserves it per run.
+        expected_cpu_s: optional measured cost of one run per profile, `{"quick": 600.0}`:
+            total CPU seconds (all threads, the build plus the run's evaluation: the 1M-point
+            query, renders, surface points, distance) on the default capture. A run's time
+            limit counts CPU seconds per thread (`resources.build_cpus`); without `--timeout`
+            it is the larger of the profile's default and 3x this cost per thread, so an
+            honest declared cost fits in a third of its limit.
 
     A plugin that cannot work on some captures (silhouette carving inside a room) overrides
     the classmethod `not_applicable(captures) -> str | None` with the reason.
@@ -112,6 +118,8 @@ class Representation(ABC, Generic[P]):
     distance_signed: ClassVar[bool] = False
     #: CPUs, GPU use and a memory estimate of one build (the Ray executor's task resources)
     resources: ClassVar[Resources] = Resources()
+    #: {"smoke" | "quick" | "paper": total CPU seconds of one run, measured}; raises the time limit
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {}
 
     params: P
 

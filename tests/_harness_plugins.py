@@ -3,8 +3,9 @@
 `BallMap` is a minimal but honest representation (a sphere fitted to the depth points), so the
 harness and report tests do not depend on the real plugins. The others fail on purpose in
 `build`, each in a different way the harness must survive. The module's hook registers those
-four; `EXTRA` registers the ones that probe memory, progress and devices (`MemoryMap`,
-`RunawayMap`, `ProgressMap`, `DeviceMap`), for the tests that need them.
+four; `EXTRA` registers the ones that probe memory, progress, devices and time limits
+(`MemoryMap`, `RunawayMap`, `ProgressMap`, `DeviceMap`, `BurnMap`, `CostlyMap`), for the tests
+that need them.
 """
 
 from __future__ import annotations
@@ -12,9 +13,10 @@ from __future__ import annotations
 import ctypes
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Self
+from typing import ClassVar, Self
 
 import numpy as np
 from numpy.typing import NDArray
@@ -198,6 +200,37 @@ class DeviceMap(BallMap):
         device: str = param("cpu", "Torch device.")
 
 
+class BurnMap(BallMap):
+    """A ball map whose build first burns `cpu_s` CPU seconds of its process in one thread."""
+
+    name = "burn_map"
+    description = "Test plugin: burns a given CPU time in build."
+
+    @dataclass(frozen=True)
+    class Params(BallMap.Params):
+        cpu_s: float = param(1.0, "CPU seconds to burn in build (one thread, busy loop).", ge=0)
+
+    def build(self, captures: CaptureSet) -> None:
+        # process_time counts this process's CPU, so a loaded machine lengthens the wall, not the work
+        end = time.process_time() + self.params.cpu_s
+        spins = 0
+        while time.process_time() < end:
+            spins += 1
+        super().build(captures)
+
+
+class CostlyMap(BallMap):
+    """A ball map that declares its cost per profile (`expected_cpu_s`) and has `threads`."""
+
+    name = "costly_map"
+    description = "Test plugin: declares its expected CPU seconds."
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 150.0, "quick": 600.0}
+
+    @dataclass(frozen=True)
+    class Params(BallMap.Params):
+        threads: int = param(0, "Threads the build uses; 0: the class's resources.cpus.", ge=0)
+
+
 @hookimpl
 def repbench_register_representations(registry: object) -> None:
     for cls in (BallMap, CrashMap, HangMap, RaiseMap):
@@ -210,7 +243,7 @@ class _Extra:
     @staticmethod
     @hookimpl
     def repbench_register_representations(registry: object) -> None:
-        for cls in (MemoryMap, RunawayMap, ProgressMap, DeviceMap):
+        for cls in (MemoryMap, RunawayMap, ProgressMap, DeviceMap, BurnMap, CostlyMap):
             registry.add(cls)  # type: ignore[attr-defined]
 
 

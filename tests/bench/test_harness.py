@@ -64,10 +64,10 @@ def test_run_keeps_good_rows_and_says_why_bad_ones_failed(
     captures_dir: Path, test_registry: Registry, tmp_path: Path
 ) -> None:
     out = tmp_path / "run"
-    # one limit for all four: long enough that ball_map finishes on a loaded 2-core machine
-    # (5 s was not), short enough that hang_map's wait stays cheap
+    # one limit for all four, in CPU seconds: ball_map uses under 2 of its 4 however loaded the
+    # machine is; hang_map sleeps, so the wall-clock backstop (4x, 16 s) ends it
     code, stdout, stderr = _run(
-        "--captures", str(captures_dir), "--timeout", "15", "--out", str(out), "--json"
+        "--captures", str(captures_dir), "--timeout", "4", "--out", str(out), "--json"
     )
     assert code == EXIT_PLUGIN_FAILED, stderr
     rows = {r["name"]: r for r in json.loads(stdout)["results"]}
@@ -79,6 +79,7 @@ def test_run_keeps_good_rows_and_says_why_bad_ones_failed(
     assert good["build_s"] >= 0 and good["cpu_s"] >= 0 and good["query_rate"] > 0
     assert good["peak_rss_bytes"] >= good["baseline_rss_bytes"] > 0
     assert good["query_points"] == 1_000_000
+    assert (good["limit_cpu_s"], good["limit_threads"], good["limit_wall_s"]) == (4.0, 1, 16.0)
     # a least-squares sphere fit of exact depth is the sphere: geometry is near perfect
     assert good["iou"] > 0.99
     assert good["chamfer_l1"] < 0.01 and good["fscore"] > 0.99
@@ -89,11 +90,14 @@ def test_run_keeps_good_rows_and_says_why_bad_ones_failed(
 
     assert rows["crash_map"]["status"] == "failed"
     assert rows["crash_map"]["error"] == "crashed: killed by SIGSEGV during build"
-    assert rows["hang_map"]["error"] == "timeout: killed after 15 s (during build)"
+    assert rows["hang_map"]["error"].startswith("wall-clock backstop: killed after ")
+    assert rows["hang_map"]["error"].endswith(
+        " (during build): it sleeps or hangs (its limits: 4 s CPU (CPU seconds / 1 thread), 16 s wall)"
+    )
     assert not psutil.pid_exists(rows["hang_map"]["child_pid"])
     assert rows["raise_map"]["error"] == "build: RuntimeError: deliberate failure in build"
     assert "Traceback" in rows["raise_map"]["traceback"]
-    assert "hang_map: FAILED: timeout" in stderr
+    assert "hang_map: FAILED: wall-clock backstop" in stderr
 
     # the run folder holds every row, the aggregates, the environment, maps, renders and report
     csv_lines = (out / "results.csv").read_text().splitlines()
@@ -199,9 +203,9 @@ def _gone(pid: int) -> bool:
 
 def test_timed_out_child_is_dead(captures_dir: Path, tmp_path: Path) -> None:
     job = PluginJob.from_class(_harness_plugins.HangMap, _harness_plugins.HangMap.Params())
-    row = run_plugin(job, captures_dir, tmp_path, MeasureOptions(timeout_s=2))
+    row = run_plugin(job, captures_dir, tmp_path, MeasureOptions(timeout_s=1, backstop_factor=2))
     # the stage it was in depends on the machine's load; that it is dead does not
-    assert row["error"].startswith("timeout: killed after 2 s (during ")
+    assert row["error"].startswith("wall-clock backstop: killed after ")
     assert isinstance(row["child_pid"], int) and _gone(row["child_pid"])
 
 
