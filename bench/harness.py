@@ -786,6 +786,9 @@ def measure(
     """Build `rep_cls(params)` and fill `out` with its measurements, stage by stage.
 
     `out` is filled in place so that a failure late on keeps what was measured before it.
+    Besides the build's "build_s" and "cpu_s", the evaluation after the save (query,
+    occupancy, renders, surface points, distance) is timed: "eval_s" (wall), "eval_cpu_s"
+    (this process's CPU seconds, all threads) and "eval_stage_s" ({stage: wall seconds}).
     """
     from repbench.core.representation import Distance, HasSurface, Renderable
     from repbench.datasets.formats import load_captures
@@ -820,7 +823,8 @@ def measure(
     out["file_bytes"] = saved.stat().st_size
     out["size_bytes"] = int(rep.size())
 
-    enter("query")
+    clock = _EvalClock(enter, out)
+    clock.enter("query")
     rng = np.random.default_rng(options.seed)
     lo, hi = captures.bounds
     pts = rng.uniform(lo, hi, size=(options.query_points, 3))
@@ -834,28 +838,60 @@ def measure(
 
     gt = captures.ground_truth
     if gt is not None:
-        enter("occupancy")
+        clock.enter("occupancy")
         centres = gt.occupancy_centres()
         pred = np.asarray(rep.query(centres))
         _check_occupancy(pred, len(centres))
         out["iou"] = metrics.occupancy_iou(pred.reshape(gt.occupancy.shape) >= 0.5, gt.occupancy)
 
     if isinstance(rep, Renderable) and captures.test.size:
-        enter("render")
+        clock.enter("render")
         out.update(image_metrics(rep, captures, run_dir, rep_cls.name, options))
     if isinstance(rep, Renderable) and captures.extrapolation.size:
-        enter("render extrapolation")
+        clock.enter("render extrapolation")
         out.update(extrapolation_metrics(rep, captures, run_dir, rep_cls.name, options))
     if isinstance(rep, HasSurface) and gt is not None:
-        enter("surface")
+        clock.enter("surface")
         out.update(geometry_metrics(rep, gt, options))
     if isinstance(rep, Distance) and gt is not None:
         from repbench.bench.distance import score_distance
 
-        enter("distance")
+        clock.enter("distance")
         n = options.query_points if options.distance_points is None else options.distance_points
         # seed + 2: the query points and the geometry subsets use seed and seed + 1
         out.update(score_distance(rep, captures, n, options.seed + 2))
+    clock.finish()
+
+
+class _EvalClock:
+    """Times the evaluation stages of `measure`: wall seconds per stage into
+    `out["eval_stage_s"]` as each ends, and on `finish` "eval_s" and "eval_cpu_s" in all."""
+
+    def __init__(self, enter: Callable[[str], None], out: dict[str, Any]) -> None:
+        self._enter = enter
+        self._stages: dict[str, float] = {}
+        out["eval_stage_s"] = self._stages
+        self._out = out
+        self._stage: str | None = None
+        self._wall0, self._cpu0 = time.perf_counter(), _rusage_cpu()
+        self._t = self._wall0
+
+    def enter(self, name: str) -> None:
+        """End the current stage (if any) and enter `name`."""
+        self._close()
+        self._stage = name
+        self._enter(name)
+
+    def finish(self) -> None:
+        self._close()
+        self._out["eval_s"] = time.perf_counter() - self._wall0
+        self._out["eval_cpu_s"] = _rusage_cpu() - self._cpu0
+
+    def _close(self) -> None:
+        now = time.perf_counter()
+        if self._stage is not None:
+            self._stages[self._stage] = now - self._t
+        self._t = now
 
 
 def applicability(rep_cls: type[Representation], train: Any) -> str | None:

@@ -126,6 +126,7 @@ COST_COLUMNS: tuple[Column, ...] = (
     ("size", lambda r: size_text(r.get("size_bytes"))),
     ("build s", _metric("build_s", 2)),
     ("CPU s", _metric("cpu_s", 2)),
+    ("eval s", _metric("eval_s", 2)),
     ("peak RSS MB", _metric("peak_rss_bytes", 0, MB)),
     ("over baseline MB", _over_baseline),
     ("query Mpt/s", _metric("query_rate", 3, MB)),
@@ -202,6 +203,8 @@ DISTANCE_NOTE = (
     "within 5 cm (a robot's radius), the fraction the map puts 5 cm or more away."
 )
 MEMORY_NOTE = (
+    "build s (wall) and CPU s (all threads) time the build; eval s is the wall time of the "
+    "measurements after it (the query, renders, surface points and distance). "
     "peak RSS is the build's own high-water mark; over baseline is that peak less the child's "
     "memory before the build (the captures and libraries it had loaded)."
 )

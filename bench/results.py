@@ -24,7 +24,9 @@ surface ("whole") when the capture does not say what was seen; the "*_whole" key
 compare with the whole surface. Distance (`bench.distance`, maps with `distance` only):
 "distance_mae", "distance_p95", "distance_mae_near" (metres), "distance_unsafe_free" (a
 fraction), "distance_rate" (points/s). "peak_rss_bytes" is the build's own high-water mark, measured
-as "rss_method" says, beside "baseline_rss_bytes" (RSS just before the build). "limit_cpu_s" (CPU seconds per "limit_threads") and "limit_wall_s" (the
+as "rss_method" says, beside "baseline_rss_bytes" (RSS just before the build). "build_s" and
+"cpu_s" time the build; "eval_s" (wall), "eval_cpu_s" and "eval_stage_s" ({stage: s}) the
+evaluation after it. "limit_cpu_s" (CPU seconds per "limit_threads") and "limit_wall_s" (the
 wall-clock backstop) are the time limits the run had. JSON has no infinity: an infinite value (the PSNR of a
 perfect image) is written as null and its key listed in the row's "infinite" list, from which
 `read_rows` restores `math.inf`.
@@ -56,6 +58,8 @@ COLUMNS = (
     "file_bytes",
     "build_s",
     "cpu_s",
+    "eval_s",
+    "eval_cpu_s",
     "peak_rss_bytes",
     "baseline_rss_bytes",
     "rss_method",

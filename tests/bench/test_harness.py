@@ -80,6 +80,7 @@ def test_run_keeps_good_rows_and_says_why_bad_ones_failed(
     assert good["peak_rss_bytes"] >= good["baseline_rss_bytes"] > 0
     assert good["query_points"] == 1_000_000
     assert (good["limit_cpu_s"], good["limit_threads"], good["limit_wall_s"]) == (4.0, 1, 16.0)
+    assert good["eval_s"] > 0 and good["eval_cpu_s"] > 0 and "query" in good["eval_stage_s"]
     # a least-squares sphere fit of exact depth is the sphere: geometry is near perfect
     assert good["iou"] > 0.99
     assert good["chamfer_l1"] < 0.01 and good["fscore"] > 0.99

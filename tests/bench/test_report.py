@@ -309,6 +309,7 @@ def _rich_row() -> dict[str, object]:
         fscore_whole=0.5,
         baseline_rss_bytes=150 * MB,
         peak_rss_bytes=450 * MB,
+        eval_s=0.5,
         rss_method="VmHWM after clear_refs",
         map_file="maps/voxel_carving.ply",
     )
@@ -368,7 +369,7 @@ def test_report_renders_the_new_fields_and_links_in_both_documents(run_dir: Path
     paths = report.write_report(run_dir)
     md = paths["markdown"].read_text()
     assert (
-        "| voxel_carving | ok | 2.00 MB | 1.00 | 1.00 | 450 | 300 | - | [voxel_carving.ply](maps/voxel_carving.ply) |"
+        "| voxel_carving | ok | 2.00 MB | 1.00 | 1.00 | 0.50 | 450 | 300 | - | [voxel_carving.ply](maps/voxel_carving.ply) |"
         in md
     )
     assert "| voxel_carving | 24.50 ± 1.25 | 23.75 |" in md

@@ -220,13 +220,17 @@ def test_a_bad_declared_cost_is_named(costs: Any, message: str) -> None:
         PluginJob.from_class(Bad, Bad.Params())
 
 
-def test_the_row_records_its_limits(captures_dir: Path, tmp_path: Path) -> None:
+def test_the_row_records_its_limits_and_evaluation_seconds(captures_dir: Path, tmp_path: Path) -> None:
     options = MeasureOptions.for_profile("smoke", **LIGHT)
     row = run_plugin(
         PluginJob.from_class(hp.CostlyMap, hp.CostlyMap.Params()), captures_dir, tmp_path, options
     )
     assert row["status"] == "ok", row["error"]
     assert (row["limit_cpu_s"], row["limit_threads"], row["limit_wall_s"]) == (450.0, 1, 1800.0)
+    stages = row["eval_stage_s"]
+    assert list(stages) == ["query", "occupancy", "render", "surface"]
+    assert all(s >= 0 for s in stages.values())
+    assert row["eval_s"] >= sum(stages.values()) * 0.99 and row["eval_cpu_s"] >= 0
 
 
 @pytest.mark.parametrize(("command", "what"), [("run", "plugin"), ("sweep", "run")])
