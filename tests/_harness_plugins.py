@@ -4,8 +4,8 @@
 harness and report tests do not depend on the real plugins. The others fail on purpose in
 `build`, each in a different way the harness must survive. The module's hook registers those
 four; `EXTRA` registers the ones that probe memory, progress, devices and time limits
-(`MemoryMap`, `RunawayMap`, `ProgressMap`, `DeviceMap`, `BurnMap`, `CostlyMap`), for the tests
-that need them.
+(`MemoryMap`, `RunawayMap`, `ProgressMap`, `DeviceMap`, `BurnMap`, `SleepMap`, `CostlyMap`),
+for the tests that need them.
 """
 
 from __future__ import annotations
@@ -219,6 +219,21 @@ class BurnMap(BallMap):
         super().build(captures)
 
 
+class SleepMap(BallMap):
+    """A ball map whose build first sleeps `sleep_s` seconds (no CPU: a wait or a hang that ends)."""
+
+    name = "sleep_map"
+    description = "Test plugin: sleeps in build."
+
+    @dataclass(frozen=True)
+    class Params(BallMap.Params):
+        sleep_s: float = param(1.0, "Seconds to sleep in build.", ge=0)
+
+    def build(self, captures: CaptureSet) -> None:
+        time.sleep(self.params.sleep_s)
+        super().build(captures)
+
+
 class CostlyMap(BallMap):
     """A ball map that declares its cost per profile (`expected_cpu_s`) and has `threads`."""
 
@@ -243,7 +258,7 @@ class _Extra:
     @staticmethod
     @hookimpl
     def repbench_register_representations(registry: object) -> None:
-        for cls in (MemoryMap, RunawayMap, ProgressMap, DeviceMap, BurnMap, CostlyMap):
+        for cls in (MemoryMap, RunawayMap, ProgressMap, DeviceMap, BurnMap, SleepMap, CostlyMap):
             registry.add(cls)  # type: ignore[attr-defined]
 
 

@@ -112,50 +112,54 @@ def _used(error: str) -> tuple[float, float]:
 
 @needs_affinity
 def test_a_build_within_its_cpu_limit_survives_a_busy_core(captures_dir: Path, tmp_path: Path) -> None:
-    # 1.2 CPU s of build plus ~0.6 of imports and measurements, within 2.5; at a third of a
-    # core the build alone takes ~3.6 s of wall, beyond the CPU limit. The backstop is widened
-    # so that other load on the machine cannot end it either.
-    options = MeasureOptions(timeout_s=2.5, backstop_factor=10, **LIGHT)
+    # 1.2 CPU s of build plus 0.6-1 of imports, capture loading and measurements, within 3;
+    # at a third of a core or less the build alone takes 3.6 s of wall or more, beyond the CPU
+    # limit. The backstop is widened so that other load on the machine cannot end it either.
+    options = MeasureOptions(timeout_s=3.0, backstop_factor=10, **LIGHT)
     with busy_core() as busy:
         row = run_plugin(_burn(1.2), captures_dir, tmp_path, options, busy.progress)
     assert row["status"] == "ok", row["error"]
     assert len(busy.procs) == HOGS
     assert row["cpu_s"] >= 1.2
     # the point of the test: its wall time alone would have been over the limit
-    assert row["build_s"] > row["limit_cpu_s"] == 2.5
-    assert row["limit_wall_s"] == 25.0 and row["limit_threads"] == 1
+    assert row["build_s"] > row["limit_cpu_s"] == 3.0
+    assert row["limit_wall_s"] == 30.0 and row["limit_threads"] == 1
 
 
 @needs_affinity
 def test_a_build_over_its_cpu_limit_is_killed_near_the_limit(captures_dir: Path, tmp_path: Path) -> None:
-    # 8 CPU s of build against a 1.5 s limit: killed in build, once the CPU counted reaches
-    # 1.5 s (and not later: a limit read as minutes would let the build finish)
-    options = MeasureOptions(timeout_s=1.5, backstop_factor=10, **LIGHT)
+    # 8 CPU s of build against a 2 s limit: killed in build, once the CPU counted reaches 2 s
+    # (and not later: a limit read as minutes would let the build finish)
+    options = MeasureOptions(timeout_s=2.0, backstop_factor=10, **LIGHT)
     with busy_core() as busy:
         row = run_plugin(_burn(8.0), captures_dir, tmp_path, options, busy.progress)
     assert row["status"] == "failed" and row["stage"] == "build", row["error"]
     assert len(busy.procs) == HOGS
     cpu, wall = _used(row["error"])
     # the parent samples every POLL_S; on a third of a core a few polls add little CPU
-    assert 1.5 <= cpu <= 1.5 + 5 * POLL_S
+    assert 2.0 <= cpu <= 2.0 + 5 * POLL_S
     assert wall < row["limit_wall_s"]
     assert row["child_cpu_s"] < 8.0  # it never finished burning
     assert not psutil.pid_exists(row["child_pid"]) or psutil.Process(row["child_pid"]).status() == "zombie"
 
 
 def test_a_build_that_sleeps_is_ended_by_the_wall_backstop(captures_dir: Path, tmp_path: Path) -> None:
-    # HangMap sleeps in build: no CPU, so only the backstop (4x the 1 s limit) ends it
-    options = MeasureOptions(timeout_s=1.0, **LIGHT)
-    row = run_plugin(PluginJob.from_class(hp.HangMap, hp.HangMap.Params()), captures_dir, tmp_path, options)
-    assert row["status"] == "failed" and row["stage"] == "build"
+    # a 20 s sleep in build: no CPU, so only the backstop (2x the 2.5 s limit here; the default
+    # factor is checked with the default limits) ends it, long before the sleep would (a
+    # backstop read as minutes lets the build finish). The stage it was in when the backstop
+    # came depends on the machine's load (importing and loading take seconds then).
+    options = MeasureOptions(timeout_s=2.5, backstop_factor=2, **LIGHT)
+    job = PluginJob.from_class(hp.SleepMap, hp.SleepMap.Params(sleep_s=20.0))
+    row = run_plugin(job, captures_dir, tmp_path, options)
+    assert row["status"] == "failed", "the backstop did not end the sleep"
     m = re.fullmatch(
-        r"wall-clock backstop: killed after ([\d.]+) s wall, ([\d.]+) CPU s \(during build\): it sleeps "
-        r"or hangs \(its limits: 1 s CPU \(CPU seconds / 1 thread\), 4 s wall\)",
+        r"wall-clock backstop: killed after ([\d.]+) s wall, ([\d.]+) CPU s \(during [a-z ]+\): it "
+        r"sleeps or hangs \(its limits: 2.5 s CPU \(CPU seconds / 1 thread\), 5 s wall\)",
         row["error"],
     )
     assert m is not None, row["error"]
-    assert 4.0 <= float(m.group(1)) < 4.0 + 2.0 and float(m.group(2)) < 1.0
-    assert row["limit_wall_s"] == 4.0 == WALL_BACKSTOP_FACTOR * row["limit_cpu_s"]
+    assert 5.0 <= float(m.group(1)) < 5.0 + 2.0 and float(m.group(2)) < 2.5
+    assert row["limit_wall_s"] == 5.0
     assert not psutil.pid_exists(row["child_pid"]) or psutil.Process(row["child_pid"]).status() == "zombie"
 
 
