@@ -30,6 +30,7 @@ from repbench.bench.results import (
 )
 from repbench.bench.tables import Cell, Link, markdown_table
 from repbench.core.atomic import write_text
+from repbench.core.errors import InputError
 from repbench.core.metrics import format_metric
 
 # (header, cell function) columns; a cell function gets the row and returns text or a Link
@@ -611,10 +612,40 @@ def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
     return save_figure(fig, path)
 
 
-def figure_views(folder: RunFolder, rows: list[dict[str, Any]], views: list[int], path: Path) -> Path | None:
-    """Grid: one row per held-out view, ground truth first, then every plugin that rendered it."""
+# a saved render is a held-out view of the capture, at most the capture's 4096-pixel side
+MAX_RENDER_SIDE = 4096
+
+
+def _render_image(path: Path) -> Any:
+    """The RGB pixels of a saved render, its size checked from the PNG header before decoding
+    (a header claiming 60000x60000 would make Pillow allocate gigabytes, or raise its
+    DecompressionBombError).
+
+    Raises:
+        InputError: not an image, or larger than any render repbench writes.
+    """
     from PIL import Image
 
+    try:
+        with Image.open(path) as im:
+            w, h = im.size
+            if max(w, h) > MAX_RENDER_SIDE:
+                raise InputError(
+                    f"{path}: a render of {w}x{h} pixels, over the {MAX_RENDER_SIDE} a capture holds"
+                )
+            return im.convert("RGB")
+    except InputError:
+        raise
+    except Image.DecompressionBombError as exc:  # Image.open refuses the header itself
+        raise InputError(
+            f"{path}: a render larger than the {MAX_RENDER_SIDE}x{MAX_RENDER_SIDE} a capture holds ({exc})"
+        ) from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable render ({type(exc).__name__}: {exc})") from None
+
+
+def figure_views(folder: RunFolder, rows: list[dict[str, Any]], views: list[int], path: Path) -> Path | None:
+    """Grid: one row per held-out view, ground truth first, then every plugin that rendered it."""
     names = [r["name"] for r in rows if folder.render_path(r["name"], views[0]).is_file()] if views else []
     if not views or not folder.render_path("ground_truth", views[0]).is_file():
         return None
@@ -628,8 +659,7 @@ def figure_views(folder: RunFolder, rows: list[dict[str, Any]], views: list[int]
             ax = axes[r][c]
             p = folder.render_path(name, v)
             if p.is_file():
-                with Image.open(p) as im:
-                    ax.imshow(im.convert("RGB"), interpolation="nearest")
+                ax.imshow(_render_image(p), interpolation="nearest")
             ax.set_xticks([])
             ax.set_yticks([])
             if r == 0:

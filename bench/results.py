@@ -43,8 +43,10 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from repbench.bench.run_schema import Row, RunInfo
 from repbench.core.atomic import file_in_the_way, write_json, write_text
 from repbench.core.errors import CaptureError, InputError
+from repbench.core.schema import validate
 from repbench.datasets.safe_read import read_json
 
 # the columns of results.csv, in order; rows may hold more keys (results.json keeps them all)
@@ -195,8 +197,15 @@ class RunFolder:
 
     # reading -----------------------------------------------------------------
     def read_run_info(self) -> dict[str, Any]:
-        """run.json, or {} when absent (a run folder made by an older or another tool)."""
-        return read_json_object(self.root / "run.json", "a run file", missing_ok=True)
+        """run.json, or {} when absent (a run folder made by an older or another tool).
+
+        Raises:
+            InputError: a run.json whose fields have the wrong type or range (`run_schema`).
+        """
+        path = self.root / "run.json"
+        info = read_json_object(path, "a run file", missing_ok=True)
+        validate(RunInfo, info, path)
+        return info
 
     def read_environment(self) -> dict[str, Any]:
         """environment.json, or {} when absent."""
@@ -208,7 +217,7 @@ class RunFolder:
             return []
         rows = {}
         for path in sorted(self.results_dir.glob("*.json")):
-            rows[path.stem] = decode_row(read_json_object(path, "a result file"))
+            rows[path.stem] = read_row(path, "a result file")
         if order is None:
             order = [p["name"] for p in self.read_run_info().get("plugins", [])]
         ranked = [n for n in order if n in rows] + sorted(n for n in rows if n not in order)
@@ -271,6 +280,17 @@ def csv_cell(value: Any, text: Callable[[Any], str] = str) -> str:
     if isinstance(value, dict | list):
         return json.dumps(value, sort_keys=True)
     return text(value)
+
+
+def read_row(path: Path, what: str) -> dict[str, Any]:
+    """One result row from `path`, checked against `run_schema.Row`, infinities restored.
+
+    Raises:
+        InputError: not JSON, not an object, or a field of the wrong type or range.
+    """
+    row = read_json_object(path, what)
+    validate(Row, row, path)
+    return decode_row(row)
 
 
 def read_json_object(path: Path, what: str, *, missing_ok: bool = False) -> dict[str, Any]:

@@ -13,7 +13,7 @@ from collections.abc import Generator, Mapping
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.results import STATUS_NOT_APPLICABLE, decode_row, encode_row, read_json_object
+from repbench.bench.results import STATUS_NOT_APPLICABLE, encode_row, read_json_object, read_row
 from repbench.core.atomic import file_in_the_way, write_json
 from repbench.core.errors import InputError
 
@@ -167,7 +167,7 @@ class SweepFolder:
         """
         if not self.runs_dir.is_dir():
             return []
-        return [decode_row(read_json_object(p, "a run result")) for p in sorted(self.runs_dir.glob("*.json"))]
+        return [read_row(p, "a run result") for p in sorted(self.runs_dir.glob("*.json"))]
 
     def finished_ids(self, *, include_failed: bool = True) -> set[str]:
         """Run ids that have a row (those that failed too, unless `include_failed` is False)."""

@@ -227,7 +227,8 @@ def parse_size(text: str) -> tuple[int, int]:
             the other capture options (`InputError`, naming width or height).
     """
     parts = str(text).lower().split("x")
-    if len(parts) in (1, 2) and all(p.strip().isdigit() for p in parts):
+    # ASCII digits only: str.isdigit is also true for "²", which int() refuses
+    if len(parts) in (1, 2) and all(p.strip().isascii() and p.strip().isdigit() for p in parts):
         w = int(parts[0])
         return w, int(parts[-1])
     raise click.BadParameter(f"{text!r}: expected N or WxH pixels, e.g. 100 or 640x480")

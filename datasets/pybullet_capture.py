@@ -207,6 +207,8 @@ def _check_options(opts: CaptureOptions) -> None:
             (opts.views + _num_extrapolation(opts), opts.width, opts.height),
             f"{total} pixels in all is over the {MAX_TOTAL_PIXELS} limit; use fewer --views or a smaller --size",
         )
+    if isinstance(opts.seed, bool) or not isinstance(opts.seed, int) or not 0 <= opts.seed < 2**32:
+        raise bad("seed", opts.seed, "must be an integer in 0..2^32-1 (--seed)")
     if not 0 < opts.fov_deg < 180:
         raise bad("fov_deg", opts.fov_deg, "vertical field of view must be in (0, 180) degrees")
     if opts.radius is not None and not (math.isfinite(opts.radius) and opts.radius > 0):
@@ -261,8 +263,10 @@ def _check_path_options(opts: CaptureOptions, bad: Callable[[str, Any, str], Inp
         raise bad("path", opts.path, f"unknown camera path; one of {', '.join(PATHS)} (--path)")
     if not (finite(opts.orbit_elevation_deg) and -90 < opts.orbit_elevation_deg < 90):
         raise bad("orbit_elevation_deg", opts.orbit_elevation_deg, "must be in (-90, 90) degrees")
-    if opts.camera_height is not None and not finite(opts.camera_height):
-        raise bad("camera_height", opts.camera_height, "must be a finite height in metres")
+    if opts.camera_height is not None and not (
+        finite(opts.camera_height) and abs(opts.camera_height) <= MAX_COORD_M
+    ):
+        raise bad("camera_height", opts.camera_height, f"must be a finite height within {MAX_COORD_M:g} m")
     if not (finite(opts.wrist_tilt_deg) and 0 < opts.wrist_tilt_deg < 90):
         raise bad("wrist_tilt_deg", opts.wrist_tilt_deg, "must be in (0, 90) degrees below the horizontal")
     if not (finite(opts.frame_rate_hz) and opts.frame_rate_hz > 0):

@@ -62,6 +62,8 @@ NOISE_KEY = 0x6E6F6973  # "nois"
 DEPTH_STREAM, RGB_STREAM, POSE_STREAM = 0, 1, 2
 MAX_THETA_DEG = 80.0  # Nguyen et al. fit theta up to about 80 degrees; beyond, the term diverges
 UNITS = ("m", "relative")
+MAX_EDGE_WIDTH_PX = 4096  # the capture's largest image side
+MAX_NOISE_VALUE = 1e6
 MAX_NOISE_FILE_BYTES = 1 << 16  # a noise file is a preset and a few numbers
 # fields that are standard deviations (or a variance gain) and grow with `scale`
 _AMPLITUDES = ("axial_base", "axial_quad", "axial_angle", "lateral_px", "lateral_angle_px")
@@ -174,6 +176,12 @@ def _validate(model: SensorNoise) -> None:
             raise bad(f.name, "must be a finite number >= 0")
     if not isinstance(model.edge_width, int):
         raise bad("edge_width", "must be a whole number of pixels")
+    if model.edge_width > MAX_EDGE_WIDTH_PX:
+        raise bad("edge_width", f"must be at most {MAX_EDGE_WIDTH_PX} pixels (the largest image side)")
+    for f in fields(model):  # amplitudes and ranges: no sensor's is anywhere near 1e6 (m or px)
+        v = getattr(model, f.name)
+        if isinstance(v, float | int) and not isinstance(v, bool) and v > MAX_NOISE_VALUE:
+            raise bad(f.name, f"must be at most {MAX_NOISE_VALUE:g}")
     if model.edge_dropout > 1:
         raise bad("edge_dropout", "is a probability, in [0, 1]")
     if model.edge_jump <= 0:
