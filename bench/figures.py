@@ -52,9 +52,31 @@ def size_and_quality(row: Mapping[str, Any], key: str, scale: float) -> tuple[fl
     return float(size) / MB, float(value) * scale
 
 
+def decimal_log_formatter() -> Any:
+    """A log axis' tick labels as plain decimals ("0.3", "2", "40"), on the ticks matplotlib's
+    `LogFormatter` would label.
+
+    On an axis spanning less than a decade matplotlib labels the minor ticks as well, in
+    scientific notation ("3x10^-1") by default: those labels are wide enough to overprint their
+    neighbours on a narrow panel. The choice of ticks stays matplotlib's; only the text is
+    shorter.
+    """
+    from matplotlib.ticker import LogFormatter
+
+    class DecimalLogFormatter(LogFormatter):
+        def __call__(self, x: float, pos: int | None = None) -> str:
+            # the parent returns "" for the ticks it leaves unlabelled
+            return f"{x:g}" if super().__call__(x, pos) else ""
+
+    return DecimalLogFormatter(labelOnlyBase=False)
+
+
 def style_size_axes(ax: Any, label: str) -> None:
-    """A size-against-quality panel's axes: log size in MB across, `label` up, a light grid."""
+    """A size-against-quality panel's axes: log size in MB across (decimal tick labels, see
+    `decimal_log_formatter`), `label` up, a light grid."""
     ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(decimal_log_formatter())
+    ax.xaxis.set_minor_formatter(decimal_log_formatter())
     ax.set_xlabel(SIZE_LABEL)
     ax.set_ylabel(label)
     ax.grid(True, alpha=0.3)
