@@ -47,7 +47,7 @@ CLAIMS = (
 # the paper's capture protocol: what a run must match to be set beside it
 PAPER_OBJECT = "r2d2.urdf"
 PAPER_VIEWS = 106
-PAPER_IMAGE = [100, 100]
+PAPER_IMAGE = [100, 100]  # (height, width), as `CaptureSet.image_size`
 PAPER_CAMERA_PATH = "hemisphere"
 PAPER_FOV_DEG = 17.70
 PAPER_PROFILE = "paper"
@@ -92,6 +92,21 @@ def paper_psnr(plugin: str, factors: Mapping[str, Any]) -> float | None:
         if (s, L) == key[::2] and math.isclose(lr, key[1], rel_tol=1e-9):
             return v
     return None
+
+
+def image_size_text(size: Any) -> str:
+    """A run's `image_size` (height, width) as `WxH`, the order `repbench capture --size` takes.
+
+    Args:
+        size: the run record's `[height, width]` pixels; anything else prints as given.
+
+    Returns:
+        e.g. "96x80" for a `--size 96x80` capture (80 rows of 96 pixels); "unknown" when empty.
+    """
+    values = list(size or [])
+    if len(values) == 2:
+        return f"{values[1]}x{values[0]}"
+    return "x".join(map(str, values)) or "unknown"
 
 
 def paper_status(value: float | None) -> str | None:
@@ -145,8 +160,7 @@ def paper_caveats(info: dict[str, Any]) -> list[str]:
         out.append(f"{caps.get('views', 'unknown')} views, not {PAPER_VIEWS}")
     size = list(caps.get("image_size") or [])
     if size != PAPER_IMAGE:
-        shown = "x".join(map(str, size)) or "unknown"
-        out.append(f"{shown} px images, not {'x'.join(map(str, PAPER_IMAGE))}")
+        out.append(f"{image_size_text(size)} px images, not {image_size_text(PAPER_IMAGE)}")
     path = _camera_path(meta)
     if path is not None and path != PAPER_CAMERA_PATH:
         out.append(f"camera path {path}, not the paper's {PAPER_CAMERA_PATH}")

@@ -20,7 +20,14 @@ from pathlib import Path
 from typing import Any
 
 from repbench.bench.figures import QUALITY_PANELS, pyplot, save_figure, size_and_quality, style_size_axes
-from repbench.bench.paper import CLAIMS, MB, PAPER_NERF_TABLE_TIME_S, PAPER_ROWS, paper_caveats
+from repbench.bench.paper import (
+    CLAIMS,
+    MB,
+    PAPER_NERF_TABLE_TIME_S,
+    PAPER_ROWS,
+    image_size_text,
+    paper_caveats,
+)
 from repbench.bench.results import (
     STATUS_NOT_APPLICABLE,
     STATUS_OK,
@@ -685,7 +692,7 @@ def _context(folder: RunFolder) -> dict[str, Any]:
         (
             "captures",
             f"{caps.get('path', '?')} ({meta.get('object', 'object ?')}, {caps.get('views', '?')} views "
-            f"of {'x'.join(map(str, caps.get('image_size', [])))}, {len(caps.get('test', []))} held out)",
+            f"of {image_size_text(caps.get('image_size'))}, {len(caps.get('test', []))} held out)",
         ),
         ("profile", str(info.get("profile", "?"))),
         (

@@ -16,6 +16,7 @@ from PIL import Image
 
 from repbench.bench import paper, report
 from repbench.bench.results import RunFolder, decode_row, encode_row
+from repbench.core.analytic import analytic_captures
 
 MB = 1_000_000
 
@@ -247,6 +248,20 @@ def test_a_non_paper_run_labels_the_paper_table_and_conclusion(run_dir: Path) ->
     assert "recomputed from our numbers (not comparable with the paper: see above):" in md
     page = report.render_html(RunFolder(run_dir), {})
     assert 'id="caveat"' in page and "(not comparable)</h2>" in page
+
+
+def test_a_non_square_capture_is_written_width_by_height(run_dir: Path) -> None:
+    # a `--size 24x16` capture: 16 rows of 24 pixels, so image_size is (16, 24)
+    caps = analytic_captures("sphere", size=0.5, views=4, width=24, height=16)
+    assert caps.image_size == (16, 24)
+    folder = RunFolder(run_dir)
+    info = folder.read_run_info()
+    info["captures"] = {**info["captures"], "views": 4, "image_size": list(caps.image_size)}
+    folder.write_run_info(info)
+    md = report.render_markdown(folder, {})
+    assert "4 views of 24x16," in md and "16x24" not in md
+    assert "24x16 px images, not 100x100" in md
+    assert paper.image_size_text([]) == "unknown"
 
 
 def test_a_paper_protocol_run_has_no_caveat_in_the_report(run_dir: Path) -> None:
