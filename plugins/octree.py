@@ -429,13 +429,15 @@ class Octree(Representation[OctreeParams]):
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike[str]) -> Path:
-        """Write the OctoMap binary `.bt` file (maximum-likelihood occupancy), atomically."""
+        """Write the OctoMap `.ot` stream of the ColorOcTree (`tree.write()`: per node a float
+        log-odds, an RGB colour and a child byte; maximum-likelihood occupancy, pruned),
+        atomically. Not the 2-bit `.bt` binary, which has no colour."""
         with atomic_path(path) as tmp:
             tmp.write_bytes(self._file)
         return Path(path)
 
     def size(self) -> int:
-        """Bytes of the `.bt` file (kept in memory since the build)."""
+        """Bytes of the `.ot` file `save` writes (the stream is kept in memory since the build)."""
         return len(self._file)
 
     @classmethod
