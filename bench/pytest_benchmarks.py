@@ -33,8 +33,6 @@ QUERY_ROUNDS = 5
 RENDER_ROUNDS = 3
 # views of the render group: the first held-out views, the same for every plugin
 RENDER_VIEWS = 3
-# points asked of surface_points and taken of the ground truth for Chamfer and F-score
-QUALITY_POINTS = 20_000
 QUERY_SEED = 0
 
 
@@ -130,7 +128,8 @@ def _common_info(bench_setup: Setup) -> dict[str, Any]:
 
 
 def test_build(benchmark: Any, bench_setup: Setup, plugin: str) -> None:
-    """`build` on the shared capture; extra_info: size, build_info and surface quality."""
+    """`build` on the shared capture; extra_info: size, build_info and surface quality (with the
+    point counts it was measured from, see `_quality`)."""
     benchmark.group = "build"
     t0 = time.perf_counter()
     warm = _new(bench_setup, plugin)
@@ -157,13 +156,20 @@ def test_build(benchmark: Any, bench_setup: Setup, plugin: str) -> None:
 
 
 def _quality(rep: Representation[Any], bench_setup: Setup) -> dict[str, Any]:
-    """Chamfer-L1 (m) and F-score of a `HasSurface` map against the capture's ground truth."""
+    """Chamfer-L1 (m) and F-score of a `HasSurface` map against the capture's ground truth,
+    from as many points as `repbench run` takes in the same profile (`MeasureOptions`'
+    `surface_points` of the map, at most `gt_points` of the ground truth), so a map's Chamfer
+    here is its Chamfer in the run; both counts go into extra_info beside it."""
     gt = bench_setup.captures.ground_truth
     if gt is None or not isinstance(rep, HasSurface):
         return {}
-    options = MeasureOptions(surface_points=QUALITY_POINTS, gt_points=QUALITY_POINTS)
+    options = MeasureOptions.for_profile(bench_setup.profile)
     scores = geometry_metrics(rep, gt, options)
-    return {k: scores[k] for k in ("chamfer_l1", "fscore", "fscore_threshold", "geometry_reference")}
+    return {
+        **{k: scores[k] for k in ("chamfer_l1", "fscore", "fscore_threshold", "geometry_reference")},
+        "surface_points": options.surface_points,
+        "gt_points": options.gt_points,
+    }
 
 
 def test_query(benchmark: Any, bench_setup: Setup, plugin: str) -> None:

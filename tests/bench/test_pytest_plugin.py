@@ -9,8 +9,10 @@ from pathlib import Path
 
 import pytest
 
+from repbench.bench.harness import MeasureOptions, geometry_metrics
 from repbench.core.analytic import analytic_captures
 from repbench.datasets.formats import load_captures, save_captures
+from repbench.plugins.point_cloud import PointCloud
 
 pytest_plugins = ["pytester"]
 
@@ -88,8 +90,17 @@ def test_two_plugins_side_by_side_in_groups_and_json(pytester: pytest.Pytester, 
         for g in ("build", "query (500 points)", "render (2 views)")
         for p in ("point_cloud", "convex_hull")
     }
+    # the same Chamfer as `repbench run` gives the same map: the run's point counts
+    caps = load_captures(tiny_capture)
+    cloud = PointCloud(PointCloud.profile_params("smoke"))
+    cloud.build(caps)
+    assert caps.ground_truth is not None
+    run_scores = geometry_metrics(cloud, caps.ground_truth, MeasureOptions.for_profile("smoke"))
+    assert by["build", "point_cloud"]["extra_info"]["chamfer_l1"] == pytest.approx(run_scores["chamfer_l1"])
     for p in ("point_cloud", "convex_hull"):
         build = by["build", p]
+        assert build["extra_info"]["surface_points"] == MeasureOptions().surface_points
+        assert build["extra_info"]["gt_points"] == MeasureOptions().gt_points
         assert build["stats"]["rounds"] == 3  # cheap: several rounds after a warm-up build
         assert build["extra_info"]["size_bytes"] > 0
         assert 0.0 <= build["extra_info"]["fscore"] <= 1.0 and build["extra_info"]["chamfer_l1"] > 0
