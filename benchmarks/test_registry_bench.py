@@ -68,6 +68,7 @@ def _quality(rep: Representation, captures: CaptureSet, tmp: Path) -> dict[str, 
         if isinstance(rep, HasSurface):
             g = geometry_metrics(rep, gt, opts)
             out.update({k: g[k] for k in ("chamfer_l1", "fscore", "precision", "recall")})
+            out.update(surface_points=opts.surface_points, gt_points=opts.gt_points)  # the run's counts
     return {k: _finite(v) for k, v in out.items()}
 
 
