@@ -6,8 +6,35 @@ down-sample, statistical outlier removal). Normals are estimated with Open3D
 each point: every raw sample carries the unit direction to its camera, down-sampling averages
 them per voxel, and a normal whose dot product with that direction is negative is flipped.
 Open3D's `create_from_point_cloud_poisson` then meshes the oriented cloud (one thread: see
-`poisson`), and the vertices whose Poisson density is below the `trim_quantile` quantile are
-removed, which cuts away the surface Poisson invents where no camera looked.
+`poisson`), and the mesh is trimmed to the surface the input supports.
+
+Trim rule: a vertex is kept when it lies within `trim_distance` (2) point spacings of the
+nearest point of the cloud Poisson meshed (a scipy cKDTree), the spacing being the larger of
+the cloud's median nearest-neighbour distance (at least the down-sampling voxel) and the
+finest Poisson cell (`poisson_cell`), and when its Poisson density is not below the
+`trim_quantile` (2 %) quantile; a triangle is kept when its three vertices are. So no
+surface is farther than 2 spacings from an input point. The watertight Poisson surface
+closes every region no camera saw (the underside of a table top, the inner faces of its
+legs) with surface far from any input point, which a low density quantile leaves in.
+Measured on the quick profile (F-score at 1 % of the diagonal, PSNR on the held-out views):
+
+- table (pybullet_data `table/table.urdf`, 1.65 m, 48 views of 96x72, 30 degrees): density
+  trim alone F 0.678, 16.4 dB (blobs under the top); within 1, 1.5, 2, 3 spacings F 0.971,
+  0.973, 0.969, 0.949 and 27.9, 28.0, 26.8, 25.3 dB; a density quantile of 0.2 instead
+  F 0.972, 28.3 dB.
+- R2D2 (the default capture, 1 m): F 0.970, 25.6 dB untrimmed; 0.985, 0.986, 0.983, 0.975
+  and 25.8, 25.8, 25.7, 25.6 dB; the 0.2 density quantile eats into the seen surface there
+  (F 0.949, 22.7 dB), so the rule is the distance, not a quantile.
+- tray (`tray/traybox.urdf`, 0.65 m, a thin-walled box): F 0.969, 22.4 dB untrimmed; 0.999
+  and 0.997, 26.4 and 26.1 dB within 1.5 and 2 spacings.
+- duck (`duck_vhacd.urdf`, 9 cm, seen nearly all round): F 0.965, 32.0 dB untrimmed; 0.958,
+  0.962, 0.964 and 32.2, 32.1, 32.1 dB within 1.5, 2 and 2.5 spacings (little to remove).
+
+2 rather than 1.5 spacings: a sparse cloud (few or small views) has gaps of more than three
+median spacings on seen surface, which 1.5 would open (tests/plugins/test_distance.py's
+12-view 32x32 sphere). Both lengths scale with the object. The trimmed mesh is open where no
+camera looked: see `PoissonMesh` for what `query` does there; `render`, `surface_points`
+and `distance` use the trimmed mesh as it is (the distance is unsigned).
 
 The cloud's down-sampling voxel is `voxel_size` metres or, by default, `voxel_fraction` (1 %)
 of the scene bounds' longest side, and Poisson's depth is relative to the cloud's extent, so
@@ -59,10 +86,30 @@ from repbench.plugins._raycast import raycasting_scene, render_mesh
 #: normals are fitted to the neighbours within this many point spacings (at most NORMAL_MAX_NN)
 NORMAL_RADIUS_FACTOR = 3.0
 NORMAL_MAX_NN = 30
-#: rays per occupancy query (odd): the majority of the parity votes decides, see `query`
-OCCUPANCY_RAYS = 3
-#: fixed ray directions of `query_reference` (not axis-aligned, so they rarely graze edges)
-REFERENCE_DIRS = np.array([[0.48, 0.6, 0.64], [-0.8, 0.36, 0.48], [0.28, -0.96, 0.0]])
+#: PoissonRecon's bounding cube over the cloud's bounding box (Open3D's `scale` default)
+POISSON_SCALE = 1.1
+#: rays per occupancy query (odd): the majority of their parity votes decides, see `query`
+OCCUPANCY_RAYS = 9
+
+
+def sphere_directions(n: int) -> NDArray[np.float64]:
+    """`n` unit vectors spread evenly over the sphere (a Fibonacci lattice, turned by 0.3 rad so
+    that none lies in an axis plane, where it would graze the edges of axis-aligned faces).
+
+    Returns:
+        (n, 3) float64 unit vectors, the same for every call.
+    """
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    phi = np.pi * (1.0 + 5.0**0.5) * i + 0.3
+    r = np.sqrt(1.0 - z * z)
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+#: the fixed ray directions of `query` and `query_reference`
+OCCUPANCY_DIRS = sphere_directions(OCCUPANCY_RAYS)
+#: points per batch of `query`'s ray casts (a 24 MB float32 ray buffer)
+QUERY_CHUNK = 1 << 20
 
 
 def poisson(
@@ -124,15 +171,55 @@ def oriented_normals(cloud: CloudData, radius: float) -> NDArray[np.float64]:
     return n
 
 
+def poisson_cell(points: NDArray[np.float64], depth: int) -> float:
+    """Edge of the finest Poisson octree cell, metres: PoissonRecon's cube is POISSON_SCALE times
+    the cloud's longest bounding-box side, split 2^depth times per side."""
+    return float(POISSON_SCALE * np.ptp(points, axis=0).max() / 2**depth)
+
+
+def near_input(
+    vertices: NDArray[np.float64], points: NDArray[np.float64], max_distance: float
+) -> NDArray[np.bool_]:
+    """Vertices within `max_distance` metres of their nearest input point (scipy cKDTree).
+
+    Args:
+        vertices: (V, 3) mesh vertices, metres.
+        points: (N, 3) the cloud Poisson meshed, metres.
+        max_distance: the largest kept distance, metres; <= 0 or inf keeps every vertex.
+
+    Returns:
+        (V,) bool.
+    """
+    from scipy.spatial import cKDTree
+
+    if not max_distance > 0 or not np.isfinite(max_distance) or len(vertices) == 0:
+        return np.ones(len(vertices), bool)
+    # the upper bound stops each search at the threshold: the far vertices report inf
+    d, _ = cKDTree(points).query(vertices, k=1, distance_upper_bound=max_distance * (1 + 1e-9))
+    return np.asarray(d <= max_distance)
+
+
 def trim(
-    vertices: NDArray[np.float64], faces: NDArray[np.int64], densities: NDArray[np.float64], quantile: float
+    vertices: NDArray[np.float64],
+    faces: NDArray[np.int64],
+    densities: NDArray[np.float64],
+    quantile: float,
+    near: NDArray[np.bool_] | None = None,
 ) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
-    """Drop the vertices below the `quantile` quantile of the densities, and their faces.
+    """Drop the vertices below the `quantile` quantile of the densities or not in `near`, and
+    every face that touches a dropped vertex.
+
+    Args:
+        vertices, faces, densities: Poisson's output, (V, 3), (F, 3) and (V,).
+        quantile: density quantile in [0, 1); 0 keeps every density.
+        near: (V,) bool of the vertices close enough to the input (`near_input`); None: all.
 
     Returns:
         keep (V,) bool of kept vertices, faces (F', 3) int64 re-indexed into the kept ones.
     """
     keep = np.ones(len(vertices), bool) if quantile <= 0 else densities >= np.quantile(densities, quantile)
+    if near is not None:
+        keep &= near
     remap = (np.cumsum(keep) - 1).astype(np.int64)
     faces = faces[keep[faces].all(1)]
     return keep, remap[faces]
@@ -177,21 +264,38 @@ class PoissonMeshParams(CloudParams):
     trim_quantile: float = param(
         0.02, "Drop vertices below this quantile of the Poisson density.", ge=0.0, lt=1.0
     )
+    trim_distance: float = param(
+        2.0,
+        "Drop vertices farther from the cloud than this many point spacings (the larger of the "
+        "cloud's median spacing and the finest Poisson cell); 0 keeps them.",
+        ge=0.0,
+        le=100.0,
+    )
 
 
 class PoissonMesh(Representation[PoissonMeshParams]):
-    """Screened Poisson mesh of the filtered, camera-oriented ray-cast cloud, low density trimmed.
+    """Screened Poisson mesh of the filtered, camera-oriented ray-cast cloud, trimmed to the
+    surface near the input (see the module docstring).
 
-    Query: a point is inside when the majority of OCCUPANCY_RAYS (3) rays from it cross the
-    mesh an odd number of times (Open3D `RaycastingScene.compute_occupancy`, nsamples=3), so
-    the answer is 0 or 1. A trimmed Poisson mesh is not watertight (it is open where no
-    camera looked, e.g. under the object), so one ray can escape through a hole; the vote
-    over three directions makes a wrong answer need two escaping rays. `query_reference` is
-    the same vote in plain NumPy over three fixed directions.
+    Query: a point is inside when the majority of OCCUPANCY_RAYS (9) rays from it, along the
+    fixed, evenly spread OCCUPANCY_DIRS, cross the mesh an odd number of times (Open3D
+    `RaycastingScene.count_intersections`), so the answer is 0 or 1. The trimmed mesh is
+    open where no camera looked (under the object, the hidden side of a thin part), so a ray
+    can leave through a hole and miscount: inside and outside of an open mesh are not
+    defined, and the vote is what this map answers there. A wrong answer needs five of the
+    nine rays to escape; a point below an open sheet (the unseen underside of a table top)
+    is outside when most of its rays do not pass through the sheet. On the same trimmed
+    meshes (quick profile) this vote scores occupancy IoU 0.69 on the table and 0.92 on R2D2
+    of the module docstring, against 0.13 and 0.77 for Open3D's
+    `compute_occupancy(nsamples=3)` that it replaced, at about 3.5 times its CPU time (3.5 s
+    against 0.9 s for 1M points on R2D2's mesh, 2-core AMD EPYC). `query_reference` is the
+    same vote in plain NumPy.
     """
 
     name: ClassVar[str] = "poisson_mesh"
-    description: ClassVar[str] = "Screened Poisson mesh of the ray-cast cloud, density trimmed (binary PLY)"
+    description: ClassVar[str] = (
+        "Screened Poisson mesh of the ray-cast cloud, trimmed to the input (binary PLY)"
+    )
     suffix: ClassVar[str] = ".ply"
     resources = Resources(memory_bytes=1 << 30)
 
@@ -223,7 +327,9 @@ class PoissonMesh(Representation[PoissonMeshParams]):
         spacing = max(voxel, median_spacing(cloud.points.astype(np.float32)))
         normals = oriented_normals(cloud, NORMAL_RADIUS_FACTOR * spacing)
         verts, faces, cols, dens = poisson(cloud.points, normals, cloud.colors, p.depth)
-        keep, faces = trim(verts, faces, dens, p.trim_quantile)
+        reach = p.trim_distance * max(spacing, poisson_cell(cloud.points, p.depth))
+        near = near_input(verts, cloud.points, reach) if p.trim_distance > 0 else None
+        keep, faces = trim(verts, faces, dens, p.trim_quantile, near)
         self._set(
             verts[keep].astype(np.float32),
             np.round(np.clip(cols[keep], 0, 1) * 255).astype(np.uint8),
@@ -269,15 +375,14 @@ class PoissonMesh(Representation[PoissonMeshParams]):
         return self._scene
 
     def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
-        """Inside (1) or outside (0) by a 3-ray parity vote (see the class docstring).
+        """Inside (1) or outside (0) by a 9-ray parity vote (see the class docstring).
 
-        Three BVH ray casts through the whole mesh per point: the slowest occupancy query of
-        the explicit maps (1.4M points/s at load 2 to 5 on this 2-core machine, 0.56M at load
-        10; benchmarks/test_distance_bench.py, group query-1M-poisson_mesh), and kept so: a shortcut through a cached grid (corners that agree and no surface in the cell)
-        is exact only for a watertight mesh, where parity is constant between surfaces; this
-        mesh is open where no camera looked, and the parity of a ray that leaves through a
-        hole changes across the hole's shadow, away from any surface, where such a grid
-        would answer wrongly without knowing it.
+        Nine BVH ray casts through the whole mesh per point: the slowest occupancy query of
+        the explicit maps, and kept so: a shortcut through a cached grid (corners that agree
+        and no surface in the cell) is exact only for a watertight mesh, where parity is
+        constant between surfaces; this mesh is open where no camera looked, and the parity
+        of a ray that leaves through a hole changes across the hole's shadow, away from any
+        surface, where such a grid would answer wrongly without knowing it.
 
         Args:
             points: (N, 3) world points, metres.
@@ -290,20 +395,29 @@ class PoissonMesh(Representation[PoissonMeshParams]):
         pts = check_points(points)
         if len(pts) == 0 or len(self.faces) == 0:
             return np.zeros(len(pts), np.float32)
-        q = o3d.core.Tensor.from_numpy(np.ascontiguousarray(pts, np.float32))
-        occ = self._raycasting_scene().compute_occupancy(q, nsamples=OCCUPANCY_RAYS).numpy()
-        return np.ascontiguousarray(occ, np.float32).reshape(len(pts))
+        scene = self._raycasting_scene()
+        votes = np.zeros(len(pts), np.int32)
+        rays = np.empty((min(len(pts), QUERY_CHUNK), 6), np.float32)
+        for s in range(0, len(pts), QUERY_CHUNK):
+            chunk = pts[s : s + QUERY_CHUNK]
+            r = rays[: len(chunk)]
+            r[:, :3] = chunk
+            for d in OCCUPANCY_DIRS:
+                r[:, 3:] = d
+                hits = scene.count_intersections(o3d.core.Tensor.from_numpy(r)).numpy()
+                votes[s : s + len(chunk)] += hits.reshape(-1) % 2
+        return (votes * 2 > OCCUPANCY_RAYS).astype(np.float32)
 
     def query_reference(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
-        """Majority of parity votes along REFERENCE_DIRS in plain NumPy (slow: a few hundred points)."""
+        """Majority of parity votes along OCCUPANCY_DIRS in plain NumPy (slow: a few hundred points)."""
         pts = check_points(points)
         if len(pts) == 0 or len(self.faces) == 0:
             return np.zeros(len(pts), np.float32)
         pts32 = pts.astype(np.float32).astype(np.float64)  # what the fast path sees
         votes = np.zeros(len(pts32), np.int64)
-        for d in REFERENCE_DIRS:
+        for d in OCCUPANCY_DIRS:
             votes += parity_occupancy(self.vertices, self.faces, pts32, d)
-        return (votes * 2 > len(REFERENCE_DIRS)).astype(np.float32)
+        return (votes * 2 > OCCUPANCY_RAYS).astype(np.float32)
 
     # --------------------------------------------------------------------- capabilities
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:

@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from repbench.core.analytic import analytic_captures, analytic_ground_truth
+from repbench.core.analytic import analytic_captures, analytic_ground_truth, render_views
+from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
-from repbench.plugins._cloud import build_cloud
-from repbench.plugins.poisson_mesh import PoissonMesh, oriented_normals
+from repbench.core.poses import hemisphere_poses
+from repbench.plugins._cloud import build_cloud, median_spacing
+from repbench.plugins.poisson_mesh import PoissonMesh, near_input, oriented_normals, poisson_cell, trim
 
 VOXEL = 0.05
 RADIUS = 0.5
@@ -67,7 +69,7 @@ def test_query_centre_inside_far_outside(mesh: PoissonMesh) -> None:
 
 
 def test_query_agrees_with_truth_and_reference_away_from_surface(sphere: CaptureSet) -> None:
-    rep = PoissonMesh(PARAMS.replace(trim_quantile=0.0))  # closed: parity is well defined
+    rep = PoissonMesh(PARAMS.replace(trim_quantile=0.0, trim_distance=0.0))  # closed: parity is defined
     rep.build(sphere)
     rng = np.random.default_rng(2)
     pts = rng.uniform(sphere.bounds[0], sphere.bounds[1], (4000, 3))
@@ -91,13 +93,126 @@ def test_trimmed_mesh_still_inside(mesh: PoissonMesh, sphere: CaptureSet) -> Non
 
 
 def test_trim_quantile_removes_low_density(sphere: CaptureSet) -> None:
-    full = PoissonMesh(PARAMS.replace(trim_quantile=0.0))
-    half = PoissonMesh(PARAMS.replace(trim_quantile=0.5))
+    full = PoissonMesh(PARAMS.replace(trim_quantile=0.0, trim_distance=0.0))
+    half = PoissonMesh(PARAMS.replace(trim_quantile=0.5, trim_distance=0.0))
     full.build(sphere)
     half.build(sphere)
     assert abs(len(half.vertices) - len(full.vertices) / 2) <= 0.02 * len(full.vertices)
     assert len(half.faces) < len(full.faces)
     assert half.faces.max() < len(half.vertices)
+
+
+PLATE = 0.4  # half-edge of the thin plate, metres
+PLATE_VOXEL = 0.04
+SLAB = 0.08  # thickness of the plate with sides, metres
+
+
+def plate_captures(thickness: float = 0.0, views: int = 12, width: int = 40, height: int = 24) -> CaptureSet:
+    """A square plate (|x|, |y| <= PLATE, -thickness <= z <= 0) seen from above only: every
+    camera is 20 to 90 degrees above it, so no ray reaches its underside."""
+    poses = hemisphere_poses(views, 3.0, np.zeros(3), min_elevation_deg=20.0, seed=0)
+    cams = [Camera.from_fov(30.0, width, height, p) for p in poses]
+    lo, hi = np.array([-PLATE, -PLATE, -thickness]), np.array([PLATE, PLATE, 0.0])
+
+    def hit(o: np.ndarray, d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # slab test; a zero-thickness plate is its top face alone
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t0, t1 = (lo - o) / d, (hi - o) / d
+        near = np.where(np.isnan(t0), -np.inf, np.minimum(t0, t1))
+        far = np.where(np.isnan(t0), np.inf, np.maximum(t0, t1))
+        axis = near.argmax(1)
+        t_in = near.max(1)
+        p = o + d * np.where(np.isfinite(t_in), t_in, 0)[:, None]
+        ok = (t_in <= far.min(1) + 1e-9) & (t_in > 0) & (np.abs(p[:, :2]) <= PLATE + 1e-9).all(1)
+        normal = np.zeros_like(o)
+        normal[np.arange(len(o)), axis] = -np.sign(d[np.arange(len(o)), axis])
+        return np.where(ok, t_in, np.inf), normal
+
+    def colour(p: np.ndarray, normal: np.ndarray) -> np.ndarray:
+        return 0.5 + 0.4 * np.sin(4.0 * p)
+
+    rgb, depth, mask = render_views(cams, hit, colour)
+    return CaptureSet(
+        rgb=rgb,
+        depth=depth,
+        mask=mask,
+        cameras=cams,
+        near=2.0,
+        far=4.0,
+        bounds=np.array([[-0.5, -0.5, -0.5], [0.5, 0.5, 0.5]]),
+        background=np.ones(3, np.float32),
+        train=np.arange(views - 2),
+        test=np.arange(views - 2, views),
+        metadata={"object": "test:plate"},
+    )
+
+
+@pytest.fixture(scope="module")
+def plate() -> CaptureSet:
+    return plate_captures()
+
+
+@pytest.mark.parametrize("thickness", [0.0, SLAB])  # a sheet; a plate with sides
+@pytest.mark.parametrize("quantile", [0.02, 0.0])  # the default; the distance rule alone
+def test_no_surface_where_no_point_was(thickness: float, quantile: float) -> None:
+    caps = plate_captures(thickness)
+    params = PoissonMesh.Params(depth=6, voxel_size=PLATE_VOXEL, trim_quantile=quantile)
+    rep = PoissonMesh(params)
+    rep.build(caps)
+    cloud = params.build_cloud(caps)
+    assert cloud.points[:, 2].min() > -thickness - 1e-6 and cloud.points[:, 2].max() < 1e-6
+    # the build's threshold: trim_distance spacings, each at least the voxel (the cell is smaller)
+    assert poisson_cell(cloud.points, params.depth) < PLATE_VOXEL
+    spacing = max(PLATE_VOXEL, median_spacing(cloud.points.astype(np.float32)))
+    reach = params.trim_distance * spacing
+    assert len(rep.faces) > 100
+    gap = cKDTree(cloud.points).query(rep.vertices.astype(np.float64))[0]
+    assert gap.max() <= reach * (1 + 1e-6)  # no vertex farther than the threshold from a point
+    # no surface on the unseen side: every triangle lies within the reach of the seen faces
+    tri = rep.vertices[rep.faces]
+    assert tri[..., 2].max() <= reach and tri[..., 2].min() >= -thickness - reach
+    assert (np.abs(tri[..., :2]) <= PLATE + reach).all()
+    # the top is still there, covered
+    top = np.random.default_rng(0).uniform(-0.8 * PLATE, 0.8 * PLATE, (500, 2))
+    d = rep.distance_exact(np.column_stack([top, np.zeros(len(top))]))
+    assert np.quantile(d, 0.99) < 0.25 * PLATE_VOXEL
+    # untrimmed, Poisson closes the open plate with surface beyond the threshold
+    closed = PoissonMesh(params.replace(trim_quantile=0.0, trim_distance=0.0))
+    closed.build(caps)
+    assert cKDTree(cloud.points).query(closed.vertices.astype(np.float64))[0].max() > reach
+
+
+def test_open_plate_query_distance_and_render_agree_with_the_sheet(plate: CaptureSet) -> None:
+    rep = PoissonMesh(PoissonMesh.Params(depth=6, voxel_size=PLATE_VOXEL))
+    rep.build(plate)
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.7 * PLATE, 0.7 * PLATE, (300, 2))
+    below = np.column_stack([xy, np.full(len(xy), -0.2)])
+    above = np.column_stack([xy, np.full(len(xy), 0.2)])
+    # a sheet has no inside: most rays from below or above leave without crossing it
+    assert rep.query(below).max() == 0 and rep.query(above).max() == 0
+    np.testing.assert_array_equal(rep.query_reference(below[:50]), rep.query(below[:50]))
+    # the distance is to the trimmed sheet (no blob below it to be nearer)
+    np.testing.assert_allclose(rep.distance(below), 0.2, atol=0.02)
+    np.testing.assert_allclose(rep.distance_exact(below), 0.2, atol=0.01)
+    i = int(plate.test[0])
+    _, depth = rep.render(plate.cameras[i])
+    truth = plate.depth[i]
+    both = np.isfinite(depth) & np.isfinite(truth)
+    assert both.sum() > 0.9 * np.isfinite(truth).sum()
+    assert np.median(np.abs(depth[both] - truth[both])) < 0.1 * PLATE_VOXEL
+
+
+def test_near_input_keeps_exactly_the_vertices_within_the_distance() -> None:
+    points = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    vertices = np.array([[0.0, 0.0, 0.09], [1.0, 0.1, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, -0.11]])
+    np.testing.assert_array_equal(near_input(vertices, points, 0.1), [True, True, False, False])
+    assert near_input(vertices, points, 0.0).all() and near_input(vertices, points, np.inf).all()
+    keep, faces = trim(
+        vertices, np.array([[0, 1, 2], [0, 1, 1]]), np.ones(4), 0.0, near_input(vertices, points, 0.1)
+    )
+    np.testing.assert_array_equal(keep, [True, True, False, False])
+    np.testing.assert_array_equal(faces, [[0, 1, 1]])
 
 
 def test_save_load_identical(mesh: PoissonMesh, sphere: CaptureSet, tmp_path: Path) -> None:
@@ -176,6 +291,9 @@ def test_bad_input(sphere: CaptureSet, mesh: PoissonMesh) -> None:
             PoissonMesh.Params(depth=depth)
     with pytest.raises(ParamError, match="trim_quantile"):
         PoissonMesh.Params(trim_quantile=1.0)
+    for reach in (-0.5, 101.0):
+        with pytest.raises(ParamError, match="trim_distance"):
+            PoissonMesh.Params(trim_distance=reach)
 
 
 def test_build_twice_in_a_loop_is_deterministic(sphere: CaptureSet) -> None:
