@@ -24,6 +24,17 @@ MAX_ARRAY_BYTES = 2 * 2**30  # no single array of a capture is larger (ground tr
 MAX_PLY_HEADER_BYTES = 64 * 2**10
 
 
+def require_regular(path: Path, where: object = None) -> None:
+    """Refuse a path that exists but is not a regular file: reading a FIFO blocks forever, a
+    device never ends. A missing file is left to the caller's own message.
+
+    Raises:
+        CaptureError: naming `where` (default: the path).
+    """
+    if path.exists() and not path.is_file():
+        raise CaptureError(f"{where or path}: not a regular file (a FIFO, a device or a folder)")
+
+
 def read_json(path: Path) -> Any:
     """The parsed JSON document in `path` (UTF-8, at most `MAX_JSON_BYTES`).
 
@@ -31,6 +42,7 @@ def read_json(path: Path) -> Any:
         CaptureError: unreadable, too large, not UTF-8, not JSON, nested too deeply, or an
             integer of more than 4300 digits.
     """
+    require_regular(path)
     try:
         size = path.stat().st_size
         if size > MAX_JSON_BYTES:
@@ -128,6 +140,7 @@ def read_npy(
             size that the file's length does not hold (nothing large is allocated first).
     """
     where = str(path)
+    require_regular(path)
     try:
         with path.open("rb") as f:
             size = path.stat().st_size
@@ -153,6 +166,7 @@ def read_npz(path: Path, specs: dict[str, dict[str, Any]]) -> dict[str, NDArray[
         CaptureError: not a zip, a missing array, or any check of `read_npy` failing.
     """
     out: dict[str, NDArray[Any]] = {}
+    require_regular(path)
     try:
         with zipfile.ZipFile(path) as z:
             for name, spec in specs.items():
@@ -186,6 +200,7 @@ def ply_element_counts(path: Path) -> dict[str, int]:
     Raises:
         CaptureError: not a PLY, a header that does not end, or counts beyond the body.
     """
+    require_regular(path)
     try:
         with path.open("rb") as f:
             head = f.read(MAX_PLY_HEADER_BYTES)

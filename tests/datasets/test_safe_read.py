@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import os
 import zipfile
 from pathlib import Path
 
@@ -122,3 +123,29 @@ def test_ply_bad_headers_are_named(tmp_path: Path, content: bytes, message: str)
     path.write_bytes(content)
     with pytest.raises(CaptureError, match=message):
         ply_element_counts(path)
+
+
+@pytest.mark.parametrize("suffix", [".json", ".npy", ".npz", ".ply"])
+def test_a_fifo_is_refused_without_blocking(tmp_path: Path, suffix: str) -> None:
+    from repbench.datasets import safe_read
+
+    path = tmp_path / f"x{suffix}"
+    os.mkfifo(path)
+    read = {
+        ".json": lambda: safe_read.read_json(path),
+        ".npy": lambda: safe_read.read_npy(path, ndim=2),
+        ".npz": lambda: safe_read.read_npz(path, {}),
+        ".ply": lambda: safe_read.ply_element_counts(path),
+    }[suffix]
+    with pytest.raises(CaptureError, match=r"not a regular file \(a FIFO"):
+        read()
+
+
+def test_a_fifo_among_a_run_s_results_is_refused(tmp_path: Path) -> None:
+    from repbench.bench.results import RunFolder
+    from repbench.core.errors import InputError
+
+    (tmp_path / "results").mkdir()
+    os.mkfifo(tmp_path / "results" / "octree.json")
+    with pytest.raises(InputError, match=r"octree\.json.*not a regular file"):
+        RunFolder(tmp_path).read_rows()
