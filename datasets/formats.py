@@ -31,11 +31,13 @@ and field; declared sizes are checked before anything is allocated (`safe_read`)
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
 import shutil
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -182,6 +184,42 @@ def check_output_folder(folder: Path) -> None:
     if p is not None:
         what = "is a file" if p == folder else f"is under {p}, which is a file"
         raise InputError(f"{folder}: cannot write a capture folder there: it {what}")
+
+
+@contextlib.contextmanager
+def output_lock(folder: Path) -> Iterator[None]:
+    """Hold the lock of writing the capture folder `folder` for the whole capture, so a second
+    `repbench capture` into the same folder stops at once instead of silently replacing the
+    first one's folder when both finish. The lock is an exclusive `flock` on a hidden file
+    beside the folder (`.{name}.lock`, holding the writer's pid), released by the kernel when
+    the process ends, however it ends.
+
+    Raises:
+        InputError: another live process holds it (naming its pid).
+    """
+    import fcntl
+
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    lock = folder.with_name(f".{folder.name}.lock")
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            other = os.pread(fd, 32, 0).decode("ascii", "replace").strip() or "?"
+            raise InputError(
+                f"{folder}: another repbench capture (pid {other}) is writing this folder; "
+                "wait for it to finish or choose another OUT"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        try:
+            yield
+        finally:
+            with contextlib.suppress(OSError):
+                lock.unlink()  # before the unlock: a waiter never locks a file that is gone
+    finally:
+        os.close(fd)
 
 
 def _pid_alive(pid: int) -> bool:
