@@ -54,6 +54,7 @@ from repbench.bench.sweep import record_results
 from repbench.bench.sweep_folder import SweepFolder, check_out_path, run_status
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
+from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEWS
 
 FORMAT_VERSION = 1
 KIND = "scaling"
@@ -179,6 +180,23 @@ def scaling_plan(views: str | None, sizes: str | None, base: str | None) -> Scal
     v = parse_ints(views, "--scaling-views") if views else DEFAULT_VIEWS
     s = parse_ints(sizes, "--scaling-sizes") if sizes else DEFAULT_SIZES
     bv, bs = parse_base(base) if base else (BASE_VIEWS, BASE_SIZE)
+    # every setting's capture within the capture caps, checked before the first run (a size of
+    # 100000 used to fail at its own setting, after the earlier settings had run)
+    for option, n_views, side in [
+        *(("--scaling-views", n, bs) for n in v),
+        *(("--scaling-sizes", bv, px) for px in s),
+        ("--scaling-base", bv, bs),
+    ]:
+        if side > MAX_IMAGE_SIDE:
+            raise InputError(
+                f"{option}: an image side of {side} px is over the {MAX_IMAGE_SIDE} px capture limit"
+            )
+        if n_views > MAX_VIEWS:
+            raise InputError(f"{option}: {n_views} views is over the {MAX_VIEWS} view capture limit")
+        if n_views * side * side > MAX_TOTAL_PIXELS:
+            raise InputError(
+                f"{option}: {n_views} views of {side}x{side} px is over the {MAX_TOTAL_PIXELS} pixel capture limit"
+            )
     return ScalingPlan(v, s, bv, bs)
 
 

@@ -171,3 +171,21 @@ def test_cli_bad_scaling_options_exit_2(args: list[str], message: str, tmp_path:
     assert res.exit_code == EXIT_BAD_INPUT, res.output
     assert message in res.output
     assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize(
+    ("views", "sizes", "message"),
+    [
+        (None, "64,100000", r"--scaling-sizes: an image side of 100000 px is over the 4096"),
+        ("8,20000", None, r"--scaling-views: 20000 views is over the 10000"),
+        ("9000", "4096", r"views of .* px is over the 134217728 pixel capture limit"),
+    ],
+)
+def test_every_setting_is_checked_before_the_first_run(
+    views: str | None, sizes: str | None, message: str
+) -> None:
+    from repbench.bench.scaling import scaling_plan
+    from repbench.core.errors import InputError
+
+    with pytest.raises(InputError, match=message):
+        scaling_plan(views, sizes, None)
