@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import shutil
 from collections.abc import Generator, Mapping
 from pathlib import Path
 from typing import Any
@@ -107,8 +108,14 @@ class SweepFolder:
                 raise InputError(
                     f"{self.root} exists, is not empty and holds no {SWEEP_FILE}; choose another --out"
                 )
-            self.runs_dir.mkdir(parents=True, exist_ok=True)
-            write_json(self.info_path, info)
+            try:
+                self.runs_dir.mkdir(parents=True, exist_ok=True)
+                write_json(self.info_path, info)
+            except OSError as exc:  # full or read-only: leave no half-made sweep folder behind
+                shutil.rmtree(self.runs_dir, ignore_errors=True)
+                raise InputError(
+                    f"{self.root}: cannot write the sweep folder ({exc.strerror or exc})"
+                ) from None
             return info
         if old.get("key") != info["key"]:
             changed = _diff(old.get("config", {}), info["config"])
@@ -142,22 +149,36 @@ class SweepFolder:
         from filelock import FileLock, Timeout
 
         check_out_path(self.root)
-        self.root.mkdir(parents=True, exist_ok=True)
+        made = not self.root.exists()
         lock = FileLock(self.root / LOCK_FILE, timeout=0)
         try:
+            self.root.mkdir(parents=True, exist_ok=True)
             lock.acquire()
         except Timeout:
             raise InputError(
                 f"another sweep is running in {self.root}; wait for it to finish (then run this "
                 "command again to resume), or choose another --out"
             ) from None
+        except OSError as exc:  # a read-only mount, a full disk
+            if made:
+                shutil.rmtree(self.root, ignore_errors=True)
+            raise InputError(f"{self.root}: cannot write the sweep folder ({exc.strerror or exc})") from None
         try:
             yield
         finally:
             lock.release()
+            if made and not self.info_path.exists():  # nothing was recorded: no empty folder left
+                shutil.rmtree(self.root, ignore_errors=True)
 
     def write_row(self, row: dict[str, Any]) -> None:
-        write_json(self.row_path(str(row["run_id"])), encode_row(row))
+        path = self.row_path(str(row["run_id"]))
+        try:
+            write_json(path, encode_row(row))  # atomic: a full disk leaves no half row
+        except OSError as exc:
+            raise InputError(
+                f"{path}: cannot write the run's row ({exc.strerror or exc}); the finished runs are "
+                "kept: free some space and run the same command again to resume"
+            ) from None
 
     def read_rows(self) -> list[dict[str, Any]]:
         """Every finished run's row, by run id.

@@ -254,7 +254,12 @@ def _capture(
             bar.update(done - bar.n)
 
         captures = generate_captures(opts, progress=step)
-    save_captures(captures, out)
+    try:
+        save_captures(captures, out)  # atomic: on any error the temporary folder is removed
+    except OSError as exc:  # disk full, a read-only mount, quota
+        raise InputError(
+            f"{out}: cannot write the capture ({exc.strerror or exc}); nothing was written"
+        ) from None
     summary = capture_summary(captures, out)
     if model is not None:
         summary["noise"] = f"{model.name} (train views; parameters in metadata.noise)"

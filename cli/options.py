@@ -9,6 +9,7 @@ Bad input leaves as a message and exit code 2: click's own for a bad option valu
 
 from __future__ import annotations
 
+import errno
 import functools
 import math
 import re
@@ -31,8 +32,14 @@ EXIT_INTERRUPTED = 130
 SCENE_PREFIX = "scene:"
 
 
+# the OS errors of writing where nothing can be written: the user's to fix (exit 2), not a bug
+_NO_ROOM = (errno.ENOSPC, errno.EROFS, errno.EDQUOT)
+
+
 def input_errors_exit_2(func: F) -> F:
-    """Turn an `InputError` into its message on stderr and exit code 2."""
+    """Turn an `InputError`, or a full or read-only filesystem met while writing, into its
+    message on stderr and exit code 2. What was written atomically stays whole (run folders and
+    sweeps keep their finished rows; a capture writes nothing)."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -40,6 +47,16 @@ def input_errors_exit_2(func: F) -> F:
             return func(*args, **kwargs)
         except InputError as exc:
             click.echo(f"error: {exc}", err=True)
+            sys.exit(EXIT_BAD_INPUT)
+        except OSError as exc:
+            if exc.errno not in _NO_ROOM:
+                raise
+            where = exc.filename or "the output folder"
+            click.echo(
+                f"error: {where}: cannot write ({exc.strerror}); what finished is kept whole: free "
+                "some space (or choose a writable --out) and run the same command again",
+                err=True,
+            )
             sys.exit(EXIT_BAD_INPUT)
 
     return wrapper  # type: ignore[return-value]

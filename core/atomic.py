@@ -73,9 +73,19 @@ def _umask() -> int:
 
 
 def write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write `data` to `path` atomically and return the path."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+    """Write `data` to `path` atomically and return the path.
+
+    Raises:
+        OSError: as the write raised it, with `filename` set to `path` (a full disk's error
+            from the temporary file names neither), so the message can say where.
+    """
+    try:
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(data)
+    except OSError as exc:
+        if exc.filename is None or str(exc.filename).startswith(str(Path(path).parent / ".")):
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
     return Path(path)
 
 

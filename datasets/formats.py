@@ -199,9 +199,15 @@ def output_lock(folder: Path) -> Iterator[None]:
     """
     import fcntl
 
-    folder.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"{folder}: cannot write a capture folder there ({exc.strerror or exc})") from None
     lock = folder.with_name(f".{folder.name}.lock")
-    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:  # a read-only or full filesystem: say so before any rendering
+        raise InputError(f"{folder}: cannot write a capture folder there ({exc.strerror or exc})") from None
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
