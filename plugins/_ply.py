@@ -202,7 +202,7 @@ def read_ply(path: str | os.PathLike[str], list_lengths: dict[str, dict[str, int
     try:
         ply = plyfile.PlyData.read(str(path), mmap="c", known_list_len=known)
         elements = {e.name: np.array(e.data) for e in ply.elements}
-    except (plyfile.PlyParseError, ValueError, TypeError, IndexError) as exc:
+    except (plyfile.PlyParseError, ValueError, TypeError, IndexError, OverflowError) as exc:  # uchar 999
         raise InputError(f"{path.name}: cannot read PLY: {exc}") from None
     return PlyFile(elements, tuple(ply.comments), path.name)
 
@@ -247,6 +247,8 @@ def triangles(ply: PlyFile, n_vertices: int) -> NDArray[np.int32]:
     if prop is None:
         raise InputError(f"{ply.name}: PLY face element has no vertex_indices list")
     col = arr[prop]
+    if not len(arr):  # `element face 0`: no triangles (reshape cannot infer a row length)
+        return np.zeros((0, 3), np.int32)
     if col.dtype == object:  # plyfile's general list path: one array per row
         if any(len(r) != 3 for r in col):
             raise InputError(f"{ply.name}: PLY faces must all be triangles")

@@ -360,7 +360,10 @@ class PoissonMesh(Representation[PoissonMeshParams]):
         ply = read_ply(path, {"face": {"vertex_indices": 3, "vertex_index": 3}})
         points, colors = points_and_colors(ply)
         rep = cls()
-        rep._set(points, colors, triangles(ply, len(points)))
+        faces = triangles(ply, len(points))
+        if not len(faces):  # `element face 0`: nothing to render, query or measure
+            raise InputError(f"{ply.name}: the mesh has no triangles")
+        rep._set(points, colors, faces)
         rep.background = parse_background(ply.name, ply.comments)
         return rep
 

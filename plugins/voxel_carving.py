@@ -396,8 +396,9 @@ def _dims(ply: PlyFile, idx: NDArray[np.int64]) -> tuple[int, int, int]:
     for c in ply.comments:
         words = c.split()
         if words[:1] == ["dims"]:
-            if len(words) != 4 or not all(w.isdigit() for w in words[1:]):
-                raise InputError(f"{ply.name}: malformed dims comment {c!r}")
+            # ASCII digits, at most 9 each: int() of a 5000-digit word raises ValueError
+            if len(words) != 4 or not all(w.isascii() and w.isdigit() and len(w) <= 9 for w in words[1:]):
+                raise InputError(f"{ply.name}: malformed dims comment {c[:80]!r}")
             dims = tuple(int(w) for w in words[1:])
     if not all(1 <= d <= MAX_DIM for d in dims) or math.prod(dims) > MAX_CELLS:
         raise InputError(

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 
 from repbench.core.camera import Camera
 from repbench.core.errors import InputError
+from repbench.core.schema import parse_json
 from repbench.plugins import _neural as N
 from repbench.plugins import _ply
 from repbench.plugins.gaussian_splats.gaussians import Gaussians, sh_bases
@@ -157,8 +158,9 @@ def _json_comment(ply: _ply.PlyFile, prefix: str, kind: type) -> Any:
     for c in ply.comments:
         if c.startswith(prefix):
             try:
-                value = json.loads(c[len(prefix) :])
-            except json.JSONDecodeError as exc:
+                # the schema layer's parser: bounded nesting, no integer of over 4300 digits
+                value = parse_json(c[len(prefix) :], f"{ply.name}: {what} comment")
+            except InputError as exc:
                 raise InputError(f"{ply.name}: malformed {what} comment: {exc}") from None
             if not isinstance(value, kind):
                 json_kind = "object" if kind is dict else "array"

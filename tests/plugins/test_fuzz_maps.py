@@ -73,6 +73,9 @@ PLY_FIELDS: dict[str, Mutation] = {
     "format_big": _sub(rb"binary_little_endian", b"binary_big_endian"),
     "dims_huge": _sub(rb"comment dims \d+ \d+ \d+", b"comment dims 100000 100000 100000"),
     "dims_1500": _sub(rb"comment dims \d+ \d+ \d+", b"comment dims 1500 1500 1500"),
+    # past Python's 4300-digit int-string limit (a ValueError from int(), not an InputError)
+    "dims_5000_digits": _sub(rb"comment dims \d+ \d+ \d+", b"comment dims " + b"9" * 5000 + b" 1 1"),
+    "face_zero": _sub(rb"element face \d+", b"element face 0"),
     "no_end_header": _sub(rb"end_header", b"end_headex"),
     "list_int_count": _sub(rb"property list uchar int", b"property list int int"),
 }
