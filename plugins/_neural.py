@@ -145,6 +145,26 @@ def read_checked(
     return meta, params, tensors
 
 
+def bf16_meta(value: bool) -> str:
+    """The metadata's "bf16" value: JSON (`true` / `false`), like its sibling entries."""
+    return json.dumps(bool(value))
+
+
+def read_bf16(meta: dict[str, str]) -> bool:
+    """The metadata's "bf16": JSON `true` / `false`; also Python's "True" / "False", which
+    earlier files hold; absent reads as False.
+
+    Raises:
+        InputError: any other value.
+    """
+    value = meta.get("bf16", "false")
+    if value in ("true", "True"):
+        return True
+    if value in ("false", "False"):
+        return False
+    raise InputError(f"metadata bf16 {value!r} must be true or false")
+
+
 def vec3(value: Any, field: str) -> NDArray[np.float64]:
     """(3,) float64 from metadata `field`; InputError unless 3 finite numbers."""
     arr = np.asarray(value, np.float64)

@@ -395,7 +395,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
                     "density_scale": field.density_scale,
                 }
             ),
-            "bf16": str(self.bf16),
+            "bf16": N.bf16_meta(self.bf16),
             "cameras": json.dumps([c.to_dict() for c in self.cameras]),
             "history": json.dumps(N.finite(self.history.to_dict())),
         }
@@ -459,7 +459,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         tensors["encoding.table"] = tensors["encoding.table"].float()
         field.load_state_dict(tensors, strict=True)
         rep.field = field.to(dev)
-        rep.bf16 = meta.get("bf16") == "True"
+        rep.bf16 = N.read_bf16(meta)
         rep.cameras = cameras
         rep.history = T.History.from_dict(json.loads(meta["history"]))
         return rep

@@ -321,7 +321,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             ),
             "num_freqs": str(model.num_freqs),
             "density_scale": repr(model.density_scale),
-            "bf16": str(self.bf16),
+            "bf16": N.bf16_meta(self.bf16),
             "cameras": json.dumps([c.to_dict() for c in self.cameras]),
             "history": json.dumps(N.finite(self.history.to_dict())),
         }
@@ -379,7 +379,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         rep.scene = _scene(lo, hi, near, far, np.array(sc["background"], np.float32), grid, dev)
         model.load_state_dict(tensors, strict=True)
         rep.model = model.to(dev)
-        rep.bf16 = meta.get("bf16") == "True"
+        rep.bf16 = N.read_bf16(meta)
         rep.cameras = [N.camera_from_dict(c, MAX_IMAGE_SIDE) for c in json.loads(meta["cameras"])]
         rep.history = T.History.from_dict(json.loads(meta["history"]))
         return rep

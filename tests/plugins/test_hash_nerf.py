@@ -432,6 +432,17 @@ def test_untouched_rewrite_loads(saved: Path, tmp_path: Path) -> None:
     assert HashNeRFMap.load(same).params == HashNeRFMap.load(saved).params
 
 
+def test_bf16_metadata_is_json(saved: Path, tmp_path: Path) -> None:
+    """The "bf16" entry is JSON like its siblings; the "True" / "False" of earlier files still read."""
+    from safetensors import safe_open
+
+    with safe_open(str(saved), framework="pt") as f:
+        assert json.loads(f.metadata()["bf16"]) in (True, False)
+    for old, want in (("True", True), ("False", False)):
+        path = rewrite(saved, tmp_path / f"{old}.safetensors", lambda m, v=old: m.update(bf16=v))
+        assert HashNeRFMap.load(path).bf16 is want
+
+
 @pytest.mark.gpu
 def test_cuda_build_and_render(sphere_captures: CaptureSet) -> None:
     rep = _build(sphere_captures, iterations=10, device="cuda")

@@ -52,3 +52,18 @@ def test_declared_sizes_refused(
 def test_untouched_rewrite_loads(saved: Path, tmp_path: Path) -> None:
     same = rewrite(saved, tmp_path / "same.safetensors")
     assert TinyNeRFMap.load(same).params == TinyNeRFMap.load(saved).params
+
+
+def test_bf16_metadata_is_json(saved: Path, tmp_path: Path) -> None:
+    """The "bf16" entry is JSON like its siblings; the "True" / "False" of earlier files still read."""
+    from safetensors import safe_open
+
+    with safe_open(str(saved), framework="pt") as f:
+        written = f.metadata()["bf16"]
+    assert written in ("true", "false")
+    for old, want in (("True", True), ("False", False), ("true", True), ("false", False)):
+        path = rewrite(saved, tmp_path / f"{old}.safetensors", lambda m, v=old: m.update(bf16=v))
+        assert TinyNeRFMap.load(path).bf16 is want
+    bad = rewrite(saved, tmp_path / "bad.safetensors", lambda m: m.update(bf16="yes"))
+    with pytest.raises(InputError, match="bf16 'yes'"):
+        TinyNeRFMap.load(bad)
