@@ -82,6 +82,8 @@ MAX_CAMERAS = 10_000
 INIT_DENSITY_OVER_THRESHOLD = 0.5
 #: rays per render chunk
 RENDER_CHUNK = 4096
+#: points per chunk of `query`
+QUERY_CHUNK = 65536
 #: the automatic finest resolution's cells per pixel footprint, and its cap (Instant-NGP's
 #: default finest resolution)
 CELLS_PER_PIXEL = 2.0
@@ -324,15 +326,23 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         """The delta of `query`, metres: the marching step."""
         return self._ready()[1].step
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
         pts = check_points(points)
         field, scene = self._ready()
         out = np.zeros(len(pts), np.float32)
-        dev = scene.lo.device
         field.eval()
-        for s in range(0, len(pts), 65536):
-            x = torch.from_numpy(pts[s : s + 65536].astype(np.float32)).to(dev)
+        with N.torch_threads(self.params.threads):  # the build's threads (its CPU-time limit counts them)
+            self._query_into(out, pts, field, scene)
+        return out
+
+    def _query_into(
+        self, out: NDArray[np.float32], pts: NDArray[np.float64], field: HashField, scene: Scene
+    ) -> None:
+        """`query`'s chunks of QUERY_CHUNK points, written into `out` (N,)."""
+        dev = scene.lo.device
+        for s in range(0, len(pts), QUERY_CHUNK):
+            x = torch.from_numpy(pts[s : s + QUERY_CHUNK].astype(np.float32)).to(dev)
             inside = scene.grid.lookup(x)  # False outside the bounds and in empty cells
             if not bool(inside.any()):
                 continue
@@ -341,13 +351,13 @@ class HashNeRFMap(Representation[HashNeRFParams]):
             occ = torch.zeros(len(x), device=dev)
             occ[idx] = 1.0 - torch.exp(-sigma * scene.step)
             out[s : s + len(x)] = occ.clamp(0, 1).cpu().numpy()
-        return out
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Full image: rgb (H, W, 3) float32 in [0, 1]; depth (H, W) float32 metres, NaN where
         the opacity is below 0.5. Deterministic (step midpoints)."""
         field, scene = self._ready()
-        return render_camera(field, scene, camera, self.bf16, RENDER_CHUNK, self.params.render_oversample)
+        with N.torch_threads(self.params.threads):  # the build's threads, as in `query`
+            return render_camera(field, scene, camera, self.bf16, RENDER_CHUNK, self.params.render_oversample)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """(n, 3) points unprojected from the rendered depth of up to 8 train cameras (spread

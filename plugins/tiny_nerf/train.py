@@ -93,6 +93,11 @@ class TrainConfig:
 Callback = Callable[[int, float, TinyNeRF], bool]
 
 
+def autocast(device: torch.device, bf16: bool) -> contextlib.AbstractContextManager[object]:
+    """bf16 autocast on `device` when `bf16`, else nothing."""
+    return torch.autocast(device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+
+
 def sample_depths(
     scene: Scene, o: torch.Tensor, d: torch.Tensor, samples: int, gen: torch.Generator | None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -120,8 +125,7 @@ def render_batch(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Colour (N, 3), depth (N,) and opacity (N,) of rays with given sample depths."""
     pts = o[:, None] + d[:, None] * t[..., None]
-    ctx = torch.autocast(o.device.type, dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
-    with ctx:
+    with autocast(o.device, bf16):
         rgb, sigma = model((pts - scene.centre) / scene.half)
     sigma = sigma.float()
     if scene.grid is not None:
@@ -130,7 +134,7 @@ def render_batch(
     return composite(rgb.float(), sigma, t, dist, scene.background)
 
 
-@torch.no_grad()
+@torch.inference_mode()
 def render_camera(
     model: TinyNeRF, scene: Scene, camera: Camera, samples: int, bf16: bool, chunk: int = 4096
 ) -> tuple[np.ndarray, np.ndarray]:
