@@ -26,6 +26,7 @@ else of the build reads the masks, and `build_info()["masks"]` says so ("none").
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -86,7 +87,11 @@ class GaussianSplatsParams(RepParams):
     prune_opacity: float = param(0.005, "Gaussians below this opacity are pruned.", ge=0, lt=0.5)
     prune_scale3d: float = param(0.1, "Gaussians larger than this x scene scale are pruned.", gt=0)
     time_budget: float = param(
-        0.0, "Stop training after this many seconds (0: none); the schedule stays step-based.", ge=0
+        0.0,
+        "Stop training after this many seconds (0: none, as in every profile); the schedule "
+        "stays step-based. With a budget the steps reached, and so the map, depend on the "
+        "machine's speed and load (build_info records steps and time_limited).",
+        ge=0,
     )
     seed: int = param(0, "Seed of the initial draw, view order and splits.", ge=0)
     device: str = param(
@@ -121,17 +126,25 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
     resources = Resources(cpus=2, gpu=True, memory_bytes=2 << 30)
     #: the rate-distortion sweep's size lever: the Gaussian budget
     rate_distortion = RateDistortion("max_gaussians", (1000, 3000, 10000, 30000))
+    #: Every profile is a number of steps, never seconds, so the same command gives the same
+    #: map on a busy machine as on an idle one (`time_budget` stays an explicit option, and
+    #: build_info then records the steps reached).
     #: smoke: 20 steps from 200 Gaussians (degree 1), about a second on the 32x32 fixture.
-    #: quick: 1000 steps or 120 s of training, whichever comes first (one thread: on the shared
-    #: 2-core machine a second thread made each step slower, not faster). Measured under a load
-    #: average of 8-13 (benchmarks/splat_training.py, default capture, 11 test views): 23.4 dB
-    #: after 114 s (step 50), 26.2 dB after 238 s (step 100).
-    #: paper: 3DGS's own 30 000 steps, no time limit.
+    #: quick: 400 steps on their own scaled 3DGS schedule (one thread: on the shared 2-core
+    #: machine a second thread made each step slower, not faster). On the 2-core AMD EPYC
+    #: (benchmarks/neural_cost.py, 2026-12-21, default capture): 162 CPU s of build, 15 of
+    #: evaluation (1M-point query 10, 11 renders 2, surface points 2), 27.65 dB held out; the
+    #: former 120 s budget (1000-step schedule) stopped where the load let it, 26.1 to 27.3 dB.
+    #: paper: 3DGS's own 30 000 steps.
     profiles: ClassVar[Profiles] = {
         "smoke": {"iterations": 20, "sh_degree": 1, "init_points": 200, "max_gaussians": 600, "log_every": 5},
-        "quick": {"iterations": 1000, "time_budget": 120.0},
+        "quick": {"iterations": 400},
         "paper": {"iterations": 30000, "max_gaussians": 300000},
     }
+    #: measured total CPU seconds of a run (build and the harness's evaluation, all threads) on
+    #: the default capture, on the 2-core EPYC: benchmarks/neural_cost.py's total plus about
+    #: 10 s of the run's own (imports, loading, saving, LPIPS), rounded up about 20 %
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 28.0, "quick": 225.0}
 
     Params = GaussianSplatsParams
 
@@ -143,6 +156,8 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         self._grid: G.DensityGrid | None = None
         #: the train cameras `surface_points` renders (`SURFACE_CAMERAS`, spread over the list)
         self.cameras: list[Camera] = []
+        #: whether the last build stopped at a seconds limit before `iterations` steps
+        self.time_limited = False
 
     # ------------------------------------------------------------------ build
     def _device_backend(self) -> tuple[torch.device, str]:
@@ -178,8 +193,14 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
             init = G.Gaussians(**{k: v.to(dev) for k, v in init.tensors().items()})
             bg = torch.from_numpy(self.background).to(dev)
             limits = [t for t in (max_seconds, p.time_budget or None) if t is not None]
-            cfg = self._config(backend, min(limits) if limits else None)
+            limit = min(limits) if limits else None
+            cfg = self._config(backend, limit)
             g, self.history = T.train(init, train, bg, cfg, callback)
+            h = self.history
+            # the loop stops at the first step whose training time reaches the limit
+            self.time_limited = bool(
+                limit is not None and h.step and h.step[-1] < p.iterations and h.seconds[-1] >= limit
+            )
             self.gaussians = G.Gaussians(**{k: v.cpu() for k, v in g.tensors().items()})
             self._grid = None
             self.cameras = spread_cameras(train.cameras, SURFACE_CAMERAS)
@@ -225,11 +246,16 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
 
     def build_info(self) -> dict[str, Any]:
         """Run health for the harness and sweeps: status ("ok", "collapsed", "diverged"), final
-        loss, train-view PSNR and its constant baselines, steps, training seconds, Gaussians,
-        and the masks the build used ("none": the depth points are not masked)."""
+        loss, train-view PSNR and its constant baselines, steps reached and training seconds,
+        the steps asked for ("iterations"), "time_limited" (True when a seconds limit, the
+        `time_budget` option or build's `max_seconds`, stopped the run before them: the map
+        then depends on the machine's speed and load), Gaussians, and the masks the build
+        used ("none": the depth points are not masked)."""
         h = self.history
         return {
             **N.build_info(h),
+            "iterations": self.params.iterations,
+            "time_limited": self.time_limited,
             "gaussians": len(self.gaussians) if self.gaussians is not None else 0,
             "masks": "none",
         }

@@ -143,6 +143,50 @@ def test_same_seed_same_result_and_another_seed_differs(sphere_captures: Capture
     assert files[0] != files[2]
 
 
+def test_every_profile_is_step_based() -> None:
+    """A seconds budget in a profile would make its map depend on the machine's load."""
+    for name in GaussianSplatsMap.profiles:
+        assert GaussianSplatsMap.profile_params(name).time_budget == 0, name
+
+
+def test_a_time_budget_stop_is_recorded(sphere_captures: CaptureSet) -> None:
+    rep = GaussianSplatsMap(SMOKE.replace(log_every=1))
+    rep.build(sphere_captures)
+    info = rep.build_info()
+    assert (info["steps"], info["iterations"], info["time_limited"]) == (
+        SMOKE.iterations,
+        SMOKE.iterations,
+        False,
+    )
+    rep = GaussianSplatsMap(SMOKE.replace(log_every=1, time_budget=1e-9))  # reached at the first step
+    rep.build(sphere_captures)
+    info = rep.build_info()
+    assert (info["steps"], info["time_limited"]) == (1, True)
+
+
+def test_the_same_build_beside_cpu_hogs_gives_the_same_map(
+    sphere_captures: CaptureSet, tmp_path: Path
+) -> None:
+    """The smoke profile built alone and beside two busy-loop processes: the same file, byte for byte."""
+    import subprocess
+    import sys
+
+    def build(name: str) -> bytes:
+        rep = GaussianSplatsMap(SMOKE)
+        rep.build(sphere_captures)
+        return rep.save(tmp_path / name).read_bytes()
+
+    alone = build("alone.ply")
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        loaded = build("loaded.ply")
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    assert loaded == alone
+
+
 def test_the_budget_caps_the_initial_draw(sphere_captures: CaptureSet) -> None:
     rep = GaussianSplatsMap(SMOKE.replace(iterations=2, init_points=200, max_gaussians=50))
     rep.build(sphere_captures)
