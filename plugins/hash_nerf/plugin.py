@@ -13,7 +13,9 @@ so the built map and the saved one render identically.
 Defaults, as measured on the shared 2-core Xeon (AMX/AVX512-BF16, torch 2.13 CPU) by
 benchmarks/neural_training.py on the default 106-view capture (mean PSNR of the 11 test views):
 - 1 thread: under the shared load, elementwise ops ran 3-5x faster than with 2 threads.
-- fp32 MLPs: bf16 autocast made a smoke build 2x slower (64-wide layers are too small).
+- fp32 MLPs: bf16 autocast made a smoke build 2x slower (64-wide layers are too small). On
+  the 2-core AMD EPYC (AVX512-BF16, no AMX; benchmarks/neural_cost.py, 2026-12-21) the quick
+  build took 47.0 CPU s in bf16 against 37-46 in fp32, for 27.81 against 27.91 dB held out.
 - 8 levels x 4 features: the cost is the table gather and its scatter-add backward (about
   100-200 ns per corner row with index_select's backward, about 40 ns with the fused gather
   of `encoding`), so fewer levels with more features each.
@@ -51,6 +53,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -204,6 +207,10 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     #: quick: 400 steps of the defaults: 26 dB held out at about 190 steps, 27.9 dB at 400,
     #: 29 CPU seconds in all (benchmarks/hash_nerf_steps.py at load 2; 2-5x that in wall time
     #: on the shared 2-core machine at load 8-15).
+    #: On the 2-core AMD EPYC (avx512_bf16, no AMX; benchmarks/neural_cost.py, 2026-12-21) the
+    #: quick run costs 37-46 CPU s of build (two runs) and 6 of evaluation (1M-point query 0.7,
+    #: 11 renders 2.9, surface points 2.0; 28 when the evaluation ran on torch's 2 threads
+    #: instead of the build's one, under load), 27.91 dB held out.
     #: paper: the defaults, 2000 steps.
     profiles: ClassVar[Profiles] = {
         "smoke": {
@@ -225,6 +232,10 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         },
         "quick": {"iterations": 400},
     }
+    #: measured total CPU seconds of a run (build and the harness's evaluation, all threads) on
+    #: the default capture, on the 2-core EPYC: benchmarks/neural_cost.py's total plus about
+    #: 10 s of the run's own (imports, loading, saving, LPIPS), rounded up about 20 %
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 20.0, "quick": 65.0}
 
     Params = HashNeRFParams
 

@@ -8,8 +8,10 @@ Fast-mode defaults, each kept because a measurement on the 2-core AMD EPYC (avx5
 torch 2.13 CPU) showed it helps (see benchmarks/nerf_training.py and the report):
 visual-hull sampling with ray skipping (22 % of train rays meet the hull; the hull interval is
 0.37 m of the 1.23 m near..far), 32 samples inside the hull, 512 rays per step run as chunks
-of 4096 samples, bf16 autocast where detected, all cores (2 threads: 1.7x one thread on an
-idle machine; one thread wins only when other jobs load the cores).
+of 4096 samples, bf16 autocast where detected (AVX512-BF16 or AMX; 2.4x fewer CPU seconds
+than fp32 for the same held-out PSNR, below), one thread (2 threads: 1.7x one thread on an
+idle machine, but one wins when other jobs load the cores, and the run's time limit counts
+CPU seconds per thread). The queries and renders run on the build's threads and precision.
 
 No `distance` (the optional capability): the network is a density field, not a distance
 field. sigma has no metric meaning (it is not Lipschitz, so sphere tracing on it is unsound),
@@ -24,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -121,9 +124,14 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
 
     Params = TinyNeRFParams
     #: smoke: 30 steps of 64 rays x 16 samples on a 24^3 hull (about 1.5 s on a 32x32 capture).
-    #: quick: 3000 fast steps; measured 6.6-7.3 steps/s on the 2-core EPYC (bf16, 2 threads),
-    #: so about 7-8 minutes on the default capture (longer when the CPU is shared).
-    #: paper: 5000 steps of the paper's settings (L = 9, lr 5e-4) in fast mode, about 12 min.
+    #: quick: 750 fast steps, sized to a third of the quick run's limit (900 CPU seconds per
+    #: thread) on the 2-core AMD EPYC (avx512_bf16, no AMX; benchmarks/neural_cost.py,
+    #: 2026-12-21, default capture): 0.30 CPU s a step in bf16, 227 CPU s of build, 27 of
+    #: evaluation (1M-point query 5, occupancy centres 1, 11 renders 11, surface points 10),
+    #: 23.70 dB held out. The former 3000 steps cost about 930 CPU s of build here (28.91 dB
+    #: on the Intel Xeon with AMX, README), over the limit on this CPU. bf16 against fp32 on
+    #: the same 300 steps: 20.767 against 20.766 dB held out, 96 against 235 CPU s of build.
+    #: paper: 5000 steps of the paper's settings (L = 9, lr 5e-4) in fast mode.
     profiles: ClassVar[Profiles] = {
         "smoke": {
             "iterations": 30,
@@ -133,9 +141,13 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             "warmup_steps": 5,
             "log_every": 10,
         },
-        "quick": {"iterations": 3000},
+        "quick": {"iterations": 750},
         "paper": {"iterations": 5000},
     }
+    #: measured total CPU seconds of a run (build and the harness's evaluation, all threads) on
+    #: the default capture, on the 2-core EPYC above: benchmarks/neural_cost.py's total plus
+    #: about 10 s of the run's own (imports, loading, saving, LPIPS), rounded up about 20 %
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 30.0, "quick": 320.0}
     #: `repbench sweep --rate-distortion`: the network has no width parameter, so its points
     #: trade training steps for quality at one size
     rate_distortion = RateDistortion("iterations", (500, 1000, 2000, 4000))
