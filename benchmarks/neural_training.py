@@ -57,7 +57,7 @@ def make(plugin: str, iterations: int, overrides: dict[str, str]) -> Any:
     cls = classes[plugin]
     given = cls.Params.from_strings(overrides)
     params = cls.profile_params("quick").replace(iterations=iterations)
-    if plugin == "gaussian_splats":  # its quick cap would end the run: the budget is the cap; log often
+    if plugin == "gaussian_splats":  # the seconds budget is this script's; log often
         params = params.replace(time_budget=0.0, log_every=5)
     return cls(params.replace(**{k: getattr(given, k) for k in overrides}))
 

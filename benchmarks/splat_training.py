@@ -53,7 +53,7 @@ def run_splats(captures: Any, seconds: float, eval_every: float, overrides: dict
     from repbench.plugins.gaussian_splats.plugin import GaussianSplatsMap
 
     given = GaussianSplatsMap.Params.from_strings(overrides)
-    # the quick profile's own 120 s cap would cut the run short: --seconds is the budget here
+    # --seconds is the budget here (the profiles have none; an explicit time_budget is lifted)
     quick = GaussianSplatsMap.profile_params("quick").replace(time_budget=0.0)
     params = quick.replace(**{k: getattr(given, k) for k in overrides})
     rep = GaussianSplatsMap(params)
