@@ -133,7 +133,8 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
     #: quick: 400 steps on their own scaled 3DGS schedule (one thread: on the shared 2-core
     #: machine a second thread made each step slower, not faster). On the 2-core AMD EPYC
     #: (benchmarks/neural_cost.py, 2026-12-21, default capture): 162 CPU s of build, 15 of
-    #: evaluation (1M-point query 10, 11 renders 2, surface points 2), 27.65 dB held out; the
+    #: evaluation (1M-point query 10, 11 renders 2, surface points 2), 27.65 dB held out (its
+    #: run's row, load 2-4: 148.8 CPU s of build, 167.0 in the child in all); the
     #: former 120 s budget (1000-step schedule) stopped where the load let it, 26.1 to 27.3 dB.
     #: paper: 3DGS's own 30 000 steps.
     profiles: ClassVar[Profiles] = {
@@ -142,9 +143,10 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         "paper": {"iterations": 30000, "max_gaussians": 300000},
     }
     #: measured total CPU seconds of a run (build and the harness's evaluation, all threads) on
-    #: the default capture, on the 2-core EPYC: benchmarks/neural_cost.py's total plus about
-    #: 10 s of the run's own (imports, loading, saving, LPIPS), rounded up about 20 %
-    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 28.0, "quick": 225.0}
+    #: the default capture, on the 2-core EPYC, rounded up about 20 %: quick from the run's row
+    #: (child CPU s), smoke from benchmarks/neural_cost.py's total plus about 10 s of the run's
+    #: own (imports, loading, saving, LPIPS)
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 28.0, "quick": 200.0}
 
     Params = GaussianSplatsParams
 

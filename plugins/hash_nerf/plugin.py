@@ -210,7 +210,8 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     #: On the 2-core AMD EPYC (avx512_bf16, no AMX; benchmarks/neural_cost.py, 2026-12-21) the
     #: quick run costs 37-46 CPU s of build (two runs) and 6 of evaluation (1M-point query 0.7,
     #: 11 renders 2.9, surface points 2.0; 28 when the evaluation ran on torch's 2 threads
-    #: instead of the build's one, under load), 27.91 dB held out.
+    #: instead of the build's one, under load), 27.91 dB held out; its run's row (repbench run,
+    #: load 2-4): 35.1 CPU s of build, 46.4 in the child in all.
     #: paper: the defaults, 2000 steps.
     profiles: ClassVar[Profiles] = {
         "smoke": {
@@ -233,9 +234,10 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         "quick": {"iterations": 400},
     }
     #: measured total CPU seconds of a run (build and the harness's evaluation, all threads) on
-    #: the default capture, on the 2-core EPYC: benchmarks/neural_cost.py's total plus about
-    #: 10 s of the run's own (imports, loading, saving, LPIPS), rounded up about 20 %
-    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 20.0, "quick": 65.0}
+    #: the default capture, on the 2-core EPYC, rounded up about 20 %: quick from the run's row
+    #: (child CPU s), smoke from benchmarks/neural_cost.py's total plus about 10 s of the run's
+    #: own (imports, loading, saving, LPIPS)
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 20.0, "quick": 56.0}
 
     Params = HashNeRFParams
 

@@ -128,9 +128,11 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
     #: thread) on the 2-core AMD EPYC (avx512_bf16, no AMX; benchmarks/neural_cost.py,
     #: 2026-12-21, default capture): 0.30 CPU s a step in bf16, 227 CPU s of build, 27 of
     #: evaluation (1M-point query 5, occupancy centres 1, 11 renders 11, surface points 10),
-    #: 23.70 dB held out. The former 3000 steps cost about 930 CPU s of build here (28.91 dB
-    #: on the Intel Xeon with AMX, README), over the limit on this CPU. bf16 against fp32 on
-    #: the same 300 steps: 20.767 against 20.766 dB held out, 96 against 235 CPU s of build.
+    #: 23.70 dB held out; its run's row (repbench run, load 2-4): 209.5 CPU s of build, 226.8
+    #: in the child in all, 231.6 s wall (the first figures were under load 7-10). The former
+    #: 3000 steps cost about 930 CPU s of build here (28.91 dB on the Intel Xeon with AMX,
+    #: README), over the limit on this CPU. bf16 against fp32 on the same 300 steps: 20.767
+    #: against 20.766 dB held out, 96 against 235 CPU s of build.
     #: paper: 5000 steps of the paper's settings (L = 9, lr 5e-4) in fast mode.
     profiles: ClassVar[Profiles] = {
         "smoke": {
@@ -145,9 +147,10 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         "paper": {"iterations": 5000},
     }
     #: measured total CPU seconds of a run (build and the harness's evaluation, all threads) on
-    #: the default capture, on the 2-core EPYC above: benchmarks/neural_cost.py's total plus
-    #: about 10 s of the run's own (imports, loading, saving, LPIPS), rounded up about 20 %
-    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 30.0, "quick": 320.0}
+    #: the default capture, on the 2-core EPYC above, rounded up about 20 %: quick from the run's
+    #: row (child CPU s), smoke from benchmarks/neural_cost.py's total plus about 10 s of the
+    #: run's own (imports, loading, saving, LPIPS)
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 30.0, "quick": 275.0}
     #: `repbench sweep --rate-distortion`: the network has no width parameter, so its points
     #: trade training steps for quality at one size
     rate_distortion = RateDistortion("iterations", (500, 1000, 2000, 4000))
