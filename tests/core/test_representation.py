@@ -123,7 +123,8 @@ OLD_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
             "warmup_steps": 5,
             "log_every": 10,
         },
-        "quick": {"iterations": 3000},
+        # 3000 until the quick profile was sized to its CPU-time limit on the 2-core EPYC
+        "quick": {"iterations": 750},
         "paper": {"iterations": 5000},
     },
 }
