@@ -13,7 +13,9 @@ so the built map and the saved one render identically.
 Defaults, as measured on the shared 2-core Xeon (AMX/AVX512-BF16, torch 2.13 CPU) by
 benchmarks/neural_training.py on the default 106-view capture (mean PSNR of the 11 test views):
 - 1 thread: under the shared load, elementwise ops ran 3-5x faster than with 2 threads.
-- fp32 MLPs: bf16 autocast made a smoke build 2x slower (64-wide layers are too small).
+- fp32 MLPs: bf16 autocast made a smoke build 2x slower (64-wide layers are too small). On
+  the 2-core AMD EPYC (AVX512-BF16, no AMX; benchmarks/neural_cost.py, 2026-12-21) the quick
+  build took 47.0 CPU s in bf16 against 37-46 in fp32, for 27.81 against 27.91 dB held out.
 - 8 levels x 4 features: the cost is the table gather and its scatter-add backward (about
   100-200 ns per corner row with index_select's backward, about 40 ns with the fused gather
   of `encoding`), so fewer levels with more features each.
@@ -51,6 +53,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -82,6 +85,8 @@ MAX_CAMERAS = 10_000
 INIT_DENSITY_OVER_THRESHOLD = 0.5
 #: rays per render chunk
 RENDER_CHUNK = 4096
+#: points per chunk of `query`
+QUERY_CHUNK = 65536
 #: the automatic finest resolution's cells per pixel footprint, and its cap (Instant-NGP's
 #: default finest resolution)
 CELLS_PER_PIXEL = 2.0
@@ -202,6 +207,11 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     #: quick: 400 steps of the defaults: 26 dB held out at about 190 steps, 27.9 dB at 400,
     #: 29 CPU seconds in all (benchmarks/hash_nerf_steps.py at load 2; 2-5x that in wall time
     #: on the shared 2-core machine at load 8-15).
+    #: On the 2-core AMD EPYC (avx512_bf16, no AMX; benchmarks/neural_cost.py, 2026-12-21) the
+    #: quick run costs 37-46 CPU s of build (two runs) and 6 of evaluation (1M-point query 0.7,
+    #: 11 renders 2.9, surface points 2.0; 28 when the evaluation ran on torch's 2 threads
+    #: instead of the build's one, under load), 27.91 dB held out; its run's row (repbench run,
+    #: load 2-4): 35.1 CPU s of build, 46.4 in the child in all.
     #: paper: the defaults, 2000 steps.
     profiles: ClassVar[Profiles] = {
         "smoke": {
@@ -223,6 +233,11 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         },
         "quick": {"iterations": 400},
     }
+    #: measured total CPU seconds of a run (build and the harness's evaluation, all threads) on
+    #: the default capture, on the 2-core EPYC, rounded up about 20 %: quick from the run's row
+    #: (child CPU s), smoke from benchmarks/neural_cost.py's total plus about 10 s of the run's
+    #: own (imports, loading, saving, LPIPS)
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 20.0, "quick": 56.0}
 
     Params = HashNeRFParams
 
@@ -324,15 +339,23 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         """The delta of `query`, metres: the marching step."""
         return self._ready()[1].step
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
         pts = check_points(points)
         field, scene = self._ready()
         out = np.zeros(len(pts), np.float32)
-        dev = scene.lo.device
         field.eval()
-        for s in range(0, len(pts), 65536):
-            x = torch.from_numpy(pts[s : s + 65536].astype(np.float32)).to(dev)
+        with N.torch_threads(self.params.threads):  # the build's threads (its CPU-time limit counts them)
+            self._query_into(out, pts, field, scene)
+        return out
+
+    def _query_into(
+        self, out: NDArray[np.float32], pts: NDArray[np.float64], field: HashField, scene: Scene
+    ) -> None:
+        """`query`'s chunks of QUERY_CHUNK points, written into `out` (N,)."""
+        dev = scene.lo.device
+        for s in range(0, len(pts), QUERY_CHUNK):
+            x = torch.from_numpy(pts[s : s + QUERY_CHUNK].astype(np.float32)).to(dev)
             inside = scene.grid.lookup(x)  # False outside the bounds and in empty cells
             if not bool(inside.any()):
                 continue
@@ -341,13 +364,13 @@ class HashNeRFMap(Representation[HashNeRFParams]):
             occ = torch.zeros(len(x), device=dev)
             occ[idx] = 1.0 - torch.exp(-sigma * scene.step)
             out[s : s + len(x)] = occ.clamp(0, 1).cpu().numpy()
-        return out
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Full image: rgb (H, W, 3) float32 in [0, 1]; depth (H, W) float32 metres, NaN where
         the opacity is below 0.5. Deterministic (step midpoints)."""
         field, scene = self._ready()
-        return render_camera(field, scene, camera, self.bf16, RENDER_CHUNK, self.params.render_oversample)
+        with N.torch_threads(self.params.threads):  # the build's threads, as in `query`
+            return render_camera(field, scene, camera, self.bf16, RENDER_CHUNK, self.params.render_oversample)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """(n, 3) points unprojected from the rendered depth of up to 8 train cameras (spread
@@ -395,7 +418,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
                     "density_scale": field.density_scale,
                 }
             ),
-            "bf16": str(self.bf16),
+            "bf16": N.bf16_meta(self.bf16),
             "cameras": json.dumps([c.to_dict() for c in self.cameras]),
             "history": json.dumps(N.finite(self.history.to_dict())),
         }
@@ -459,7 +482,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         tensors["encoding.table"] = tensors["encoding.table"].float()
         field.load_state_dict(tensors, strict=True)
         rep.field = field.to(dev)
-        rep.bf16 = meta.get("bf16") == "True"
+        rep.bf16 = N.read_bf16(meta)
         rep.cameras = cameras
         rep.history = T.History.from_dict(json.loads(meta["history"]))
         return rep

@@ -8,8 +8,10 @@ Fast-mode defaults, each kept because a measurement on the 2-core AMD EPYC (avx5
 torch 2.13 CPU) showed it helps (see benchmarks/nerf_training.py and the report):
 visual-hull sampling with ray skipping (22 % of train rays meet the hull; the hull interval is
 0.37 m of the 1.23 m near..far), 32 samples inside the hull, 512 rays per step run as chunks
-of 4096 samples, bf16 autocast where detected, all cores (2 threads: 1.7x one thread on an
-idle machine; one thread wins only when other jobs load the cores).
+of 4096 samples, bf16 autocast where detected (AVX512-BF16 or AMX; 2.4x fewer CPU seconds
+than fp32 for the same held-out PSNR, below), one thread (2 threads: 1.7x one thread on an
+idle machine, but one wins when other jobs load the cores, and the run's time limit counts
+CPU seconds per thread). The queries and renders run on the build's threads and precision.
 
 No `distance` (the optional capability): the network is a density field, not a distance
 field. sigma has no metric meaning (it is not Lipschitz, so sphere tracing on it is unsound),
@@ -24,6 +26,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -50,6 +53,8 @@ FORMAT = "repbench.tiny_nerf/1"
 MAX_IMAGE_SIDE = 4096
 #: samples (rays x samples per ray) rendered per chunk
 RENDER_CHUNK_SAMPLES = 4096 * 32
+#: points per chunk of `query` (the network's activations stay a few MB per layer)
+QUERY_CHUNK = 65536
 
 
 @dataclass(frozen=True)
@@ -119,9 +124,16 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
 
     Params = TinyNeRFParams
     #: smoke: 30 steps of 64 rays x 16 samples on a 24^3 hull (about 1.5 s on a 32x32 capture).
-    #: quick: 3000 fast steps; measured 6.6-7.3 steps/s on the 2-core EPYC (bf16, 2 threads),
-    #: so about 7-8 minutes on the default capture (longer when the CPU is shared).
-    #: paper: 5000 steps of the paper's settings (L = 9, lr 5e-4) in fast mode, about 12 min.
+    #: quick: 750 fast steps, sized to a third of the quick run's limit (900 CPU seconds per
+    #: thread) on the 2-core AMD EPYC (avx512_bf16, no AMX; benchmarks/neural_cost.py,
+    #: 2026-12-21, default capture): 0.30 CPU s a step in bf16, 227 CPU s of build, 27 of
+    #: evaluation (1M-point query 5, occupancy centres 1, 11 renders 11, surface points 10),
+    #: 23.70 dB held out; its run's row (repbench run, load 2-4): 209.5 CPU s of build, 226.8
+    #: in the child in all, 231.6 s wall (the first figures were under load 7-10). The former
+    #: 3000 steps cost about 930 CPU s of build here (28.91 dB on the Intel Xeon with AMX,
+    #: README), over the limit on this CPU. bf16 against fp32 on the same 300 steps: 20.767
+    #: against 20.766 dB held out, 96 against 235 CPU s of build.
+    #: paper: 5000 steps of the paper's settings (L = 9, lr 5e-4) in fast mode.
     profiles: ClassVar[Profiles] = {
         "smoke": {
             "iterations": 30,
@@ -131,9 +143,14 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             "warmup_steps": 5,
             "log_every": 10,
         },
-        "quick": {"iterations": 3000},
+        "quick": {"iterations": 750},
         "paper": {"iterations": 5000},
     }
+    #: measured total CPU seconds of a run (build and the harness's evaluation, all threads) on
+    #: the default capture, on the 2-core EPYC above, rounded up about 20 %: quick from the run's
+    #: row (child CPU s), smoke from benchmarks/neural_cost.py's total plus about 10 s of the
+    #: run's own (imports, loading, saving, LPIPS)
+    expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 30.0, "quick": 275.0}
     #: `repbench sweep --rate-distortion`: the network has no width parameter, so its points
     #: trade training steps for quality at one size
     rate_distortion = RateDistortion("iterations", (500, 1000, 2000, 4000))
@@ -242,25 +259,39 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         _, scene = self._ready()
         return (scene.far - scene.near) / self.params.samples_per_ray
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
+        """Occupancy (N,) float32 in [0, 1] at world points (N, 3) in metres (see the class doc).
+
+        Only points inside the bounds and the hull reach the network, QUERY_CHUNK at a time,
+        under the build's precision (bf16 autocast where the build used it: half the CPU
+        seconds of fp32 on the AVX512-BF16 EPYC, 1M points in about 5 CPU s).
+        """
         pts = check_points(points)
         model, scene = self._ready()
         out = np.zeros(len(pts), np.float32)
+        model.eval()
+        with N.torch_threads(self.params.threads):  # the build's threads (its CPU-time limit counts them)
+            self._query_into(out, pts, model, scene)
+        return out
+
+    def _query_into(
+        self, out: NDArray[np.float32], pts: NDArray[np.float64], model: TinyNeRF, scene: T.Scene
+    ) -> None:
+        """`query`'s chunks, written into `out` (N,)."""
         dev = scene.centre.device
         delta = self.query_delta
-        model.eval()
-        for s in range(0, len(pts), 65536):
-            x = torch.from_numpy(pts[s : s + 65536].astype(np.float32)).to(dev)
+        for s in range(0, len(pts), QUERY_CHUNK):
+            x = torch.from_numpy(pts[s : s + QUERY_CHUNK].astype(np.float32)).to(dev)
             inside = ((x >= scene.lo) & (x <= scene.hi)).all(-1) & scene.in_grid(x)
             if not bool(inside.any()):
                 continue
             idx = torch.nonzero(inside).squeeze(1)
-            _, sigma = model((x[idx] - scene.centre) / scene.half)
+            with T.autocast(dev, self.bf16):
+                _, sigma = model((x[idx] - scene.centre) / scene.half)
             occ = torch.zeros(len(x), device=dev)
             occ[idx] = 1.0 - torch.exp(-sigma.float() * delta)
             out[s : s + len(x)] = occ.clamp(0, 1).cpu().numpy()
-        return out
 
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """Full image, rendered in chunks of RENDER_CHUNK_SAMPLES samples (bin midpoints, deterministic).
@@ -273,7 +304,8 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         # a fixed sample budget per chunk (4096 rays at 32 samples): memory does not grow
         # with samples_per_ray
         chunk = max(1, RENDER_CHUNK_SAMPLES // self.params.samples_per_ray)
-        return T.render_camera(model, scene, camera, self.params.samples_per_ray, self.bf16, chunk)
+        with N.torch_threads(self.params.threads):
+            return T.render_camera(model, scene, camera, self.params.samples_per_ray, self.bf16, chunk)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """(n, 3) points unprojected from the rendered depth of the train cameras.
@@ -321,7 +353,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             ),
             "num_freqs": str(model.num_freqs),
             "density_scale": repr(model.density_scale),
-            "bf16": str(self.bf16),
+            "bf16": N.bf16_meta(self.bf16),
             "cameras": json.dumps([c.to_dict() for c in self.cameras]),
             "history": json.dumps(N.finite(self.history.to_dict())),
         }
@@ -379,7 +411,7 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         rep.scene = _scene(lo, hi, near, far, np.array(sc["background"], np.float32), grid, dev)
         model.load_state_dict(tensors, strict=True)
         rep.model = model.to(dev)
-        rep.bf16 = meta.get("bf16") == "True"
+        rep.bf16 = N.read_bf16(meta)
         rep.cameras = [N.camera_from_dict(c, MAX_IMAGE_SIDE) for c in json.loads(meta["cameras"])]
         rep.history = T.History.from_dict(json.loads(meta["history"]))
         return rep
