@@ -459,7 +459,8 @@ def _ratio_text(ours: float | None, paper: float) -> str:
     return f"{ours / paper:.3g}x"
 
 
-def _claims_lines(claims: list[dict[str, Any]]) -> list[str]:
+def claims_lines(claims: list[dict[str, Any]]) -> list[str]:
+    """One line per claim of `paper_claims`: the paper's ratio and ours, or why ours is missing."""
     lines = []
     for c in claims:
         alt = f" ({c['paper_alt']:.1f}x with the text's 1808.33 s)" if c["paper_alt"] else ""
@@ -782,7 +783,7 @@ def _paper_markdown(rows: list[dict[str, Any]], ctx: dict[str, Any]) -> list[str
         out += [f"**{caveat_text(ctx['caveats'])}**", ""]
     out += [markdown_table(*paper_comparison(rows, ctx["selected"])), ""]
     out += [_claims_intro(ctx["caveats"]), ""]
-    return out + [f"- {line}" for line in _claims_lines(paper_claims(rows, ctx["selected"]))] + [""]
+    return out + [f"- {line}" for line in claims_lines(paper_claims(rows, ctx["selected"]))] + [""]
 
 
 def _paper_html(rows: list[dict[str, Any]], ctx: dict[str, Any]) -> list[str]:
@@ -798,7 +799,7 @@ def _paper_html(rows: list[dict[str, Any]], ctx: dict[str, Any]) -> list[str]:
         _html_table(*paper_comparison(rows, ctx["selected"])),
         f"<p>{esc(_claims_intro(ctx['caveats']))}</p><ul>",
     ]
-    parts += [f"<li>{esc(line)}</li>" for line in _claims_lines(paper_claims(rows, ctx["selected"]))]
+    parts += [f"<li>{esc(line)}</li>" for line in claims_lines(paper_claims(rows, ctx["selected"]))]
     return [*parts, "</ul>"]
 
 

@@ -177,60 +177,13 @@ def capture_cmd(
     terminal.
     """
     from repbench.datasets.formats import check_output_folder, output_lock
+    from repbench.datasets.pybullet_capture import CaptureOptions
     from repbench.datasets.sensor_noise import parse_noise
 
     check_output_folder(out)
     model = parse_noise(noise)  # a bad model exits 2 before anything is rendered
     if obj is not None and scene is not None:
         raise InputError(f"--scene {scene!r} and --object {obj!r}: give one of them, not both")
-    try:
-        # one writer per folder: a second capture into OUT stops here (exit 2)
-        with output_lock(out):
-            if out.exists() and not force:
-                raise InputError(f"{out} exists; pass --force to replace it")
-            _capture(
-                out,
-                obj,
-                scene,
-                views,
-                size,
-                fov_deg,
-                radius,
-                ground,
-                test_fraction,
-                seed,
-                model,
-                as_json,
-                path_options,
-            )
-    except KeyboardInterrupt:
-        # the same rule as run and sweep: exit 130, and nothing half-written (atomic_dir)
-        click.echo(f"\ninterrupted: nothing was written to {out}", err=True)
-        sys.exit(EXIT_INTERRUPTED)
-
-
-def _capture(
-    out: Path,
-    obj: str | None,
-    scene: str | None,
-    views: int,
-    size: tuple[int, int],
-    fov_deg: float,
-    radius: float | None,
-    ground: bool,
-    test_fraction: float,
-    seed: int,
-    model: Any,
-    as_json: bool,
-    path_options: dict[str, Any],
-) -> None:
-    """Render and save the capture (`capture_cmd` holds the folder's lock around it)."""
-    from tqdm import tqdm
-
-    from repbench.datasets.formats import save_captures
-    from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
-    from repbench.datasets.summary import capture_summary, format_summary
-
     opts = CaptureOptions(
         object=obj or CaptureOptions.object,
         scene=scene,
@@ -245,8 +198,30 @@ def _capture(
         **path_options,
         noise=model,
     )
+    try:
+        # one writer per folder: a second capture into OUT stops here (exit 2)
+        with output_lock(out):
+            if out.exists() and not force:
+                raise InputError(f"{out} exists; pass --force to replace it")
+            _capture(out, opts, as_json)
+    except KeyboardInterrupt:
+        # the same rule as run and sweep: exit 130, and nothing half-written (atomic_dir)
+        click.echo(f"\ninterrupted: nothing was written to {out}", err=True)
+        sys.exit(EXIT_INTERRUPTED)
+
+
+def _capture(out: Path, opts: Any, as_json: bool) -> None:
+    """Render `opts` (`CaptureOptions`) and save the capture in `out` (`capture_cmd` holds the
+    folder's lock around it)."""
+    from tqdm import tqdm
+
+    from repbench.datasets.formats import save_captures
+    from repbench.datasets.pybullet_capture import generate_captures
+    from repbench.datasets.summary import capture_summary, format_summary
+
+    model = opts.noise
     with tqdm(
-        total=views, desc="render", unit="view", file=sys.stderr, disable=not sys.stderr.isatty()
+        total=opts.views, desc="render", unit="view", file=sys.stderr, disable=not sys.stderr.isatty()
     ) as bar:
 
         def step(done: int, total: int) -> None:

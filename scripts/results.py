@@ -144,44 +144,14 @@ def distance_table(doc: Doc) -> str:
 
 
 def paper_table(doc: Doc) -> str:
-    """The paper's sizes and times beside the run's, and its conclusion recomputed."""
-    from repbench.bench.paper import PAPER_NERF_TABLE_TIME_S, PAPER_ROWS
+    """The paper's sizes and times beside the run's, and its conclusion recomputed (the same
+    table and claims as the run's own report, `repbench.bench.report`)."""
+    from repbench.bench.report import claims_lines, paper_claims, paper_comparison
 
-    rows = {str(r.get("name")): r for r in doc["results"] if r.get("status") == "ok"}
-    header = [
-        "paper row",
-        "plugin",
-        "paper MB",
-        "ours MB",
-        "ours / paper",
-        "paper s",
-        "ours s",
-        "ours / paper",
-    ]
-    out = []
-    for p in PAPER_ROWS:
-        r = rows.get(p.plugin, {})
-        mb = r["size_bytes"] / 1e6 if "size_bytes" in r else None
-        s = r.get("build_s")
-        out.append(
-            [
-                *(p.label, p.plugin, f"{p.size_mb:g}", num(mb, ".3f"), times(mb, p.size_mb)),
-                *(f"{p.time_s:g}", num(s, ".2f"), times(s, p.time_s)),
-            ]
-        )
-    size = {p.plugin: p.size_mb for p in PAPER_ROWS}
-
-    def ratio(a: str, b: str, key: str) -> str:
-        x, y = rows.get(a, {}).get(key), rows.get(b, {}).get(key)
-        return f"{x / y:.2f}x" if x and y else "not measured"
-
-    claims = [
-        f"- less memory (mesh / Tiny-NeRF): paper {size['poisson_mesh'] / size['tiny_nerf']:.2f}x; "
-        f"ours {ratio('poisson_mesh', 'tiny_nerf', 'size_bytes')}",
-        f"- more time (Tiny-NeRF / voxel map): paper {PAPER_NERF_TABLE_TIME_S / 166.0:.2f}x; "
-        f"ours {ratio('tiny_nerf', 'voxel_carving', 'build_s')}",
-    ]
-    return table(header, out) + "\n\n" + "\n".join(claims)
+    rows = [dict(r) for r in doc["results"]]
+    header, body = paper_comparison(rows)
+    claims = [f"- {line}" for line in claims_lines(paper_claims(rows))]
+    return table(header, body) + "\n\n" + "\n".join(claims)
 
 
 def neural_training_table(doc: Doc) -> str:
