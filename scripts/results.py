@@ -292,7 +292,9 @@ def rewrite(text: str, md_file: Path, root: Path, missing: list[str]) -> str:
             return m[0]
         return f"<!-- results:{m['name']} {m['kind']} -->\n{body}<!-- /results:{m['name']} {m['kind']} -->"
 
-    return MARKER.sub(sub, text)
+    # markers inside fenced code blocks are examples (docs/results.md shows one): left alone
+    parts = re.split(r"(^```.*?^```[^\n]*$)", text, flags=re.MULTILINE | re.DOTALL)
+    return "".join(part if part.startswith("```") else MARKER.sub(sub, part) for part in parts)
 
 
 def markdown_files(root: Path) -> list[Path]:

@@ -15,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 # result files whose markers are in the docs but whose run is not committed yet: a default
 # `repbench run`, the paper-profile run and the noise sweep; the check reports them missing
-ALLOWED_MISSING = ("default-run", "paper-run", "noise-sweep")
+ALLOWED_MISSING = ("paper-run", "noise-sweep")
 
 
 def load_script() -> ModuleType:
@@ -182,3 +182,11 @@ def test_an_unknown_table_kind_is_named(results: ModuleType, tmp_path: Path) -> 
     (tmp_path / "README.md").write_text("<!-- results:scaling bogus -->\n<!-- /results:scaling bogus -->\n")
     with pytest.raises(SystemExit, match=r"README\.md: unknown table kind 'bogus'"):
         results.main(["--root", str(tmp_path)])
+
+
+def test_markers_inside_code_fences_are_examples(results: ModuleType, tmp_path: Path) -> None:
+    copy_docs(tmp_path)
+    example = "```\n<!-- results:default-run run -->\nexample\n<!-- /results:default-run run -->\n```\n"
+    (tmp_path / "README.md").write_text(example)
+    results.main(["--root", str(tmp_path), *allow(*ALLOWED_MISSING)])
+    assert (tmp_path / "README.md").read_text() == example
