@@ -38,7 +38,12 @@ if [ "${REPBENCH_LATEST:-0}" = 1 ]; then
 else
   PINS=(-c constraints.txt --build-constraint constraints.txt)
 fi
-.venv/bin/python -m pip install -q --upgrade "${PINS[@]}" pip
+# pip first, at its pinned version (a new venv's pip may predate --build-constraint)
+if [ "${REPBENCH_LATEST:-0}" = 1 ]; then
+  .venv/bin/python -m pip install -q --upgrade pip
+else
+  .venv/bin/python -m pip install -q --upgrade -c constraints.txt pip
+fi
 # The CPU build of torch. pyproject asks only for torch>=2.2 so that a user elsewhere gets the
 # normal (CUDA) build; here 2.13.0 is the CPU wheel on disk, and a range alone would pull a
 # CUDA build of several GB. Set REPBENCH_TORCH to choose another pin, or "" to skip.

@@ -31,7 +31,12 @@ step "creating a fresh venv"
 rm -rf "$WORK/dist" "$WORK/venv"
 "$PY" -m venv "$WORK/venv"
 VPY="$WORK/venv/bin/python"
-"$VPY" -m pip install -q --upgrade "${PINS[@]}" pip
+# pip first, at its pinned version (a new venv's pip may predate --build-constraint)
+if [ "${REPBENCH_LATEST:-0}" = 1 ]; then
+  "$VPY" -m pip install -q --upgrade pip
+else
+  "$VPY" -m pip install -q --upgrade -c "$SRC/constraints.txt" pip
+fi
 
 step "building the wheel"
 # with the venv's pip: the one that knows --build-constraint (pinned setuptools and wheel)
