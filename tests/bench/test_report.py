@@ -284,7 +284,7 @@ def test_a_plugin_left_out_is_not_selected_and_a_failed_one_not_measured() -> No
     assert by_plugin["poisson_mesh"][3] == "not selected" and by_plugin["point_cloud"][6] == "not selected"
     assert by_plugin["voxel_carving"][3] == report.NOT_MEASURED
     assert by_plugin["tiny_nerf"][3] == "1.500"
-    lines = report._claims_lines(list(claims.values()))
+    lines = report.claims_lines(list(claims.values()))
     assert lines[0].endswith("ours not selected (poisson_mesh)")
     # an older run.json without the list: every plugin counts as selected
     assert report.selected_plugins({}, rows) is None
