@@ -205,8 +205,9 @@ def _gone(pid: int) -> bool:
 def test_timed_out_child_is_dead(captures_dir: Path, tmp_path: Path) -> None:
     job = PluginJob.from_class(_harness_plugins.HangMap, _harness_plugins.HangMap.Params())
     row = run_plugin(job, captures_dir, tmp_path, MeasureOptions(timeout_s=1, backstop_factor=2))
-    # the stage it was in depends on the machine's load; that it is dead does not
-    assert row["error"].startswith("wall-clock backstop: killed after ")
+    # which limit ends it depends on the machine's load (the child's imports may spend the one
+    # CPU second before it starts sleeping); that it is dead does not
+    assert row["error"].startswith(("wall-clock backstop: killed after ", "timeout: "))
     assert isinstance(row["child_pid"], int) and _gone(row["child_pid"])
 
 
