@@ -61,15 +61,6 @@ SCENES = [
 ]
 
 
-@pytest.mark.parametrize(("kind", "text", "message"), SCENES, ids=[s[0] for s in SCENES])
-def test_bad_scene_values_are_refused_by_field(tmp_path: Path, kind: str, text: str, message: str) -> None:
-    path = tmp_path / "scene.json"
-    path.write_text(text)
-    with pytest.raises(InputError, match=message) as info:
-        load_scene(str(path))
-    assert "scene.json" in str(info.value) and len(str(info.value)) < 500
-
-
 def test_toml_scene_with_a_huge_integer_or_deep_nesting(tmp_path: Path) -> None:
     path = tmp_path / "scene.toml"
     path.write_text('[[bodies]]\nshape = "sphere"\nradius = %s\n' % ("3" * 5000))
@@ -93,13 +84,19 @@ NOISES = [
 ]
 
 
-@pytest.mark.parametrize(("kind", "text", "message"), NOISES, ids=[n[0] for n in NOISES])
-def test_bad_noise_values_are_refused_by_field(tmp_path: Path, kind: str, text: str, message: str) -> None:
-    path = tmp_path / "noise.json"
+READERS = {"scene": lambda p: load_scene(str(p)), "noise": lambda p: parse_noise(str(p))}
+CASES = [("scene", *c) for c in SCENES] + [("noise", *c) for c in NOISES]
+
+
+@pytest.mark.parametrize(("reader", "kind", "text", "message"), CASES, ids=[f"{c[0]}: {c[1]}" for c in CASES])
+def test_bad_values_are_refused_by_field(
+    tmp_path: Path, reader: str, kind: str, text: str, message: str
+) -> None:
+    path = tmp_path / f"{reader}.json"
     path.write_text(text)
     with pytest.raises(InputError, match=message) as info:
-        parse_noise(str(path))
-    assert "noise.json" in str(info.value) and len(str(info.value)) < 500
+        READERS[reader](path)
+    assert path.name in str(info.value) and len(str(info.value)) < 500
 
 
 def test_a_noise_fifo_is_refused_without_blocking(tmp_path: Path) -> None:
