@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The scaling sweep of the classical plugins (README "How the cost grows"): build time, CPU time,
+# The scaling sweep of the classical plugins (docs/sweeps.md, "How the cost grows with the capture"): build time, CPU time,
 # build memory, size and query rate against the train pixels, one factor at a time around
 # 100 views of 128x128 of R2D2. Resumable: run it again to finish or extend (more --scaling-views
 # or --scaling-sizes keep the finished runs). Then copy the figure: cp OUT/scaling.png docs/.

@@ -302,8 +302,8 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         quick-profile build, both point sets of the same map, against the seen surface):
         F-score 0.625 (precision 0.540, recall 0.741, Chamfer-L1 13.0 mm) from the rendered
         depth against 0.293 (0.308, 0.279, 17.3 mm) from the Gaussians' centres, which lie
-        within about a Gaussian's extent of the surface (0.175 in the README's earlier run,
-        another build). Expected, not median, depth: the same on both rasterizers (gsplat's
+        within about a Gaussian's extent of the surface (0.175 in another quick build of
+        the same capture). Expected, not median, depth: the same on both rasterizers (gsplat's
         3DGS kernels render expected depth, not a median). With no camera,
         or no pixel reaching opacity 0.5, the centres of the Gaussians that are not
         near-transparent (opacity >= `SURFACE_MIN_OPACITY`; all of them if none).
