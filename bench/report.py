@@ -39,6 +39,7 @@ from repbench.bench.tables import Cell, Link, markdown_table
 from repbench.core.atomic import write_text
 from repbench.core.errors import InputError
 from repbench.core.metrics import format_metric
+from repbench.datasets.formats import MAX_IMAGE_SIDE
 
 # (header, cell function) columns; a cell function gets the row and returns text or a Link
 Column = tuple[str, Callable[[dict[str, Any]], Cell]]
@@ -620,8 +621,8 @@ def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
     return save_figure(fig, path)
 
 
-# a saved render is a held-out view of the capture, at most the capture's 4096-pixel side
-MAX_RENDER_SIDE = 4096
+# a saved render is a held-out view of the capture, at most the capture's largest side
+MAX_RENDER_SIDE = MAX_IMAGE_SIDE
 
 
 def _render_image(path: Path) -> Any:

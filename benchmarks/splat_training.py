@@ -12,7 +12,7 @@ time is not counted by either trainer). `uptime` is recorded: the machine is sha
 `--set field=value` overrides a gaussian_splats parameter.
 
 Measured 2026-12-14 07:02-07:17 UTC on the shared 2-core AMD EPYC (no GPU), load average
-8-13 throughout (other sessions' jobs), `--seconds 300 --nerf-seconds 300 --eval-every 30`:
+8-13 throughout (other processes sharing the two cores), `--seconds 300 --nerf-seconds 300 --eval-every 30`:
 gaussian_splats (quick profile, 1000-step schedule, one thread) 23.37 dB at 114 s (step 50),
 26.24 dB at 238 s (step 100), 26.70 dB at 302 s (step 127, 30 000 Gaussians, 7.44 MB);
 tiny_nerf (fast mode, paper profile) 24.01 dB at 300 s (step 406), not yet at 26 dB, so the

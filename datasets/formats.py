@@ -428,9 +428,7 @@ def _intrinsics(
 
 
 def _own(fr: dict[str, Any], where: str) -> dict[str, Any]:
-    own = fr.get("repbench", {})
-    if not isinstance(own, dict):
-        raise CaptureError(f"{where}: field 'repbench' must be an object")
+    own: dict[str, Any] = fr.get("repbench", {})  # an object: checked by the schema
     return own
 
 
@@ -486,25 +484,13 @@ def _read_depth_npy(path: Path, where: str, hw: tuple[int, int]) -> NDArray[np.f
     return d
 
 
-def _frame_list(doc: dict[str, Any], tpath: Path) -> list[dict[str, Any]]:
-    frames = doc.get("frames")
-    if not isinstance(frames, list) or not frames:
-        raise CaptureError(f"{tpath}: field 'frames' must be a non-empty list")
-    if len(frames) > MAX_VIEWS:
-        raise CaptureError(f"{tpath}: {len(frames)} frames is over the {MAX_VIEWS} view limit")
-    for i, fr in enumerate(frames):
-        if not isinstance(fr, dict):
-            raise CaptureError(f"{tpath}: frames[{i}]: expected an object")
-    return frames
-
-
 def load_transforms(folder: Path) -> CaptureSet:
     """Read the transforms.json layout written by `save_captures` (or by nerfstudio tools)."""
     tpath = folder / TRANSFORMS
     doc = _read_json(tpath)
     # types, ranges, list lengths and path strings of every field, before any file is opened
     validate(schema.Transforms, doc, tpath, error=CaptureError)
-    frames = _frame_list(doc, tpath)
+    frames: list[dict[str, Any]] = doc["frames"]  # 1 to MAX_VIEWS objects (the schema)
     intrinsics = [_intrinsics(fr, doc, f"{tpath}: frames[{i}]") for i, fr in enumerate(frames)]
     sizes = {(it[5], it[4]) for it in intrinsics}
     if len(sizes) > 1:
@@ -514,14 +500,8 @@ def load_transforms(folder: Path) -> CaptureSet:
         raise CaptureError(
             f"{tpath}: {len(frames)} frames of {h}x{w} is over the {MAX_TOTAL_PIXELS} total pixel limit"
         )
-    extra = doc.get("repbench", {})
-    if not isinstance(extra, dict):
-        raise CaptureError(f"{tpath}: field 'repbench' must be an object")
+    extra = doc.get("repbench", {})  # an object, and its metadata one too (the schema)
     metadata = extra.get("metadata", {})
-    if not isinstance(metadata, dict):
-        raise CaptureError(
-            f"{tpath}: field 'repbench.metadata' must be an object, got {type(metadata).__name__}"
-        )
     train, test, extrapolation = _split_from(doc, extra, frames, tpath)
     timestamps = _timestamps(extra, len(frames), tpath)
     bg = _background(extra, tpath)
@@ -563,15 +543,8 @@ def load_transforms(folder: Path) -> CaptureSet:
 
 
 def _background(extra: dict[str, Any], where: Path) -> NDArray[np.float32]:
-    value = extra.get("background", [1.0, 1.0, 1.0])
-    ok = (
-        isinstance(value, list)
-        and len(value) == 3
-        and all(isinstance(x, int | float) and not isinstance(x, bool) and 0 <= x <= 1 for x in value)
-    )
-    if not ok:
-        raise CaptureError(f"{where}: repbench.background must be 3 numbers in [0, 1], got {value!r}")
-    return np.asarray(value, np.float32)
+    # 3 numbers in [0, 1] (the schema); white when absent
+    return np.asarray(extra.get("background", [1.0, 1.0, 1.0]), np.float32)
 
 
 def _index_list(value: Any, n: int, where: str) -> NDArray[np.int64]:
@@ -751,8 +724,6 @@ def _gt_occupancy(path: Path) -> tuple[NDArray[np.bool_], NDArray[np.float64], f
 
 
 def _load_ground_truth(folder: Path, spec: Any, where: Path) -> GroundTruth:
-    if not isinstance(spec, dict):
-        raise CaptureError(f"{where}: repbench.ground_truth must be an object")
     vertices, faces = _gt_mesh(_gt_path(folder, spec, "mesh", where))
     pts = _gt_points(_gt_path(folder, spec, "surface_points", where))
     occ, origin, voxel = _gt_occupancy(_gt_path(folder, spec, "occupancy", where))
@@ -800,19 +771,13 @@ def load_blender(folder: Path) -> CaptureSet:
                 raise CaptureError(f"{jpath}: missing")
             continue
         doc = _read_json(jpath)
+        # camera_angle_x in (0, pi), 1 to MAX_VIEWS frames of a path and a pose (the schema)
         validate(schema.Blender, doc, jpath, error=CaptureError)
-        angle = _field(doc, "camera_angle_x", str(jpath))
-        if not 0 < angle < math.pi:
-            raise CaptureError(f"{jpath}: camera_angle_x must be in (0, pi) radians, got {angle}")
-        frames = doc.get("frames")
-        if not isinstance(frames, list) or not frames:
-            raise CaptureError(f"{jpath}: field 'frames' must be a non-empty list")
-        for i, fr in enumerate(frames):
+        angle = float(doc["camera_angle_x"])
+        for i, fr in enumerate(doc["frames"]):
             where = f"{jpath}: frames[{i}]"
-            if not isinstance(fr, dict):
-                raise CaptureError(f"{where}: expected an object")
-            rel = fr.get("file_path")
-            if isinstance(rel, str) and not rel.endswith(".png"):
+            rel = fr["file_path"]
+            if not rel.endswith(".png"):
                 rel = rel + ".png"
             img = _read_image(resolve_inside(folder, rel, f"{where}.file_path"), where)
             try:
