@@ -20,6 +20,15 @@ from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.errors import CaptureError, InputError, ParamError
 from repbench.core.geometry import DepthPoints, ray_box, sample_surface, slab_intervals, unproject_views
 from repbench.core.hookspecs import hookimpl
+from repbench.core.incremental import (
+    Frame,
+    FrameGate,
+    Incremental,
+    integrate_all,
+    stream_frames,
+    stream_header,
+    stream_order,
+)
 from repbench.core.outputs import PluginOutputError, check_render, check_saved
 from repbench.core.params import ParamInfo, RepParams, declaration_problems, param
 from repbench.core.registry import LoadError, Registry, load_registry
@@ -49,10 +58,13 @@ __all__ = [
     "CaptureSet",
     "DepthPoints",
     "Distance",
+    "Frame",
+    "FrameGate",
     "GroundTruth",
     "HasQueryReference",
     "HasStats",
     "HasSurface",
+    "Incremental",
     "InputError",
     "LoadError",
     "ParamError",
@@ -78,6 +90,7 @@ __all__ = [
     "file_in_the_way",
     "geometry",
     "hookimpl",
+    "integrate_all",
     "load_registry",
     "look_at",
     "metrics",
@@ -86,6 +99,9 @@ __all__ = [
     "ray_box",
     "sample_surface",
     "slab_intervals",
+    "stream_frames",
+    "stream_header",
+    "stream_order",
     "unproject_views",
     "write_bytes",
     "write_json",

@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
+from repbench.core.incremental import Incremental
 from repbench.core.params import RepParams, declaration_problems
 from repbench.core.resources import Resources
 
@@ -101,6 +102,10 @@ class Representation(ABC, Generic[P]):
             limit counts CPU seconds per thread (`resources.build_cpus`); without `--timeout`
             it is the larger of the profile's default and 3x this cost per thread, so an
             honest declared cost fits in a third of its limit.
+        incremental_tolerance: for a plugin with the `Incremental` capability, the largest
+            difference in `query` between integrating the train frames one by one and `build`
+            (0.0: the same map); None where the online map is a different map by design
+            (online training with a fixed step budget per frame), said in the class doc.
 
     A plugin that cannot work on some captures (silhouette carving inside a room) overrides
     the classmethod `not_applicable(captures) -> str | None` with the reason.
@@ -120,6 +125,8 @@ class Representation(ABC, Generic[P]):
     resources: ClassVar[Resources] = Resources()
     #: {"smoke" | "quick" | "paper": total CPU seconds of one run, measured}; raises the time limit
     expected_cpu_s: ClassVar[Mapping[str, float]] = {}
+    #: max |query(online) - query(build)| the conformance suite allows; None: not compared
+    incremental_tolerance: ClassVar[float | None] = 0.0
 
     params: P
 
@@ -301,7 +308,12 @@ class HasQueryReference(Protocol):
 
 
 #: the optional capabilities the harness measures, by the name `repbench list` shows
-CAPABILITIES: dict[str, type] = {"render": Renderable, "surface_points": HasSurface, "distance": Distance}
+CAPABILITIES: dict[str, type] = {
+    "render": Renderable,
+    "surface_points": HasSurface,
+    "distance": Distance,
+    "online": Incremental,
+}
 
 
 def distance_is_signed(cls_or_obj: type[Representation[Any]] | Representation[Any]) -> bool:
