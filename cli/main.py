@@ -176,17 +176,13 @@ def capture_cmd(
     and 2^27 pixels in all (about 1.1 GB in memory); a progress bar on stderr when it is a
     terminal.
     """
-    from repbench.datasets.formats import check_output_folder, output_lock
-    from repbench.datasets.pybullet_capture import CaptureOptions
-    from repbench.datasets.sensor_noise import parse_noise
+    from repbench.datasets.formats import check_output_folder
 
     check_output_folder(out)
-    model = parse_noise(noise)  # a bad model exits 2 before anything is rendered
-    if obj is not None and scene is not None:
-        raise InputError(f"--scene {scene!r} and --object {obj!r}: give one of them, not both")
-    opts = CaptureOptions(
-        object=obj or CaptureOptions.object,
-        scene=scene,
+    opts = _capture_options(
+        obj,
+        scene,
+        noise,
         views=views,
         width=size[0],
         height=size[1],
@@ -196,14 +192,37 @@ def capture_cmd(
         test_fraction=test_fraction,
         seed=seed,
         **path_options,
-        noise=model,
     )
+    _write_locked(out, force, lambda: _capture(out, opts, as_json))
+
+
+def _capture_options(obj: str | None, scene: str | None, noise: str, **fields: Any) -> Any:
+    """The `CaptureOptions` of `repbench capture`'s options (`fields`: the rest, each named as
+    its field), after the noise model and the object/scene choice are checked.
+
+    Raises:
+        InputError: a bad noise model, or both --object and --scene.
+    """
+    from repbench.datasets.pybullet_capture import CaptureOptions
+    from repbench.datasets.sensor_noise import parse_noise
+
+    model = parse_noise(noise)  # a bad model exits 2 before anything is rendered
+    if obj is not None and scene is not None:
+        raise InputError(f"--scene {scene!r} and --object {obj!r}: give one of them, not both")
+    return CaptureOptions(object=obj or CaptureOptions.object, scene=scene, noise=model, **fields)
+
+
+def _write_locked(out: Path, force: bool, write: Callable[[], None]) -> None:
+    """Call `write` holding the lock of the capture folder `out`: a second capture into OUT
+    stops at once (exit 2), an existing OUT needs `force`, and an interrupt exits 130 with
+    nothing half-written (the writers are atomic)."""
+    from repbench.datasets.formats import output_lock
+
     try:
-        # one writer per folder: a second capture into OUT stops here (exit 2)
         with output_lock(out):
             if out.exists() and not force:
                 raise InputError(f"{out} exists; pass --force to replace it")
-            _capture(out, opts, as_json)
+            write()
     except KeyboardInterrupt:
         # the same rule as run and sweep: exit 130, and nothing half-written (atomic_dir)
         click.echo(f"\ninterrupted: nothing was written to {out}", err=True)

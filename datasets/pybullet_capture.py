@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from repbench.core.camera import Camera
-from repbench.core.captures import CaptureSet
+from repbench.core.captures import CaptureSet, GroundTruth
 from repbench.core.errors import InputError
 from repbench.core.poses import interval_split, split_views
 from repbench.core.visibility import visible_points
@@ -436,12 +436,68 @@ def generate_captures(
         InputError: a bad option or scene file (the message names it), or no view sees the
             object.
     """
-    import pybullet as p
-    import pybullet_data
-
     opts = resolve_object_preset(opts or CaptureOptions())
     _check_options(opts)
     scene = load_scene(opts.scene) if opts.scene is not None else None
+    sim = _simulate(opts, scene, progress)
+    train, test = _split(opts, sim.cpath)
+    metadata = _metadata(opts, sim.object_path, sim.frame.radius, sim.api, sim.ground, sim.cpath)
+    if scene is not None:
+        metadata = _scene_metadata(metadata, scene, sim.positions)
+    rgb, depth, cams = sim.rgb, sim.depth, sim.cams
+    if opts.noise is not None:
+        # the sensor, after everything exact is made: only the train views' records change
+        rgb, depth, cams, metadata["noise"] = apply_sensor_noise(
+            opts.noise, rgb, depth, cams, train, sim.frame.radius, opts.seed
+        )
+    return CaptureSet(
+        rgb=rgb,
+        depth=depth,
+        mask=sim.mask,
+        cameras=cams,
+        near=float(sim.frame.near),
+        far=float(sim.frame.far),
+        bounds=sim.bounds,
+        background=np.ones(3, np.float32),
+        train=train,
+        test=test,
+        ground_truth=sim.gt,
+        metadata=metadata,
+        timestamps=_timestamps(sim.cpath),
+        extrapolation=np.arange(len(sim.cpath.extrapolation), dtype=np.int64) + len(sim.cpath.poses),
+    )
+
+
+@dataclass
+class _Simulated:
+    """What one PyBullet session gives: the exact views (rgb (N, H, W, 3) uint8, depth
+    (N, H, W) float32 metres, mask (N, H, W) bool, the cameras: path frames then extrapolation
+    views), the frame and path they were planned in, the bounds (2, 3) metres, the ground
+    truth, the PyBullet API version, and the scene bodies' positions (none for an object)."""
+
+    rgb: NDArray[np.uint8]
+    depth: NDArray[np.float32]
+    mask: NDArray[np.bool_]
+    cams: list[Camera]
+    frame: _Frame
+    cpath: CameraPath
+    bounds: NDArray[np.float64]
+    gt: GroundTruth
+    api: int
+    positions: list[tuple[float, float, float]]
+    object_path: Path
+    ground: bool
+
+
+def _simulate(
+    opts: CaptureOptions, scene: Scene | None, progress: Callable[[int, int], None] | None
+) -> _Simulated:
+    """Load the subject into a PyBullet DIRECT client, plan the path, render every view and
+    make the ground truth (with the surface the path's cameras see); the client is closed
+    however this ends."""
+    import pybullet as p
+    import pybullet_data
+
     kind, path = _resolve_object(opts.object) if scene is None else ("", Path())
     ground = opts.ground and (scene is None or scene.ground)
     client = p.connect(p.DIRECT)
@@ -461,7 +517,7 @@ def generate_captures(
             rgb, depth, mask = _render_views(client, bodies, cams, opts, frame, progress)
             bounds = _bounds(verts, scene)
             gt = parts_ground_truth(parts, bounds, grid=opts.gt_grid, samples=opts.gt_samples, seed=opts.seed)
-            api = p.getAPIVersion(physicsClientId=client)
+            api = int(p.getAPIVersion(physicsClientId=client))
     finally:
         p.disconnect(physicsClientId=client)
     path_cams = cams[: len(cpath.poses)]  # what the robot saw; the extrapolation views are held out
@@ -469,31 +525,7 @@ def generate_captures(
     gt.visible_points = visible_points(
         gt.surface_points, gt.vertices, gt.faces, path_cams, ground_z=0.0 if ground else None
     )
-    train, test = _split(opts, cpath)
-    metadata = _metadata(opts, path, frame.radius, int(api), ground, cpath)
-    if scene is not None:
-        metadata = _scene_metadata(metadata, scene, positions)
-    if opts.noise is not None:
-        # the sensor, after everything exact is made: only the train views' records change
-        rgb, depth, cams, metadata["noise"] = apply_sensor_noise(
-            opts.noise, rgb, depth, cams, train, frame.radius, opts.seed
-        )
-    return CaptureSet(
-        rgb=rgb,
-        depth=depth,
-        mask=mask,
-        cameras=cams,
-        near=float(frame.near),
-        far=float(frame.far),
-        bounds=bounds,
-        background=np.ones(3, np.float32),
-        train=train,
-        test=test,
-        ground_truth=gt,
-        metadata=metadata,
-        timestamps=_timestamps(cpath),
-        extrapolation=np.arange(len(cpath.extrapolation), dtype=np.int64) + len(cpath.poses),
-    )
+    return _Simulated(rgb, depth, mask, cams, frame, cpath, bounds, gt, api, positions, path, ground)
 
 
 def _plan(
