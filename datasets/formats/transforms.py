@@ -300,8 +300,9 @@ def load_transforms(folder: Path) -> CaptureSet:
 
 
 def _background(extra: dict[str, Any], where: Path) -> NDArray[np.float32]:
-    # 3 numbers in [0, 1] (the schema); white when absent
-    return np.asarray(extra.get("background", [1.0, 1.0, 1.0]), np.float32)
+    # 3 numbers in [0, 1] (the schema); white when absent or null
+    value = extra.get("background")
+    return np.asarray([1.0, 1.0, 1.0] if value is None else value, np.float32)
 
 
 def _index_list(value: Any, n: int, where: str) -> NDArray[np.int64]:
