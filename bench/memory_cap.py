@@ -1,0 +1,63 @@
+"""The parent process's own reads under the run's memory limit.
+
+Every plugin builds in a child with `--memory-limit`; the parent also reads the capture set
+(to validate it before a run folder is made). The readers refuse sizes over the formats' caps
+before allocating, but those caps are absolute (about a gigabyte of pixels), not this
+machine's budget. `memory_capped` lowers the process's data-segment limit (RLIMIT_DATA: heap
+and private mappings, what NumPy's arrays live in) to what the process holds now plus the
+limit for the duration of a read, so a capture that needs more than a build would be allowed
+is refused with a message rather than taking the machine, and restores it afterwards.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import resource
+from collections.abc import Iterator
+from pathlib import Path
+
+from repbench.core.errors import InputError
+
+
+def _data_bytes() -> int | None:
+    """This process's data segment now (VmData of /proc/self/status), or None off Linux."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmData:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+@contextlib.contextmanager
+def memory_capped(limit_bytes: int | None, what: str) -> Iterator[None]:
+    """Run the block with at most `limit_bytes` more data memory; MemoryError becomes InputError.
+
+    Args:
+        limit_bytes: the extra bytes allowed (the run's `--memory-limit`); None: no cap.
+        what: what is being read, for the message (e.g. the capture folder).
+
+    Raises:
+        InputError: the block ran out of the allowed memory; names `what` and the limit.
+    """
+    current = _data_bytes()
+    if limit_bytes is None or current is None:
+        yield
+        return
+    soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
+    cap = current + int(limit_bytes)
+    if soft != resource.RLIM_INFINITY:
+        cap = min(cap, soft)
+    if hard != resource.RLIM_INFINITY:
+        cap = min(cap, hard)
+    resource.setrlimit(resource.RLIMIT_DATA, (cap, hard))
+    try:
+        yield
+    except MemoryError:
+        raise InputError(
+            f"{what}: reading it needs more than the memory limit of {limit_bytes / 2**30:.2f} GiB "
+            "(--memory-limit); a smaller capture or a larger limit"
+        ) from None
+    finally:
+        resource.setrlimit(resource.RLIMIT_DATA, (soft, hard))

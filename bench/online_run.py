@@ -1,0 +1,134 @@
+"""One plugin measured online: its map grown frame by frame, inside the harness's child.
+
+`measure_online` replaces the batch `build` of `bench.harness.measure` when a run is online
+(`repbench run --online`). For each clock asked (`bench.streaming`: "fast", "realtime") a new
+map is streamed the capture's train frames; the per-frame records and the checkpoints' anytime
+scores go to `online/<plugin>.json` in the run folder, their aggregates to the row's "online"
+entry. The map the row's usual metrics then describe is the last clock's ("realtime" when it
+ran: what a robot at the capture's frame rate ends with). With `batch_baseline` the plugin's
+batch `build` is scored by the same scorer, and the row gives the online-minus-batch
+difference of each headline metric.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from repbench.bench.online_scores import CheckpointOptions, CheckpointScorer
+from repbench.bench.streaming import CLOCKS, Clock, StreamOptions, feed
+from repbench.core.atomic import write_json
+from repbench.core.captures import CaptureSet
+from repbench.core.errors import InputError
+from repbench.core.incremental import Incremental
+from repbench.core.representation import Representation
+
+#: the metrics compared between the online map and the batch map
+HEADLINE = ("psnr", "fscore", "distance_mae")
+#: the folder of the per-frame series inside a run folder
+SERIES_DIR = "online"
+
+
+@dataclass(frozen=True)
+class OnlineOptions:
+    """How a run streams its frames.
+
+    Attributes:
+        clocks: the clocks to stream under, in order ("fast", "realtime"); the last one's
+            map is the row's.
+        fps: arrival rate for "realtime"; None: the capture's timestamps.
+        checkpoint_frames: anytime scores after every this many integrated frames.
+        checkpoint_views: test views rendered at a checkpoint (a fixed, evenly spaced subset).
+        batch_baseline: also build the batch map and score it the same way.
+    """
+
+    clocks: tuple[Clock, ...] = CLOCKS
+    fps: float | None = None
+    checkpoint_frames: int = 10
+    checkpoint_views: int = 4
+    batch_baseline: bool = True
+
+    def __post_init__(self) -> None:
+        if (
+            not self.clocks
+            or any(c not in CLOCKS for c in self.clocks)
+            or len(set(self.clocks)) != len(self.clocks)
+        ):
+            raise InputError(
+                f"online clocks must be distinct names of {', '.join(CLOCKS)}, got {self.clocks}"
+            )
+        if not 1 <= self.checkpoint_views <= 10_000:
+            raise InputError(f"checkpoint_views must be between 1 and 10000, got {self.checkpoint_views}")
+        # the remaining bounds are StreamOptions'
+        StreamOptions(fps=self.fps, checkpoint_frames=self.checkpoint_frames)
+
+
+def not_online(rep_cls: type[Representation[Any]]) -> str | None:
+    """Why `rep_cls` cannot be measured online, or None when it has the `Incremental` capability."""
+    if isinstance(rep_cls, Incremental):
+        return None
+    reason = getattr(rep_cls, "online_not_applicable", None)
+    return (
+        f"no online mode: {reason}"
+        if reason
+        else "no online mode (the plugin does not implement Incremental)"
+    )
+
+
+def measure_online(
+    rep_cls: type[Representation[Any]],
+    params: Any,
+    captures: CaptureSet,
+    run_dir: Path,
+    options: OnlineOptions,
+    out: dict[str, Any],
+    enter: Callable[[str], None],
+    seed: int = 0,
+) -> Representation[Any]:
+    """Stream the train frames into a new `rep_cls(params)` per clock; fill `out`; return the last map.
+
+    Fills "online" ({clock: summary, "series_file", "batch", "delta"}), "build_s" (the last
+    clock's mapper seconds: the integration time, checkpoints excluded) and "cpu_s" (its
+    integration CPU seconds). The caller measures the returned map as it measures a batch one.
+    """
+    scorer = CheckpointScorer(captures, CheckpointOptions(test_views=options.checkpoint_views, seed=seed))
+    online: dict[str, Any] = {}
+    out["online"] = online
+    series: dict[str, Any] = {}
+    rep: Any = None
+    for clock in options.clocks:
+        enter(f"stream {clock}")
+        rep = rep_cls(params)
+        stream = StreamOptions(clock=clock, fps=options.fps, checkpoint_frames=options.checkpoint_frames)
+        result = feed(rep, captures, stream, scorer, size=rep.size)
+        series[clock] = result.to_json()
+        online[clock] = result.summary()
+        out["build_s"] = online[clock]["mapper_s"]
+        out["cpu_s"] = math.fsum(f.cpu_s for f in result.frames)
+    path = run_dir / SERIES_DIR / f"{rep_cls.name}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, series)
+    online["series_file"] = str(path.relative_to(run_dir))
+    if options.batch_baseline:
+        enter("batch baseline")
+        final = CheckpointScorer(
+            captures, CheckpointOptions(test_views=max(1, len(captures.test)), seed=seed)
+        )
+        views = [int(v) for v in captures.train]
+        batch = rep_cls(params)
+        batch.build(captures.train_set())
+        online["batch"] = {k: v for k, v in final(batch, views).items() if k in HEADLINE}
+        del batch
+        got = {k: v for k, v in final(rep, views).items() if k in HEADLINE}
+        online["final"] = got
+        online["delta"] = {
+            k: got[k] - online["batch"][k]
+            for k in HEADLINE
+            if isinstance(got.get(k), float) and isinstance(online["batch"].get(k), float)
+        }
+    assert rep is not None
+    built: Representation[Any] = rep
+    return built
