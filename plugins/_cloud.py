@@ -1,8 +1,13 @@
 """The filtered, camera-oriented point cloud that point_cloud and poisson_mesh both build from.
 
-Every train view's depth is lifted to world points (`repbench.core.geometry.unproject_views`)
-with pixel colours and the unit direction to the camera that saw each point; the union is
-voxel down-sampled and cleaned of statistical outliers by Open3D.
+Every train view's depth is lifted to world points (`Camera.unproject`) with pixel colours and
+the unit direction to the camera that saw each point. The cloud grows one view at a time
+(`CloudAccumulator`): each view's samples are summed per voxel of a grid anchored at the world
+origin (voxel (i, j, k) covers [i, i+1) x [j, j+1) x [k, k+1) voxel edges) and merged into the
+running per-voxel sums, so the map holds one entry per occupied voxel whatever the number of
+views (memory bounded by the surface, not the input). The down-sampled cloud is the per-voxel
+mean (centroid, colour, direction to the cameras), then cleaned of statistical outliers by
+Open3D; that filtered cloud is derived lazily and kept until the next view.
 """
 
 from __future__ import annotations
@@ -12,11 +17,11 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
-from repbench.core.geometry import unproject_views
 from repbench.core.params import RepParams, param
-from repbench.plugins._grid import scene_length
+from repbench.plugins._grid import KeySums, scene_length
 
 #: the seed of every deterministic sample this module draws
 SEED = 0
@@ -52,6 +57,10 @@ class CloudParams(RepParams):
         """`build_cloud` with these settings."""
         return build_cloud(captures, self.voxel(captures.bounds), self.nb_neighbors, self.std_ratio)
 
+    def accumulator(self, bounds: NDArray[np.float64]) -> CloudAccumulator:
+        """An empty `CloudAccumulator` with these settings for scene `bounds` (2, 3)."""
+        return CloudAccumulator(self.voxel(bounds), self.nb_neighbors, self.std_ratio)
+
 
 @dataclass(frozen=True)
 class CloudData:
@@ -70,66 +79,152 @@ class CloudData:
     view_dirs: NDArray[np.float64]
 
 
+def view_samples(
+    camera: Camera, depth: NDArray[np.floating], rgb: NDArray[np.uint8]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """One view's finite, positive depth pixels as world points, colours in [0, 1] and unit
+    directions towards the camera (row-major pixel order).
+
+    Args:
+        camera: the view. depth: (H, W) metres along the optical axis. rgb: (H, W, 3) uint8.
+
+    Returns:
+        points (P, 3) m, colors (P, 3), view_dirs (P, 3), all float64.
+    """
+    pts, valid = camera.unproject(depth)
+    d = camera.origin - pts
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    return pts, rgb[valid].astype(np.float64) / 255.0, d / np.maximum(norm, 1e-300)
+
+
+class CloudAccumulator:
+    """A cloud grown one view at a time, voxel down-sampled as it grows.
+
+    Per occupied voxel (`floor(point / voxel_size)`) it keeps the sample count and the sums of
+    position, colour and view direction (`_grid.KeySums`, O(the view's samples) per view).
+    With `voxel_size` 0 every sample is its own row (no down-sampling). `cloud()` is the
+    per-voxel mean, outlier-filtered and sorted by position, computed when asked and kept
+    until the next `add`.
+    """
+
+    def __init__(self, voxel_size: float, nb_neighbors: int, std_ratio: float) -> None:
+        self.voxel_size, self.nb_neighbors, self.std_ratio = voxel_size, nb_neighbors, std_ratio
+        self._sums = KeySums(9)  # position, colour, direction
+        self._cloud: CloudData | None = None
+
+    @property
+    def voxels(self) -> int:
+        """Rows held: occupied voxels (every sample with `voxel_size` 0)."""
+        return self._sums.n
+
+    def keys(self, points: NDArray[np.float64], where: str) -> NDArray[np.int64] | None:
+        """The voxel of each point (P, 3) int64 (None with `voxel_size` 0).
+
+        Raises:
+            InputError: a point too far out for the packed keys (names `where`).
+        """
+        if self.voxel_size <= 0:
+            return None
+        keys = np.floor(points / self.voxel_size).astype(np.int64)
+        problem = KeySums.key_problem(keys)
+        if problem is not None:
+            raise InputError(f"{where}: {problem} (use a larger voxel_size)")
+        return keys
+
+    def add(
+        self,
+        keys: NDArray[np.int64] | None,
+        points: NDArray[np.float64],
+        colors: NDArray[np.float64],
+        dirs: NDArray[np.float64],
+    ) -> None:
+        """Merge one view's samples (P, 3) each: voxels from `keys`, world points m, colours
+        [0, 1], unit view directions."""
+        self._sums.add(keys, np.concatenate([points, colors, dirs], axis=1))
+        self._cloud = None
+
+    def means(self) -> CloudData:
+        """The per-voxel means, in the order voxels were first seen (unfiltered)."""
+        m = self._sums.sums() / np.maximum(self._sums.count()[:, None], 1.0)
+        dirs = m[:, 6:9]
+        dirs = dirs / np.maximum(np.linalg.norm(dirs, axis=1, keepdims=True), 1e-12)
+        return CloudData(m[:, :3], np.clip(m[:, 3:6], 0.0, 1.0), dirs)
+
+    def cloud(self) -> CloudData:
+        """The per-voxel means with statistical outliers removed, sorted by position (cached)."""
+        if self._cloud is None:
+            self._cloud = filter_cloud(self.means(), self.nb_neighbors, self.std_ratio)
+        return self._cloud
+
+
+def filter_cloud(cloud: CloudData, nb_neighbors: int, std_ratio: float) -> CloudData:
+    """Drop statistical outliers (Open3D), then sort by position.
+
+    The output is sorted lexicographically by position, so it depends neither on the order
+    the views arrived in nor on Open3D's threads.
+
+    Args:
+        cloud: the down-sampled cloud.
+        nb_neighbors: neighbours for the outlier statistic; 0 disables outlier removal.
+        std_ratio: points whose mean neighbour distance exceeds mean + std_ratio * std go.
+    """
+    pts, cols, dirs = cloud.points, cloud.colors, cloud.view_dirs
+    if nb_neighbors > 0 and len(pts) > nb_neighbors:
+        import open3d as o3d
+
+        pcd = o3d.geometry.PointCloud()
+        pcd.points = o3d.utility.Vector3dVector(pts)
+        _, kept = pcd.remove_statistical_outlier(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
+        idx = np.asarray(kept, np.int64)
+        pts, cols, dirs = pts[idx], cols[idx], dirs[idx]
+    order = np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))
+    return CloudData(pts[order], cols[order], dirs[order])
+
+
 def cloud_from_views(captures: CaptureSet) -> CloudData:
     """Every train view's finite depth as world points, colours and directions to its camera.
 
-    Args:
-        captures: the capture set; only `captures.train_set()` is read.
-
     Returns:
-        The raw (unfiltered) cloud, in view order then row-major pixel order.
+        The raw (unfiltered, not down-sampled) cloud, in view order then row-major pixel order.
 
     Raises:
         InputError: no train view has a finite, positive depth pixel.
     """
     train = captures.train_set()
-    raw = unproject_views(train)
-    if len(raw.points) == 0:
+    if not has_depth(train):
         raise InputError(
             f"the capture has no valid depth pixels in its {train.num_views} train views "
             "(all depth is NaN or <= 0): nothing to build a point cloud from"
         )
-    d = raw.origins - raw.points
-    return CloudData(
-        raw.points, raw.colors.astype(np.float64) / 255.0, d / np.linalg.norm(d, axis=1, keepdims=True)
-    )
+    parts = [view_samples(cam, train.depth[i], train.rgb[i]) for i, cam in enumerate(train.cameras)]
+    return CloudData(*(np.concatenate([p[a] for p in parts]) for a in range(3)))
 
 
-def filter_cloud(cloud: CloudData, voxel_size: float, nb_neighbors: int, std_ratio: float) -> CloudData:
-    """Voxel down-sample, then drop statistical outliers (Open3D).
-
-    Open3D's `voxel_down_sample` averages positions, colours and normals per voxel; the view
-    directions ride along in the normals slot, so each voxel keeps the mean direction to the
-    cameras that saw its samples. The output is sorted lexicographically by position, so the
-    result does not depend on the hash order of Open3D's voxel map.
-
-    Args:
-        cloud: the raw cloud.
-        voxel_size: voxel edge in metres; 0 keeps every point.
-        nb_neighbors: neighbours for the outlier statistic; 0 disables outlier removal.
-        std_ratio: points whose mean neighbour distance exceeds mean + std_ratio * std go.
-    """
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud()
-    pcd.points = o3d.utility.Vector3dVector(cloud.points)
-    pcd.colors = o3d.utility.Vector3dVector(cloud.colors)
-    pcd.normals = o3d.utility.Vector3dVector(cloud.view_dirs)
-    if voxel_size > 0:
-        pcd = pcd.voxel_down_sample(voxel_size)
-    if nb_neighbors > 0 and len(pcd.points) > nb_neighbors:
-        pcd, _ = pcd.remove_statistical_outlier(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
-    pts = np.asarray(pcd.points)
-    order = np.lexsort((pts[:, 2], pts[:, 1], pts[:, 0]))
-    dirs = np.asarray(pcd.normals)[order]
-    norm = np.linalg.norm(dirs, axis=1, keepdims=True)
-    dirs = dirs / np.maximum(norm, 1e-12)
-    return CloudData(pts[order], np.clip(np.asarray(pcd.colors)[order], 0, 1), dirs)
+def has_depth(captures: CaptureSet) -> bool:
+    """Whether some train view has a finite, positive depth pixel."""
+    d = captures.train_set().depth
+    return bool((np.isfinite(d) & (d > 0)).any())
 
 
 def build_cloud(captures: CaptureSet, voxel_size: float, nb_neighbors: int, std_ratio: float) -> CloudData:
-    """`cloud_from_views` then `filter_cloud`: the cloud of point_cloud and poisson_mesh."""
-    return filter_cloud(cloud_from_views(captures), voxel_size, nb_neighbors, std_ratio)
+    """Every train view, in stream order, merged into a `CloudAccumulator`: the filtered cloud.
+
+    Raises:
+        InputError: no train view has a finite, positive depth pixel.
+    """
+    from repbench.core.incremental import stream_frames
+
+    if not has_depth(captures):
+        train = captures.train_set()
+        raise InputError(
+            f"the capture has no valid depth pixels in its {train.num_views} train views "
+            "(all depth is NaN or <= 0): nothing to build a point cloud from"
+        )
+    acc = CloudAccumulator(voxel_size, nb_neighbors, std_ratio)
+    for frame in stream_frames(captures):
+        pts, cols, dirs = view_samples(frame.camera, frame.depth, frame.rgb)
+        acc.add(acc.keys(pts, f"frame {frame.index}: depth"), pts, cols, dirs)
+    return acc.cloud()
 
 
 def median_spacing(points: NDArray[np.float32]) -> float:

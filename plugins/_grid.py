@@ -270,3 +270,96 @@ def trilinear_reference(grid: NDArray[np.float32], f: NDArray[np.float64]) -> ND
         c = i0 + bits
         out += np.prod(np.where(bits, w, 1 - w), axis=1) * grid[c[:, 0], c[:, 1], c[:, 2]]
     return out
+
+
+#: voxel keys are packed into one int64, 21 bits an axis: |index| < KEY_LIMIT
+KEY_LIMIT = 1 << 20
+
+
+def pack_keys(keys: NDArray[np.int64]) -> NDArray[np.int64]:
+    """(P, 3) int64 voxel indices, each |index| < KEY_LIMIT, as (P,) int64 (21 bits an axis)."""
+    k = keys + KEY_LIMIT
+    return (k[:, 0] << 42) | (k[:, 1] << 21) | k[:, 2]
+
+
+def unpack_keys(packed: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The inverse of `pack_keys`: (P,) int64 to (P, 3) int64 voxel indices."""
+    mask = (1 << 21) - 1
+    return np.stack([(packed >> 42) & mask, (packed >> 21) & mask, packed & mask], 1) - KEY_LIMIT
+
+
+class KeySums:
+    """Per-voxel sample counts and value sums of a map that grows one view at a time.
+
+    `add` merges one view's samples, keyed by voxel: a dict from packed key to row, so a view
+    costs O(its samples), whatever the map holds; the arrays grow by doubling. Rows keep the
+    order voxels were first seen in.
+    """
+
+    def __init__(self, channels: int) -> None:
+        self.channels = channels
+        self._rows: dict[int, int] = {}
+        self._keys = np.zeros(0, np.int64)
+        self._count = np.zeros(0, np.float64)
+        self._sums = np.zeros((0, channels), np.float64)
+        self.n = 0
+
+    @staticmethod
+    def key_problem(keys: NDArray[np.int64]) -> str | None:
+        """Why `keys` (P, 3) cannot be packed (an index of KEY_LIMIT or more), or None."""
+        if len(keys) and int(np.abs(keys).max()) >= KEY_LIMIT - 1:
+            return f"a point lies {int(np.abs(keys).max())} voxels from the world origin (at most {KEY_LIMIT - 2})"
+        return None
+
+    def add(self, keys: NDArray[np.int64] | None, values: NDArray[np.float64]) -> None:
+        """Add samples `values` (P, channels) in voxels `keys` (P, 3) int64; None: each sample
+        is its own new row (no down-sampling)."""
+        if len(values) == 0:
+            return
+        if keys is not None:
+            uniq, inv = np.unique(pack_keys(keys), return_inverse=True)
+            inv = inv.reshape(-1)
+            count: NDArray[np.float64] = np.bincount(inv, minlength=len(uniq)).astype(np.float64)
+            sums: NDArray[np.float64] = np.stack(
+                [np.bincount(inv, values[:, a], len(uniq)) for a in range(self.channels)], 1
+            )
+            get = self._rows.get
+            rows = np.fromiter((get(k, -1) for k in uniq.tolist()), np.int64, len(uniq))
+        else:
+            uniq, sums = np.full(len(values), -1, np.int64), values
+            count = np.ones(len(values))
+            rows = np.full(len(values), -1, np.int64)
+        new = np.flatnonzero(rows < 0)
+        rows[new] = self.n + np.arange(len(new))
+        if keys is not None:
+            self._rows.update(zip(uniq[new].tolist(), rows[new].tolist(), strict=True))
+        self._grow(self.n + len(new))
+        self._keys[rows[new]] = uniq[new]
+        self.n += len(new)
+        # rows are unique within one call (np.unique), so fancy-index += adds each once
+        self._count[rows] += count
+        self._sums[rows] += sums
+
+    def _grow(self, n: int) -> None:
+        if n <= len(self._count):
+            return
+        cap = max(n, 2 * len(self._count), 1024)
+        keys, count, sums = np.zeros(cap, np.int64), np.zeros(cap), np.zeros((cap, self.channels))
+        keys[: self.n], count[: self.n], sums[: self.n] = (
+            self._keys[: self.n],
+            self._count[: self.n],
+            self._sums[: self.n],
+        )
+        self._keys, self._count, self._sums = keys, count, sums
+
+    def keys(self) -> NDArray[np.int64]:
+        """(n, 3) int64 voxel index of every row (meaningless for rows added without keys)."""
+        return unpack_keys(self._keys[: self.n])
+
+    def count(self) -> NDArray[np.float64]:
+        """(n,) samples per row."""
+        return self._count[: self.n]
+
+    def sums(self) -> NDArray[np.float64]:
+        """(n, channels) value sums per row."""
+        return self._sums[: self.n]

@@ -1,10 +1,17 @@
 """Ray-cast point cloud: every train view's depth unprojected, filtered, saved as binary PLY.
 
 This is the paper's "point cloud" representation. Each train view's finite depth pixels are
-lifted to world points through their camera (`Camera.unproject`) with the pixel colours; the
-union is voxel down-sampled (Open3D, centroid and mean colour per voxel) and cleaned with
-Open3D's statistical outlier removal. The voxel is `voxel_size` metres, or by default
+lifted to world points through their camera (`Camera.unproject`) with the pixel colours and
+merged, view by view, into per-voxel sums on a grid anchored at the world origin
+(`_cloud.CloudAccumulator`: centroid and mean colour per voxel, so memory is bounded by the
+occupied voxels, not the input); the down-sampled cloud is cleaned with Open3D's statistical
+outlier removal when it is next asked for. The voxel is `voxel_size` metres, or by default
 `voxel_fraction` (1 %) of the scene bounds' longest side, so the map fits any object size.
+
+Online (`core.incremental.Incremental`): `begin` starts an empty map, `integrate` adds one
+frame's voxel sums (its cost depends on the frame, not on the map), and every capability
+answers on the frames so far; `build` is `integrate_all` of the train frames, so the online
+map after the last frame is the batch map exactly.
 The file is a plain binary little-endian PLY with one `vertex` element of float32 `x y z` and
 uchar `red green blue`: any PLY reader opens it, and any PLY with x, y, z loads (`_ply`).
 
@@ -27,8 +34,16 @@ from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
+from repbench.core.incremental import Frame, FrameGate, integrate_all
 from repbench.core.representation import RateDistortion, Representation, check_points
-from repbench.plugins._cloud import SEED, CloudParams, median_spacing
+from repbench.plugins._cloud import (
+    SEED,
+    CloudAccumulator,
+    CloudParams,
+    has_depth,
+    median_spacing,
+    view_samples,
+)
 from repbench.plugins._distance import SampledDistance, cached_field, node_budget, sampled_box
 from repbench.plugins._grid import grid_lookup
 from repbench.plugins._ply import (
@@ -136,23 +151,81 @@ class PointCloud(Representation[PointCloudParams]):
 
     def __init__(self, params: PointCloudParams | None = None) -> None:
         super().__init__(params)
-        self.points: NDArray[np.float32] = np.zeros((0, 3), np.float32)
-        self.colors: NDArray[np.uint8] = np.zeros((0, 3), np.uint8)
+        self._points: NDArray[np.float32] = np.zeros((0, 3), np.float32)
+        self._colors: NDArray[np.uint8] = np.zeros((0, 3), np.uint8)
         self.background: NDArray[np.float32] = np.ones(3, np.float32)
         self._spacing: float | None = None
         self._tree: Any = None
         self._near: tuple[NDArray[np.bool_], NDArray[np.float64], float] | None = None
+        self._acc: CloudAccumulator | None = None
+        self._stale = False  # frames were integrated since `_points` was derived
+        self._gate: FrameGate | None = None
+
+    @property
+    def points(self) -> NDArray[np.float32]:
+        """(N, 3) float32 world points of the map (the filtered cloud of the frames so far)."""
+        self._sync()
+        return self._points
+
+    @points.setter
+    def points(self, points: NDArray[np.float32]) -> None:
+        """Replace the points (a new map: the derived spacing, trees and distance field go)."""
+        self._sync()
+        self._points = points
+        self._spacing, self._tree, self._near = None, None, None
+
+    @property
+    def colors(self) -> NDArray[np.uint8]:
+        """(N, 3) uint8 colours of `points`."""
+        self._sync()
+        return self._colors
 
     def build(self, captures: CaptureSet) -> None:
-        """Unproject every train view, down-sample, remove outliers (see module docstring)."""
-        p = self.params
-        cloud = p.build_cloud(captures)
-        self._set(cloud.points.astype(np.float32), np.round(cloud.colors * 255).astype(np.uint8))
-        self.background = captures.background.astype(np.float32)
+        """Integrate every train view in stream order (see module docstring).
+
+        Raises:
+            InputError: no train view has a valid depth pixel.
+        """
+        if not has_depth(captures):
+            raise InputError(
+                f"point_cloud: the capture has no valid depth pixels in its {captures.train_set().num_views} "
+                "train views (all depth is NaN or <= 0): nothing to build a point cloud from"
+            )
+        integrate_all(self, captures)
+        self._sync()
+
+    def begin(self, header: CaptureSet) -> None:
+        """Start an empty cloud over `header.bounds` (its voxel) with `header.background`."""
+        self._acc = self.params.accumulator(header.bounds)
+        self._gate = FrameGate(header)
+        self.background = header.background.astype(np.float32)
+        self._set(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8))
+
+    def integrate(self, frame: Frame) -> None:
+        """Add one frame's depth points to the per-voxel sums.
+
+        Raises:
+            InputError: `begin` was not called, or the frame is unusable (names it and the field).
+        """
+        if self._gate is None or self._acc is None:
+            raise InputError("point_cloud: integrate() before begin()")
+        self._gate.check(frame)
+        pts, cols, dirs = view_samples(frame.camera, frame.depth, frame.rgb)
+        keys = self._acc.keys(pts, f"frame {frame.index}: depth")  # raises before any change
+        self._acc.add(keys, pts, cols, dirs)
+        self._stale = True
+        self._gate.accept(frame)
+
+    def _sync(self) -> None:
+        """Derive the filtered cloud from the running sums when frames came since the last time."""
+        if self._stale and self._acc is not None:
+            cloud = self._acc.cloud()
+            self._set(cloud.points.astype(np.float32), np.round(cloud.colors * 255).astype(np.uint8))
 
     def _set(self, points: NDArray[np.float32], colors: NDArray[np.uint8]) -> None:
-        self.points, self.colors = points, colors
+        self._points, self._colors = points, colors
         self._spacing, self._tree, self._near = None, None, None
+        self._stale = False
 
     # --------------------------------------------------------------------- files
     def _elements(self) -> list[tuple[str, NDArray[Any]]]:
@@ -182,6 +255,7 @@ class PointCloud(Representation[PointCloudParams]):
     @property
     def spacing(self) -> float:
         """Median nearest-neighbour spacing of the points in metres (lazily computed)."""
+        self._sync()
         if self._spacing is None:
             self._spacing = median_spacing(self.points)
         return self._spacing
@@ -194,6 +268,7 @@ class PointCloud(Representation[PointCloudParams]):
     def _kdtree(self) -> Any:
         from scipy.spatial import cKDTree
 
+        self._sync()
         if self._tree is None:
             self._tree = cKDTree(self.points.astype(np.float64))
         return self._tree
@@ -205,6 +280,7 @@ class PointCloud(Representation[PointCloudParams]):
         each point marks its own cell and the 26 around it, so a point in an unmarked cell is
         farther than 2r from the cloud: its occupancy is exactly 0 without a tree search.
         """
+        self._sync()
         if self._near is None:
             lo = self.points.min(0).astype(np.float64) - 2 * self.radius
             extent = float((self.points.max(0) - self.points.min(0)).max()) + 4 * self.radius
@@ -265,11 +341,10 @@ class PointCloud(Representation[PointCloudParams]):
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """`n` of the stored points, drawn with seed 0 (without replacement when n <= N).
 
-        Raises:
-            InputError: the cloud is empty.
+        An empty cloud (no frame with depth integrated yet) gives (0, 3).
         """
         if len(self.points) == 0:
-            raise InputError("the point cloud is empty: no surface points to sample")
+            return np.zeros((0, 3), np.float32)
         rng = np.random.default_rng(SEED)
         idx = rng.choice(len(self.points), size=n, replace=n > len(self.points))
         return self.points[idx].astype(np.float32)
@@ -294,13 +369,15 @@ class PointCloud(Representation[PointCloudParams]):
             points: (N, 3) world points, metres.
 
         Returns:
-            (N,) float32 metres, >= 0.
+            (N,) float32 metres, >= 0; +inf everywhere while the cloud is empty (no frame with
+            depth integrated yet: no obstacle is known).
 
         Raises:
-            InputError: `points` not (N, 3) or not finite; or the cloud is empty.
+            InputError: `points` not (N, 3) or not finite.
         """
         pts = check_points(points)
-        self._check_cloud()
+        if len(self.points) == 0:
+            return np.full(len(pts), np.inf, np.float32)
         if len(pts) == 0:
             return np.zeros(0, np.float32)
         return self._sampled()(pts)

@@ -40,6 +40,13 @@ The cloud's down-sampling voxel is `voxel_size` metres or, by default, `voxel_fr
 of the scene bounds' longest side, and Poisson's depth is relative to the cloud's extent, so
 the defaults fit any object size.
 
+Online (`core.incremental.Incremental`): `integrate` merges one frame into the cloud
+(`_cloud.CloudAccumulator`, per-voxel sums: a cost per frame that does not grow with the map);
+the mesh is re-solved only when a query, render, surface sample, distance, size or save asks for
+it after new frames (that solve is part of what an online run measures). `build` is
+`integrate_all` of the train frames, then the solve, so the online map after the last frame is
+the batch map exactly. Fewer than 4 filtered points (no frame with depth yet): an empty mesh.
+
 The file is a binary little-endian PLY: float32 vertex positions, uchar vertex colours and
 int32 triangles, readable by Open3D, MeshLab and trimesh; any PLY mesh of triangles loads.
 """
@@ -59,10 +66,19 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.geometry import sample_surface
 from repbench.core.hookspecs import hookimpl
+from repbench.core.incremental import Frame, FrameGate, integrate_all
 from repbench.core.params import param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.core.resources import Resources
-from repbench.plugins._cloud import SEED, CloudData, CloudParams, median_spacing
+from repbench.plugins._cloud import (
+    SEED,
+    CloudAccumulator,
+    CloudData,
+    CloudParams,
+    has_depth,
+    median_spacing,
+    view_samples,
+)
 from repbench.plugins._distance import (
     NODES_PER_TRIANGLE,
     SampledDistance,
@@ -256,6 +272,26 @@ def parity_occupancy(
     return out
 
 
+def mesh_cloud(
+    cloud: CloudData, voxel: float, p: PoissonMeshParams
+) -> tuple[NDArray[np.float32], NDArray[np.uint8], NDArray[np.int32]]:
+    """The trimmed Poisson mesh of a filtered cloud: vertices (V, 3) float32 m, colours (V, 3)
+    uint8, faces (F, 3) int32; all empty for fewer than 4 points."""
+    if len(cloud.points) < 4:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), np.zeros((0, 3), np.int32)
+    spacing = max(voxel, median_spacing(cloud.points.astype(np.float32)))
+    normals = oriented_normals(cloud, NORMAL_RADIUS_FACTOR * spacing)
+    verts, faces, cols, dens = poisson(cloud.points, normals, cloud.colors, p.depth)
+    reach = p.trim_distance * max(spacing, poisson_cell(cloud.points, p.depth))
+    near = near_input(verts, cloud.points, reach) if p.trim_distance > 0 else None
+    keep, faces = trim(verts, faces, dens, p.trim_quantile, near)
+    return (
+        verts[keep].astype(np.float32),
+        np.round(np.clip(cols[keep], 0, 1) * 255).astype(np.uint8),
+        faces.astype(np.int32),
+    )
+
+
 @dataclass(frozen=True)
 class PoissonMeshParams(CloudParams):
     """Build parameters of `PoissonMesh`: the cloud's (`_cloud.CloudParams`), then Poisson's."""
@@ -307,41 +343,85 @@ class PoissonMesh(Representation[PoissonMeshParams]):
 
     def __init__(self, params: PoissonMeshParams | None = None) -> None:
         super().__init__(params)
-        self.vertices: NDArray[np.float32] = np.zeros((0, 3), np.float32)
-        self.colors: NDArray[np.uint8] = np.zeros((0, 3), np.uint8)
-        self.faces: NDArray[np.int32] = np.zeros((0, 3), np.int32)
+        self._vertices: NDArray[np.float32] = np.zeros((0, 3), np.float32)
+        self._colors: NDArray[np.uint8] = np.zeros((0, 3), np.uint8)
+        self._faces: NDArray[np.int32] = np.zeros((0, 3), np.int32)
         self.background: NDArray[np.float32] = np.ones(3, np.float32)
         self._scene: Any = None
+        self._acc: CloudAccumulator | None = None
+        self._stale = False  # frames were integrated since the mesh was solved
+        self._gate: FrameGate | None = None
+
+    @property
+    def vertices(self) -> NDArray[np.float32]:
+        """(V, 3) float32 mesh vertices, metres (solved from the frames so far)."""
+        self._sync()
+        return self._vertices
+
+    @property
+    def colors(self) -> NDArray[np.uint8]:
+        """(V, 3) uint8 vertex colours."""
+        self._sync()
+        return self._colors
+
+    @property
+    def faces(self) -> NDArray[np.int32]:
+        """(F, 3) int32 triangles."""
+        self._sync()
+        return self._faces
 
     def build(self, captures: CaptureSet) -> None:
-        """Cloud, oriented normals, Poisson, density trim (see the module docstring).
+        """Integrate every train frame, then solve: cloud, oriented normals, Poisson, trim
+        (see the module docstring).
 
         Raises:
             InputError: no valid depth pixels, or too few points left to mesh.
         """
-        p = self.params
-        voxel = p.voxel(captures.bounds)
-        cloud = p.build_cloud(captures)
-        if len(cloud.points) < 4:
-            raise InputError(f"only {len(cloud.points)} points survive filtering: too few to mesh")
-        spacing = max(voxel, median_spacing(cloud.points.astype(np.float32)))
-        normals = oriented_normals(cloud, NORMAL_RADIUS_FACTOR * spacing)
-        verts, faces, cols, dens = poisson(cloud.points, normals, cloud.colors, p.depth)
-        reach = p.trim_distance * max(spacing, poisson_cell(cloud.points, p.depth))
-        near = near_input(verts, cloud.points, reach) if p.trim_distance > 0 else None
-        keep, faces = trim(verts, faces, dens, p.trim_quantile, near)
-        self._set(
-            verts[keep].astype(np.float32),
-            np.round(np.clip(cols[keep], 0, 1) * 255).astype(np.uint8),
-            faces.astype(np.int32),
-        )
-        self.background = captures.background.astype(np.float32)
+        if not has_depth(captures):
+            raise InputError(
+                f"poisson_mesh: the capture has no valid depth pixels in its {captures.train_set().num_views} "
+                "train views (all depth is NaN or <= 0): nothing to mesh"
+            )
+        integrate_all(self, captures)
+        assert self._acc is not None  # begun by integrate_all
+        kept = len(self._acc.cloud().points)
+        if kept < 4:
+            raise InputError(f"only {kept} points survive filtering: too few to mesh")
+        self._sync()
+
+    def begin(self, header: CaptureSet) -> None:
+        """Start an empty cloud (and mesh) over `header.bounds` with `header.background`."""
+        self._acc = self.params.accumulator(header.bounds)
+        self._gate = FrameGate(header)
+        self.background = header.background.astype(np.float32)
+        self._set(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), np.zeros((0, 3), np.int32))
+
+    def integrate(self, frame: Frame) -> None:
+        """Add one frame's depth points to the cloud; the mesh is re-solved when next asked for.
+
+        Raises:
+            InputError: `begin` was not called, or the frame is unusable (names it and the field).
+        """
+        if self._gate is None or self._acc is None:
+            raise InputError("poisson_mesh: integrate() before begin()")
+        self._gate.check(frame)
+        pts, cols, dirs = view_samples(frame.camera, frame.depth, frame.rgb)
+        keys = self._acc.keys(pts, f"frame {frame.index}: depth")  # raises before any change
+        self._acc.add(keys, pts, cols, dirs)
+        self._stale = True
+        self._gate.accept(frame)
+
+    def _sync(self) -> None:
+        """Solve the mesh of the cloud so far when frames came since the last solve."""
+        if self._stale and self._acc is not None:
+            self._set(*mesh_cloud(self._acc.cloud(), self._acc.voxel_size, self.params))
 
     def _set(
         self, vertices: NDArray[np.float32], colors: NDArray[np.uint8], faces: NDArray[np.int32]
     ) -> None:
-        self.vertices, self.colors, self.faces = vertices, colors, faces
+        self._vertices, self._colors, self._faces = vertices, colors, faces
         self._scene = None
+        self._stale = False
 
     # --------------------------------------------------------------------- files
     def _elements(self) -> list[tuple[str, NDArray[Any]]]:
@@ -361,7 +441,9 @@ class PoissonMesh(Representation[PoissonMeshParams]):
         points, colors = points_and_colors(ply)
         rep = cls()
         faces = triangles(ply, len(points))
-        if not len(faces):  # `element face 0`: nothing to render, query or measure
+        # `element face 0` over vertices: nothing to render, query or measure; no vertices and
+        # no faces is the empty map a stream saves before its first frame with depth
+        if not len(faces) and len(points):
             raise InputError(f"{ply.name}: the mesh has no triangles")
         rep._set(points, colors, faces)
         rep.background = parse_background(ply.name, ply.comments)
@@ -373,6 +455,7 @@ class PoissonMesh(Representation[PoissonMeshParams]):
 
     # --------------------------------------------------------------------- queries
     def _raycasting_scene(self) -> Any:
+        self._sync()
         if self._scene is None:
             self._scene = raycasting_scene(self.vertices, self.faces)
         return self._scene
@@ -434,9 +517,13 @@ class PoissonMesh(Representation[PoissonMeshParams]):
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """`n` points on the mesh, area-weighted, seed SEED (`core.geometry.sample_surface`).
 
+        An empty mesh (no frame with depth integrated yet) gives (0, 3).
+
         Raises:
-            InputError: the mesh has no area.
+            InputError: the mesh has faces but no area.
         """
+        if len(self.faces) == 0:
+            return np.zeros((0, 3), np.float32)
         return sample_surface(self.vertices, self.faces, n, SEED, "the mesh").astype(np.float32)
 
     # --------------------------------------------------------------------- distance
@@ -458,13 +545,15 @@ class PoissonMesh(Representation[PoissonMeshParams]):
             points: (N, 3) world points, metres.
 
         Returns:
-            (N,) float32 metres, >= 0.
+            (N,) float32 metres, >= 0; +inf everywhere while the mesh is empty (no frame with
+            depth integrated yet: no obstacle is known).
 
         Raises:
-            InputError: `points` not (N, 3) or not finite; or the mesh has no triangle.
+            InputError: `points` not (N, 3) or not finite.
         """
         pts = check_points(points)
-        self._check_mesh()
+        if len(self.faces) == 0:
+            return np.full(len(pts), np.inf, np.float32)
         if len(pts) == 0:
             return np.zeros(0, np.float32)
         return self._sampled()(pts)

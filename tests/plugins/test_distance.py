@@ -15,7 +15,9 @@ from scipy.spatial import cKDTree
 
 from repbench.core.analytic import analytic_captures
 from repbench.core.captures import CaptureSet
+from repbench.core.conformance import tiny_captures
 from repbench.core.errors import InputError
+from repbench.core.incremental import stream_header
 from repbench.core.representation import Distance, capabilities, distance_is_signed
 from repbench.plugins import _distance
 from repbench.plugins._distance import (
@@ -31,6 +33,7 @@ from repbench.plugins.octree import Octree
 from repbench.plugins.point_cloud import PointCloud
 from repbench.plugins.poisson_mesh import PoissonMesh
 from repbench.plugins.tiny_nerf.plugin import TinyNeRFMap
+from repbench.plugins.tsdf import Tsdf
 from repbench.plugins.voxel_carving import VoxelCarving
 
 RADIUS = 0.5  # the conftest sphere
@@ -331,11 +334,14 @@ def test_fast_distance_answers_far_points_from_the_field(sphere: CaptureSet, cls
     assert asked == [1]
 
 
-@pytest.mark.parametrize("cls", [PointCloud, PoissonMesh, Octree])
-def test_unsigned_maps_name_an_empty_map(cls: type) -> None:
+@pytest.mark.parametrize("cls", [PointCloud, PoissonMesh, Octree, Tsdf, VoxelCarving])
+def test_an_empty_map_is_infinitely_far(cls: type) -> None:
+    # a map with no surface yet (an online map before its first frame with depth) knows of no
+    # obstacle: +inf, not an error, so a planner can ask at any moment
     rep = cls()
-    with pytest.raises(InputError, match="no surface to measure a distance to"):
-        rep.distance(np.zeros((2, 3)))
+    rep.begin(stream_header(tiny_captures()))
+    d = rep.distance(np.zeros((2, 3)))
+    assert d.dtype == np.float32 and np.isposinf(d).all()
 
 
 # ------------------------------------------------------------------ the sampled exact field
