@@ -9,9 +9,17 @@ OpenCV world-to-camera extrinsic, so the extrinsic is `inv(c2w @ diag(1, -1, -1,
 
 Open3D samples the TSDF at grid points: voxel (block b, local l) holds the value at world
 `(b * r + l) * voxel_size`, in units of the truncation distance (`tsdf * trunc` is metres,
-positive in front of the surface, clamped to [-1, 1]). After the build only NumPy arrays are
-kept: the blocks, and a dense copy over the scene bounds (and every block) that answers
-queries, distances and the ESDF.
+positive in front of the surface, clamped to [-1, 1]). The NumPy arrays that answer (the
+blocks, the mesh, and a dense copy over the scene bounds and every block for queries,
+distances and the ESDF) are derived from the grid when first asked for after new frames.
+
+Online (`core.incremental.Incremental`): `begin` makes an empty grid over the header's bounds,
+`integrate` fuses one frame (Open3D's `integrate`, a cost set by the frame and the blocks it
+touches, not by the map), and the derived arrays are recomputed lazily, so a query between
+frames pays for the mesh extraction and the ESDF of the map so far. `build` is `integrate_all`
+of the train frames (then the derivation), so the online map after the last frame is the
+batch map exactly. Before any frame with depth every voxel is unknown: query 0.5, distance
++inf, no mesh.
 
 File (`.npz`, `np.savez_compressed`, loads with `allow_pickle=False`; no object arrays):
 `magic` "repbench.tsdf", `version` 1, scalars `voxel_size` (m), `trunc_voxels`,
@@ -41,6 +49,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
 from repbench.core.geometry import sample_surface
 from repbench.core.hookspecs import hookimpl
+from repbench.core.incremental import Frame, FrameGate, integrate_all
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.core.resources import Resources
@@ -109,19 +118,12 @@ def intrinsic_matrix(camera: Camera) -> NDArray[np.float64]:
     return np.array([[camera.fx, 0.0, camera.cx], [0.0, camera.fy, camera.cy], [0.0, 0.0, 1.0]])
 
 
-def integrate_vbg(
-    train: CaptureSet, voxel: float, block_res: int, trunc_voxels: float, depth_max: float
-) -> Any:
-    """Integrate every view of `train` into a new Open3D `VoxelBlockGrid` (tsdf, weight, color).
-
-    Depth NaN becomes 0 (Open3D's "no measurement"); colour is float32 in [0, 1]. A view with
-    no depth in (0, depth_max] is skipped (a base's camera facing away sees only sky).
-    """
+def new_vbg(voxel: float, block_res: int) -> Any:
+    """An empty Open3D `VoxelBlockGrid` with float32 tsdf, weight and colour (3) attributes."""
     import open3d
 
     o3d: Any = open3d  # Open3D's stubs reject NumPy arrays its pybind API takes
-
-    vbg = o3d.t.geometry.VoxelBlockGrid(
+    return o3d.t.geometry.VoxelBlockGrid(
         ("tsdf", "weight", "color"),
         (o3d.core.float32, o3d.core.float32, o3d.core.float32),
         ((1), (1), (3)),
@@ -129,17 +131,42 @@ def integrate_vbg(
         block_res,
         1000,
     )
+
+
+def integrate_view(
+    vbg: Any,
+    cam: Camera,
+    depth: NDArray[np.floating],
+    rgb: NDArray[np.uint8],
+    depth_max: float,
+    trunc_voxels: float,
+) -> bool:
+    """Fuse one view into `vbg`: depth (H, W) metres (NaN -> 0, Open3D's "no measurement"),
+    colour float32 in [0, 1]. A view with no depth in (0, depth_max] is skipped (a base's camera
+    facing away sees only sky). Returns whether anything was integrated."""
+    import open3d
+
+    o3d: Any = open3d
+    z = np.nan_to_num(depth, nan=0.0).astype(np.float32)
+    used = (z > 0) & (z <= depth_max)
+    if not used.any():
+        return False
+    dimg = o3d.t.geometry.Image(o3d.core.Tensor(z))
+    color = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(rgb, np.float32) / 255.0))
+    k = o3d.core.Tensor(intrinsic_matrix(cam))
+    e = o3d.core.Tensor(opencv_extrinsic(cam))
+    coords = _touched_blocks(vbg, cam, z, used, k, e, depth_max, trunc_voxels)
+    vbg.integrate(coords, dimg, color, k, e, 1.0, depth_max, trunc_voxels)
+    return True
+
+
+def integrate_vbg(
+    train: CaptureSet, voxel: float, block_res: int, trunc_voxels: float, depth_max: float
+) -> Any:
+    """Integrate every view of `train`, in its order, into a new `VoxelBlockGrid` (`integrate_view`)."""
+    vbg = new_vbg(voxel, block_res)
     for i, cam in enumerate(train.cameras):
-        z = np.nan_to_num(train.depth[i], nan=0.0).astype(np.float32)
-        used = (z > 0) & (z <= depth_max)
-        if not used.any():
-            continue
-        depth = o3d.t.geometry.Image(o3d.core.Tensor(z))
-        color = o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(train.rgb[i], np.float32) / 255.0))
-        k = o3d.core.Tensor(intrinsic_matrix(cam))
-        e = o3d.core.Tensor(opencv_extrinsic(cam))
-        coords = _touched_blocks(vbg, cam, z, used, k, e, depth_max, trunc_voxels)
-        vbg.integrate(coords, depth, color, k, e, 1.0, depth_max, trunc_voxels)
+        integrate_view(vbg, cam, train.depth[i], train.rgb[i], depth_max, trunc_voxels)
     return vbg
 
 
@@ -280,6 +307,9 @@ def vbg_arrays(vbg: Any, weight_threshold: float) -> tuple[Blocks, Mesh]:
         weight=attr("weight", 1)[..., 0].astype(np.float16),
         color=np.round(np.clip(attr("color", 3), 0, 1) * 255).astype(np.uint8),
     )
+    if len(keys) == 0:  # Open3D's extraction refuses an empty hash map
+        empty = np.zeros((0, 3), np.float32)
+        return blocks, Mesh(empty, np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
     legacy = vbg.extract_triangle_mesh(weight_threshold=open3d_weight_threshold(weight_threshold)).to_legacy()
     v = np.asarray(legacy.vertices, np.float32)
     c = np.asarray(legacy.vertex_colors) if legacy.has_vertex_colors() else np.ones((len(v), 3))
@@ -328,6 +358,8 @@ class DenseIndex:
             beyond it (magnitude: the distance to the nearest surface grid point; sign: the
             TSDF's where observed, else that of the nearest observed grid point).
         surface: (S, 3) float64 world surface grid points (the ESDF's sources).
+        observed: whether any grid point reached the weight threshold (False: an empty map,
+            every query unknown, every distance +inf).
     """
 
     origin_index: NDArray[np.int64]
@@ -335,6 +367,7 @@ class DenseIndex:
     state: NDArray[np.int8]
     signed: NDArray[np.float32]
     surface: NDArray[np.float64]
+    observed: bool = True
 
 
 def dense_box(
@@ -362,9 +395,11 @@ def dense_index(
 ) -> DenseIndex:
     """Scatter the blocks into a dense box and compute the ESDF (scipy `distance_transform_edt`).
 
+    No grid point at the weight threshold (no frame with depth yet) gives an empty index
+    (`observed` False: all unknown, distances +inf).
+
     Raises:
-        InputError: the box would exceed `limit` voxels (`what` names the file or the build),
-            or no grid point reached the weight threshold.
+        InputError: the box would exceed `limit` voxels (`what` names the file or the build).
     """
     from scipy import ndimage
 
@@ -384,7 +419,9 @@ def dense_index(
     weight.reshape(-1)[flat] = blocks.weight.reshape(-1)
     observed = (weight > 0) & (weight >= weight_threshold)
     if not observed.any():
-        raise InputError(f"{what}: no voxel reached the weight threshold; the map is empty")
+        state = np.full(tuple(dims), -1, np.int8)
+        signed = np.full(tuple(dims), np.inf, np.float32)
+        return DenseIndex(origin, voxel, state, signed, np.zeros((0, 3)), observed=False)
     state = np.where(observed, (tsdf < 0).astype(np.int8), np.int8(-1)).astype(np.int8)
     surf = _surface_points(tsdf, observed)
     trunc = trunc_voxels * voxel
@@ -465,16 +502,33 @@ class Tsdf(Representation[TsdfParams]):
         self.bounds = np.zeros((2, 3), np.float64)
         self.background = np.ones(3, np.float32)
         self.depth_max = 0.0
-        self.blocks = Blocks(
+        self._blocks = Blocks(
             np.zeros((0, 3), np.int32),
             np.zeros((0, 1, 1, 1), np.float16),
             np.zeros((0, 1, 1, 1), np.float16),
             np.zeros((0, 1, 1, 1, 3), np.uint8),
         )
-        self.mesh = Mesh(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8))
+        self._mesh = Mesh(
+            np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.uint8)
+        )
         self._index: DenseIndex | None = None
         self._scene: Any = None
         self._tree: Any = None
+        self._vbg: Any = None  # the Open3D grid of a map being integrated (None once loaded)
+        self._stale = False  # frames were integrated since the arrays were derived
+        self._gate: FrameGate | None = None
+
+    @property
+    def blocks(self) -> Blocks:
+        """The integrated voxel blocks (derived from the grid when new frames came)."""
+        self._sync()
+        return self._blocks
+
+    @property
+    def mesh(self) -> Mesh:
+        """The marching-cubes mesh of the frames so far."""
+        self._sync()
+        return self._mesh
 
     def voxel_for(self, captures: CaptureSet) -> float:
         """The voxel edge in metres: `voxel_size`, or `voxel_fraction` of the bounds' longest side."""
@@ -482,37 +536,69 @@ class Tsdf(Representation[TsdfParams]):
         return scene_length(p.voxel_size, p.voxel_fraction, captures.bounds)
 
     def build(self, captures: CaptureSet) -> None:
-        """Integrate every train view's depth and colour, extract the mesh, index the grid.
+        """Integrate every train frame in stream order, extract the mesh, index the grid.
 
         Raises:
-            InputError: no train view has a valid depth pixel, or nothing was integrated.
+            InputError: no train view has a valid depth pixel.
             ParamError: the voxel size makes the dense grid too large (names voxel_size).
         """
-        p = self.params
         train = captures.train_set()
         if not (np.isfinite(train.depth) & (train.depth > 0)).any():
             raise InputError(
                 f"tsdf: the capture has no depth (no finite, positive depth pixel in its "
                 f"{train.num_views} train views); a TSDF is fused from depth images"
             )
-        voxel = self.voxel_for(captures)
-        depth_max = p.depth_max if p.depth_max > 0 else float(captures.far + p.trunc_voxels * voxel)
-        _, dims = dense_box(np.zeros((0, 3), np.int32), p.block_resolution, captures.bounds, voxel)
+        integrate_all(self, captures)
+        self._sync()
+
+    def begin(self, header: CaptureSet) -> None:
+        """Start an empty grid for a stream over `header.bounds` (voxel, depth_max from it).
+
+        Raises:
+            ParamError: the voxel size makes the dense grid too large (names voxel_size).
+        """
+        p = self.params
+        voxel = self.voxel_for(header)
+        depth_max = p.depth_max if p.depth_max > 0 else float(header.far + p.trunc_voxels * voxel)
+        _, dims = dense_box(np.zeros((0, 3), np.int32), p.block_resolution, header.bounds, voxel)
         if int(np.prod(dims)) > MAX_DENSE_VOXELS:
             raise ParamError(
                 f"Tsdf.Params.voxel_size: {voxel:.4g} m gives {int(np.prod(dims))} voxels over the bounds "
                 f"(> {MAX_DENSE_VOXELS}); use a larger voxel_size or voxel_fraction"
             )
-        vbg = integrate_vbg(train, voxel, p.block_resolution, p.trunc_voxels, depth_max)
-        blocks, mesh = vbg_arrays(vbg, p.weight_threshold)
         self.voxel, self.depth_max = voxel, depth_max
-        self.bounds = captures.bounds.astype(np.float64).copy()
-        self.background = captures.background.astype(np.float32).copy()
-        self._set(blocks, mesh, "tsdf build")
+        self.bounds = header.bounds.astype(np.float64).copy()
+        self.background = header.background.astype(np.float32).copy()
+        self._vbg = new_vbg(voxel, p.block_resolution)
+        self._gate = FrameGate(header)
+        self._stale = True
+
+    def integrate(self, frame: Frame) -> None:
+        """Fuse one frame's depth and colour into the grid (Open3D `VoxelBlockGrid.integrate`).
+
+        Raises:
+            InputError: `begin` was not called, or the frame is unusable (names it and the field).
+        """
+        if self._gate is None or self._vbg is None:
+            raise InputError("tsdf: integrate() before begin()")
+        self._gate.check(frame)
+        if integrate_view(
+            self._vbg, frame.camera, frame.depth, frame.rgb, self.depth_max, self.params.trunc_voxels
+        ):
+            self._stale = True
+        self._gate.accept(frame)
+
+    def _sync(self) -> None:
+        """Derive the blocks, mesh and dense index from the grid when frames came since."""
+        if self._stale and self._vbg is not None:
+            self._stale = False
+            blocks, mesh = vbg_arrays(self._vbg, self.params.weight_threshold)
+            self._set(blocks, mesh, "tsdf map")
 
     def _set(self, blocks: Blocks, mesh: Mesh, what: str, limit: int = MAX_DENSE_VOXELS) -> None:
         p = self.params
-        self.blocks, self.mesh = blocks, mesh
+        self._blocks, self._mesh = blocks, mesh
+        self._stale = False
         self._index = dense_index(
             blocks,
             p.block_resolution,
@@ -526,6 +612,7 @@ class Tsdf(Representation[TsdfParams]):
         self._scene = self._tree = None
 
     def _dense(self) -> DenseIndex:
+        self._sync()
         if self._index is None:
             raise InputError("tsdf: the map is not built or loaded yet")
         return self._index
@@ -628,10 +715,12 @@ class Tsdf(Representation[TsdfParams]):
             points: (N, 3) world points, metres.
 
         Returns:
-            (N,) float32 metres.
+            (N,) float32 metres; +inf everywhere on an empty map (no frame with depth yet).
         """
         pts = check_points(points)
         ix = self._dense()
+        if not ix.observed:
+            return np.full(len(pts), np.inf, np.float32)
         f = pts / ix.voxel - ix.origin_index
         inside = ((f >= 0) & (f <= np.array(ix.signed.shape) - 1)).all(1)
         out = np.empty(len(pts), np.float32)
@@ -655,6 +744,7 @@ class Tsdf(Representation[TsdfParams]):
 
     # ------------------------------------------------------------------------ capabilities
     def _raycasting_scene(self) -> Any:
+        self._sync()
         if self._scene is None:
             self._scene = raycasting_scene(self.mesh.vertices, self.mesh.faces)
         return self._scene
@@ -674,9 +764,13 @@ class Tsdf(Representation[TsdfParams]):
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """`n` area-weighted samples of the extracted mesh, seed 0 (`core.geometry.sample_surface`).
 
+        An empty mesh (no frame with depth yet, or no zero crossing) gives (0, 3).
+
         Raises:
-            InputError: the mesh has no area.
+            InputError: the mesh has faces but no area.
         """
+        if len(self.mesh.faces) == 0:
+            return np.zeros((0, 3), np.float32)
         return sample_surface(
             self.mesh.vertices, self.mesh.faces, n, SEED, "tsdf: the extracted mesh"
         ).astype(np.float32)
