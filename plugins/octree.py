@@ -37,6 +37,14 @@ key arithmetic (floor(coord / resolution)). `query_reference` is the per-point `
 they agree (tested). If the known region is too large for a dense grid (full rays at fine
 resolution), queries fall back to the binding's vectorised `getLabels`.
 
+Online (`core.incremental.Incremental`): `integrate` fuses one frame (the "clipped" grid's
+log-odds update for its rays, or `insertPointCloud` into a live tree for "full") and adds its
+endpoint colours to per-cell sums; the OcTree, its file and the lookup grid are rebuilt only
+when a query, render, distance, size or save asks after new frames. `build` fuses the train
+frames in stream order, several views per traversal (`view_groups`: the same per-view updates
+in the same order, so the same map as integrating them one by one), then builds the tree.
+Before any frame every cell is unknown (query 0.5, no occupied leaf).
+
 Rendering ray-casts the occupied cells (`_grid.render_grid`, the 3D-DDA voxel_carving uses
 too) and takes each hit leaf's colour; leaves without one (a `.bt` file) are grey, shaded by
 the axis of the face hit.
@@ -60,11 +68,13 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.geometry import DepthPoints, ray_box, unproject_views
 from repbench.core.hookspecs import hookimpl
+from repbench.core.incremental import Frame, FrameGate, stream_frames, stream_header
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.plugins._bt import OT_MAGIC, validate_bt, validate_ot
 from repbench.plugins._distance import GridDistance, cached_field
 from repbench.plugins._grid import (
+    KeySums,
     grid_lookup,
     render_grid,
     sample_surface_voxels,
@@ -82,6 +92,8 @@ _GROUP = 16  # views traversed together
 # image size (1.6 GB over 189 MB of captures at 100 views of 512 px; `repbench sweep --scaling`)
 _GROUP_RAYS = 1 << 18
 _MAX_GRID_CELLS = 1 << 27  # dense lookup grids above this many cells fall back to getLabels
+#: OctoMap's keys are 16 bits: cells farther than this from the origin are never in a tree
+_OCTOMAP_KEY_HALF = 1 << 15
 _FACE_SHADE = np.array([0.75, 0.6, 0.45, 0.6], np.float32)  # x, y, z faces; last: started inside
 
 
@@ -95,6 +107,68 @@ def octomap_keys(points: NDArray[np.float64], resolution: float) -> NDArray[np.f
     return np.floor(points * (1.0 / resolution))
 
 
+class LogOddsGrid:
+    """OctoMap's per-scan log-odds fusion on a dense grid over a box, fed a view at a time.
+
+    Attributes:
+        k0: (3,) int64 OctoMap cell index (floor(coord / resolution)) of grid cell (0, 0, 0).
+        dims: (3,) int64 cells per axis.
+    """
+
+    def __init__(
+        self,
+        bounds: NDArray[np.float64],
+        resolution: float,
+        prob_hit: float,
+        prob_miss: float,
+        clamping_min: float,
+        clamping_max: float,
+        max_range: float,
+    ) -> None:
+        lo, hi = np.asarray(bounds, np.float64)
+        self.resolution, self.max_range = resolution, max_range
+        self.k0 = np.floor(lo / resolution).astype(np.int64)
+        self.dims = np.floor(hi / resolution).astype(np.int64) + 1 - self.k0
+        self.logit = np.zeros(int(np.prod(self.dims)), np.float32)
+        self.known = np.zeros(len(self.logit), bool)
+        self._lhit, self._lmiss = np.float32(_logodds(prob_hit)), np.float32(_logodds(prob_miss))
+        self._cmin, self._cmax = np.float32(_logodds(clamping_min)), np.float32(_logodds(clamping_max))
+
+    def add_views(self, cloud: DepthPoints, sl: slice, first_view: int, views: int) -> None:
+        """Fuse the rows `sl` of `cloud`, views `first_view` .. + `views`, one view after another.
+
+        One lockstep traversal for a group of views amortises NumPy's per-call cost; the
+        per-view updates are applied in view order, so the grouping never changes the result.
+        """
+        if sl.stop == sl.start:
+            return
+        free, hit = _group_cells(
+            cloud, sl, first_view, views, self.resolution, self.k0, self.dims, self.max_range
+        )
+        for row in range(len(free)):
+            occ = np.flatnonzero(hit[row])
+            fidx = np.flatnonzero(free[row] & ~hit[row])
+            self.logit[fidx] = np.clip(self.logit[fidx] + self._lmiss, self._cmin, self._cmax)
+            self.logit[occ] = np.clip(self.logit[occ] + self._lhit, self._cmin, self._cmax)
+            self.known[fidx] = True
+            self.known[occ] = True
+
+    def add_view(self, points: NDArray[np.float64], origin: NDArray[np.float64]) -> None:
+        """Fuse one view: depth endpoints (P, 3) world metres seen from camera centre `origin` (3,)."""
+        n = len(points)
+        cloud = DepthPoints(
+            points, np.zeros((n, 3), np.uint8), np.zeros(n, np.int64), np.broadcast_to(origin, (n, 3))
+        )
+        self.add_views(cloud, slice(0, n), 0, 1)
+
+    def state(self) -> NDArray[np.int8]:
+        """(nx, ny, nz) int8: 1 occupied, 0 free, -1 never observed."""
+        state = np.full(len(self.logit), -1, np.int8)
+        # OctoMap: occupied iff log-odds >= logit(0.5)
+        state[self.known] = (self.logit[self.known] >= 0).astype(np.int8)
+        return state.reshape(tuple(self.dims))
+
+
 def clipped_fusion(
     captures: CaptureSet,
     resolution: float,
@@ -104,38 +178,21 @@ def clipped_fusion(
     clamping_max: float,
     max_range: float,
 ) -> tuple[NDArray[np.int64], NDArray[np.int8]]:
-    """OctoMap's per-scan log-odds fusion on a dense grid over `captures.bounds`.
+    """OctoMap's per-scan log-odds fusion of every view of `captures`, in its order, on a dense
+    grid over `captures.bounds` (`LogOddsGrid`, views traversed in groups).
 
     Returns:
         k0: (3,) int64 OctoMap cell index (floor(coord / resolution)) of grid cell (0, 0, 0).
         state: (nx, ny, nz) int8: 1 occupied, 0 free, -1 never observed.
     """
-    lo, hi = captures.bounds
-    k0 = np.floor(lo / resolution).astype(np.int64)
-    k1 = np.floor(hi / resolution).astype(np.int64) + 1
-    dims = k1 - k0
-    logit = np.zeros(int(np.prod(dims)), np.float32)
-    known = np.zeros(len(logit), bool)
-    lhit, lmiss = np.float32(_logodds(prob_hit)), np.float32(_logodds(prob_miss))
-    cmin, cmax = np.float32(_logodds(clamping_min)), np.float32(_logodds(clamping_max))
+    grid = LogOddsGrid(
+        captures.bounds, resolution, prob_hit, prob_miss, clamping_min, clamping_max, max_range
+    )
     cloud = unproject_views(captures)
     rows = cloud.view_slices(captures.num_views)
     for g, n in view_groups([r.stop - r.start for r in rows], _GROUP, _GROUP_RAYS):
-        # one lockstep traversal for a group of views amortises NumPy's per-call cost
-        sl = slice(rows[g].start, rows[g + n - 1].stop)
-        if sl.stop == sl.start:
-            continue
-        free, hit = _group_cells(cloud, sl, g, n, resolution, k0, dims, max_range)
-        for row in range(len(free)):
-            occ = np.flatnonzero(hit[row])
-            fidx = np.flatnonzero(free[row] & ~hit[row])
-            logit[fidx] = np.clip(logit[fidx] + lmiss, cmin, cmax)
-            logit[occ] = np.clip(logit[occ] + lhit, cmin, cmax)
-            known[fidx] = True
-            known[occ] = True
-    state = np.full(len(logit), -1, np.int8)
-    state[known] = (logit[known] >= 0).astype(np.int8)  # OctoMap: occupied iff log-odds >= logit(0.5)
-    return k0, state.reshape(tuple(dims))
+        grid.add_views(cloud, slice(rows[g].start, rows[g + n - 1].stop), g, n)
+    return grid.k0, grid.state()
 
 
 def view_groups(rays: list[int], max_views: int, max_rays: int) -> list[tuple[int, int]]:
@@ -344,6 +401,12 @@ class Octree(Representation[OctreeParams]):
         self._state = np.full((1, 1, 1), -1, np.int8)
         self._dense = True
         self.background = np.ones(3, np.float32)
+        self._res = float(self.tree.getResolution())
+        self._fusion: LogOddsGrid | None = None
+        self._live: Any = None  # the log-odds tree of a "full" stream
+        self._colours = KeySums(3)
+        self._gate: FrameGate | None = None
+        self._stale = False  # frames were integrated since the tree was rebuilt
 
     def _configure(self, tree: Any) -> None:
         p = self.params
@@ -353,36 +416,123 @@ class Octree(Representation[OctreeParams]):
         tree.setClampingThresMax(p.clamping_max)
 
     def build(self, captures: CaptureSet) -> None:
-        """Fuse every train view's depth points (and the free space before them).
+        """Fuse every train view's depth points (and the free space before them), in stream order.
 
         Raises:
             InputError: no train view has a valid depth pixel.
         """
-        import octomap
-
-        p = self.params
         train = captures.train_set()
         if not (np.isfinite(train.depth) & (train.depth > 0)).any():
             raise InputError("octree: no train view has a valid (finite, positive) depth pixel")
-        res = scene_length(p.resolution, p.resolution_fraction, train.bounds)
-        tree = octomap.ColorOcTree(res)
-        self._configure(tree)
-        if p.free_space == "full":
-            _insert_full(tree, train, p.max_range)
+        self.begin(stream_header(captures))
+        frames = list(stream_frames(captures))
+        if self._fusion is None:  # "full": one insertPointCloud per frame, as online
+            for frame in frames:
+                self.integrate(frame)
         else:
-            k0, state = clipped_fusion(
-                train, res, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
+            # the same per-view updates as `integrate`, several views per traversal
+            views = [frame.camera.unproject(frame.depth)[0] for frame in frames]
+            cloud = DepthPoints(
+                np.concatenate([np.zeros((0, 3)), *views]),
+                np.zeros((sum(map(len, views)), 3), np.uint8),
+                np.concatenate([np.zeros(0, np.int64), *(np.full(len(v), i) for i, v in enumerate(views))]),
+                np.concatenate(
+                    [
+                        np.zeros((0, 3)),
+                        *(
+                            np.broadcast_to(f.camera.origin, v.shape)
+                            for f, v in zip(frames, views, strict=True)
+                        ),
+                    ]
+                ),
             )
+            starts = np.cumsum([0, *map(len, views)])
+            for g, n in view_groups(list(map(len, views)), _GROUP, _GROUP_RAYS):
+                self._fusion.add_views(cloud, slice(int(starts[g]), int(starts[g + n])), g, n)
+            for frame, pts in zip(frames, views, strict=True):
+                self._add_colours(pts, frame)
+                self._gate_accept(frame)
+            self._stale = True
+        self._sync()
+
+    def begin(self, header: CaptureSet) -> None:
+        """Start an empty map (every cell unknown) with leaves sized for `header.bounds`."""
+        import octomap
+
+        p = self.params
+        res = scene_length(p.resolution, p.resolution_fraction, header.bounds)
+        self._res = res
+        if p.free_space == "full":
+            self._live = octomap.ColorOcTree(res)
+            self._configure(self._live)
+            self._fusion = None
+        else:
+            self._fusion = LogOddsGrid(
+                header.bounds, res, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
+            )
+            self._live = None
+        self._colours = KeySums(3)
+        self._gate = FrameGate(header)
+        self.background = header.background.astype(np.float32).copy()
+        self._stale = True
+
+    def integrate(self, frame: Frame) -> None:
+        """Fuse one frame's depth from its camera centre (free cells along each ray, its endpoint
+        occupied, each cell once per frame) and add its endpoint colours.
+
+        Raises:
+            InputError: `begin` was not called, or the frame is unusable (names it and the field).
+        """
+        if self._gate is None:
+            raise InputError("octree: integrate() before begin()")
+        self._gate.check(frame)
+        pts = frame.camera.unproject(frame.depth)[0]
+        if len(pts):
+            if self._fusion is not None:
+                self._fusion.add_view(pts, frame.camera.origin)
+            else:
+                mr = self.params.max_range
+                self._live.insertPointCloud(pts, frame.camera.origin, mr if mr > 0 else -1.0, True, False)
+            self._add_colours(pts, frame)
+            self._stale = True
+        self._gate_accept(frame)
+
+    def _gate_accept(self, frame: Frame) -> None:
+        assert self._gate is not None
+        self._gate.accept(frame)
+
+    def _add_colours(self, pts: NDArray[np.float64], frame: Frame) -> None:
+        """Add the frame's endpoint colours (0..255) to the per-cell sums (cells OctoMap can hold)."""
+        valid = np.isfinite(frame.depth) & (frame.depth > 0)
+        keys = octomap_keys(pts, self._res)
+        near = (np.abs(keys) < _OCTOMAP_KEY_HALF).all(1)
+        self._colours.add(keys[near].astype(np.int64), frame.rgb[valid][near].astype(np.float64))
+
+    def _sync(self) -> None:
+        """Rebuild the OcTree, its file and the lookup grid when frames came since the last time."""
+        if not self._stale:
+            return
+        import octomap
+
+        self._stale = False
+        res = self._res
+        if self._fusion is not None:
+            tree = octomap.ColorOcTree(res)
+            self._configure(tree)
+            state = self._fusion.state()
             for value in (0, 1):
                 idx = np.argwhere(state == value)
                 if len(idx):
-                    tree.updateNodes((idx + k0 + 0.5) * res, bool(value), True)
-        _colour_endpoints(tree, unproject_views(train), res)
-        tree.updateInnerOccupancy()  # also sets inner nodes' colours to their children's mean
-        tree.writeBinary()  # discarded: it converts to max likelihood and prunes in place
+                    tree.updateNodes((idx + self._fusion.k0 + 0.5) * res, bool(value), True)
+        else:
+            tree = _copy_tree(self._live)
+        _colour_cells(tree, self._colours, res)
+        if tree.size() > 0:  # OctoMap's updateInnerOccupancy dereferences the root: not on no nodes
+            tree.updateInnerOccupancy()  # also sets inner nodes' colours to their children's mean
+            tree.writeBinary()  # discarded: it converts to max likelihood and prunes in place
         self._file = bytes(tree.write())  # the full .ot stream, colour included
         self.tree = tree
-        self.background = train.background.copy()
+        self._colour_cache = {}
         self._index_leaves()
 
     def _index_leaves(self) -> None:
@@ -432,12 +582,14 @@ class Octree(Representation[OctreeParams]):
         """Write the OctoMap `.ot` stream of the ColorOcTree (`tree.write()`: per node a float
         log-odds, an RGB colour and a child byte; maximum-likelihood occupancy, pruned),
         atomically. Not the 2-bit `.bt` binary, which has no colour."""
+        self._sync()
         with atomic_path(path) as tmp:
             tmp.write_bytes(self._file)
         return Path(path)
 
     def size(self) -> int:
         """Bytes of the `.ot` file `save` writes (the stream is kept in memory since the build)."""
+        self._sync()
         return len(self._file)
 
     @classmethod
@@ -477,6 +629,7 @@ class Octree(Representation[OctreeParams]):
     # ------------------------------------------------------------------ queries
     def query(self, points: NDArray[np.floating]) -> NDArray[np.float32]:
         """1.0 occupied leaf, 0.0 free leaf, `UNKNOWN` (0.5) where never observed."""
+        self._sync()
         pts = check_points(points)
         lut = np.array([0.0, 1.0, UNKNOWN], np.float32)  # state -1 indexes the last entry
         if not self._dense:
@@ -490,6 +643,7 @@ class Octree(Representation[OctreeParams]):
         """The same answer from one `tree.search` per point (slow; the fast path's reference)."""
         import octomap
 
+        self._sync()
         pts = check_points(points)
         out = np.full(len(pts), UNKNOWN, np.float32)
         for i, p in enumerate(pts):
@@ -499,6 +653,7 @@ class Octree(Representation[OctreeParams]):
         return out
 
     def _occupied(self) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        self._sync()
         res = self.tree.getResolution()
         return self._state == 1, self._k0 * res
 
@@ -535,12 +690,16 @@ class Octree(Representation[OctreeParams]):
         return self._colour_cache[cell]
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
-        """`n` centres of occupied cells next to a non-occupied one, sampled with a fixed seed."""
+        """`n` centres of occupied cells next to a non-occupied one, sampled with a fixed seed;
+        (0, 3) while no leaf is occupied."""
         occ, origin = self._occupied()
+        if not occ.any():
+            return np.zeros((0, 3), np.float32)
         return sample_surface_voxels(occ, origin, self.tree.getResolution(), n, "octree: no occupied leaf")
 
     def stats(self) -> dict[str, Any]:
         """Counts for benchmark extra_info."""
+        self._sync()
         return {
             "leaves": int(self.tree.getNumLeafNodes()),
             "occupied_cells": int((self._state == 1).sum()),
@@ -566,12 +725,16 @@ class Octree(Representation[OctreeParams]):
             points: (N, 3) world points, metres.
 
         Returns:
-            (N,) float32 metres, >= 0.
+            (N,) float32 metres, >= 0; +inf everywhere while no leaf is occupied (no frame with
+            depth integrated yet: no obstacle is known).
 
         Raises:
-            InputError: `points` not (N, 3) or not finite; or no leaf is occupied.
+            InputError: `points` not (N, 3) or not finite.
         """
         pts = check_points(points)
+        self._sync()
+        if not (self._state == 1).any():
+            return np.full(len(pts), np.inf, np.float32)
         res = float(self.tree.getResolution())
         field = cached_field(
             self,
@@ -600,21 +763,28 @@ def _insert_full(tree: Any, captures: CaptureSet, max_range: float) -> None:
             )
 
 
-def _colour_endpoints(tree: Any, cloud: DepthPoints, res: float) -> None:
+def _copy_tree(tree: Any) -> Any:
+    """A copy of a ColorOcTree (log-odds kept) through its `.ot` stream: finishing a map
+    (max likelihood, pruning) must leave the live tree of a stream as it was."""
+    import octomap
+
+    with tempfile.TemporaryDirectory(prefix="repbench-octomap-") as tmp:
+        copy = Path(tmp) / "live.ot"
+        copy.write_bytes(bytes(tree.write()))
+        return octomap.ColorOcTree.read(str(copy).encode())
+
+
+def _colour_cells(tree: Any, colours: KeySums, res: float) -> None:
     """Give every occupied leaf the mean colour of the depth endpoints that fell in it.
 
     Args:
         tree: an `octomap.ColorOcTree` after the occupancy updates, before pruning.
-        cloud: the train views' depth points. res: leaf edge, metres.
+        colours: per OctoMap cell, the endpoint count and colour sums (0..255). res: leaf edge, m.
     """
-    if len(cloud.points) == 0:
+    if colours.n == 0:
         return
-    k, c = octomap_keys(cloud.points, res).astype(np.int64), cloud.colors.astype(np.float64)
-    uniq, inv = np.unique(k, axis=0, return_inverse=True)
-    inv = inv.reshape(-1)
-    count = np.bincount(inv, minlength=len(uniq))
-    mean = np.stack([np.bincount(inv, c[:, a], len(uniq)) for a in range(3)], 1) / count[:, None]
-    rgb = np.clip(np.round(mean), 0, 255).astype(int)
+    uniq = colours.keys()
+    rgb = np.clip(np.round(colours.sums() / colours.count()[:, None]), 0, 255).astype(int)
     import octomap
 
     for key, (r, g, b) in zip((uniq + 0.5) * res, rgb, strict=True):
