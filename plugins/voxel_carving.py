@@ -32,6 +32,16 @@ there, and voxels on the far side are skipped). Surface voxels seen by no view f
 the average over views where the centre is in silhouette; interior voxels (never seen) take
 the mean surface colour.
 
+Online (`core.incremental.Incremental`): `integrate` carves the grid with one frame's
+silhouette (`carve_fast` on that view alone: the hull is the intersection of the per-view
+carvings, so the order and the grouping of the views do not change it) and adds that frame's
+colour sums for every voxel still occupied (the sums the colour rule above needs, whichever
+voxels end up on the surface: a voxel occupied at the end was occupied at every frame). The
+colours are derived from the sums when next asked for. Before the first silhouette the map is
+empty (an uncarved box is no evidence of an object): query 0, no voxel, the background.
+`build` is `integrate_all` of the train frames, so the online map after the last frame is the
+batch map exactly.
+
 File format: binary little-endian PLY in Open3D's VoxelGrid layout (what
 `open3d.io.write_voxel_grid` writes and `read_voxel_grid` reads, at the right voxel size and
 origin): one-row elements `origin` (double x, y, z: the grid's lower corner, metres),
@@ -60,6 +70,7 @@ from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.hookspecs import hookimpl
+from repbench.core.incremental import Frame, FrameGate, integrate_all
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.plugins._carving import carve_fast, carve_reference, pixel_hits, silhouette_problem
@@ -125,11 +136,26 @@ def open3d_carve(
 def colour_voxels(
     occ: NDArray[np.bool_], origin: NDArray[np.float64], voxel: float, captures: CaptureSet
 ) -> NDArray[np.uint8]:
-    """(K, 3) uint8 colours of the occupied voxels in `np.nonzero(occ)` order (see module doc)."""
+    """(K, 3) uint8 colours of the occupied voxels in `np.nonzero(occ)` order (see module doc),
+    from every view of `captures` at once (the reference of the per-frame sums)."""
     surf = surface_mask(occ)[occ]
     seen, seen_any = _surface_colour_sums(
         voxel_centres(np.argwhere(occ)[surf], origin, voxel), voxel, captures
     )
+    return colours_from_sums(surf, seen, seen_any)
+
+
+_Sums = tuple[NDArray[np.float64], NDArray[np.float64]]
+
+
+def colours_from_sums(surf: NDArray[np.bool_], seen: _Sums, seen_any: _Sums) -> NDArray[np.uint8]:
+    """(K, 3) uint8 colours of K occupied voxels from the colour sums of the surface ones.
+
+    Args:
+        surf: (K,) bool, which occupied voxels are on the surface.
+        seen, seen_any: (sums (S, 3), counts (S,)) of the S surface voxels' pixel colours where
+            visible, and where merely in silhouette.
+    """
     with np.errstate(invalid="ignore", divide="ignore"):
         colour = np.where(
             seen[1][:, None] > 0, seen[0] / seen[1][:, None], seen_any[0] / seen_any[1][:, None]
@@ -143,27 +169,38 @@ def colour_voxels(
     return np.clip(np.round(out), 0, 255).astype(np.uint8)
 
 
-_Sums = tuple[NDArray[np.float64], NDArray[np.float64]]
-
-
 def _surface_colour_sums(pts: NDArray[np.float64], voxel: float, captures: CaptureSet) -> tuple[_Sums, _Sums]:
     """Colour sums and counts of surface voxel centres `pts` (K, 3) over the views: (where
     visible, where merely in silhouette); visible = not behind the depth by a voxel diagonal."""
-    acc, cnt = np.zeros((len(pts), 3)), np.zeros(len(pts))
-    acc_any, cnt_any = np.zeros((len(pts), 3)), np.zeros(len(pts))
-    tol = voxel * np.sqrt(3.0)
+    acc = np.zeros((len(pts), 8))
     for i, cam in enumerate(captures.cameras):
-        inside, vi, ui, z = pixel_hits(cam, pts)
-        sel = np.flatnonzero(inside)
-        m = captures.mask[i, vi, ui]
-        sel, ui, vi = sel[m], ui[m], vi[m]
-        col = captures.rgb[i, vi, ui].astype(np.float64)
-        acc_any[sel] += col
-        cnt_any[sel] += 1
-        vis = ~(z[sel] > np.nan_to_num(captures.depth[i, vi, ui], nan=np.inf) + tol)
-        acc[sel[vis]] += col[vis]
-        cnt[sel[vis]] += 1
-    return (acc, cnt), (acc_any, cnt_any)
+        add_view_colours(acc, pts, voxel, cam, captures.mask[i], captures.rgb[i], captures.depth[i])
+    return (acc[:, 0:3], acc[:, 3]), (acc[:, 4:7], acc[:, 7])
+
+
+def add_view_colours(
+    acc: NDArray[np.floating],
+    pts: NDArray[np.float64],
+    voxel: float,
+    cam: Camera,
+    mask: NDArray[np.bool_],
+    rgb: NDArray[np.uint8],
+    depth: NDArray[np.floating],
+) -> None:
+    """Add one view's pixel colours to `acc` (K, 8) for voxel centres `pts` (K, 3): columns
+    0-2 and 3 the colour sum and count where visible (in the silhouette, not behind the depth
+    by more than a voxel diagonal), 4-6 and 7 where merely in the silhouette."""
+    tol = voxel * np.sqrt(3.0)
+    inside, vi, ui, z = pixel_hits(cam, pts)
+    sel = np.flatnonzero(inside)
+    m = mask[vi, ui]
+    sel, ui, vi = sel[m], ui[m], vi[m]
+    col = rgb[vi, ui].astype(np.float64)
+    acc[sel, 4:7] += col
+    acc[sel, 7] += 1
+    vis = ~(z[sel] > np.nan_to_num(depth[vi, ui], nan=np.inf) + tol)
+    acc[sel[vis], 0:3] += col[vis]
+    acc[sel[vis], 3] += 1
 
 
 # ---------------------------------------------------------------------------------------- plugin
@@ -203,9 +240,25 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         self.origin = np.zeros(3)
         self.voxel = 1.0
         self.occ = np.zeros((1, 1, 1), bool)
-        self.colours = np.zeros((0, 3), np.uint8)
+        self._colours = np.zeros((0, 3), np.uint8)
         self.background = np.ones(3, np.float32)
         self._flat: NDArray[np.int64] | None = None
+        self._gate: FrameGate | None = None
+        self._carved = False  # a silhouette has carved the grid (before that the map is empty)
+        #: (K, 8) float32 colour sums of the K occupied voxels (`add_view_colours`' columns), in
+        #: flat-index order; float32 holds the integer sums exactly up to 65793 views
+        self._sums = np.zeros((0, 8), np.float32)
+        self._stale = False  # frames were carved since the colours were derived
+
+    @property
+    def colours(self) -> NDArray[np.uint8]:
+        """(K, 3) uint8 colours of the occupied voxels in `np.nonzero(occ)` order."""
+        if self._stale:
+            self._stale = False
+            surf = surface_mask(self.occ)[self.occ]
+            s = self._sums[surf].astype(np.float64)
+            self._colours = colours_from_sums(surf, (s[:, 0:3], s[:, 3]), (s[:, 4:7], s[:, 7]))
+        return self._colours
 
     @classmethod
     def not_applicable(cls, captures: CaptureSet) -> str | None:
@@ -219,17 +272,50 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         Raises:
             InputError: no train view has a silhouette pixel.
         """
-        p = self.params
         train = captures.train_set()
         if not train.mask.any():
             raise InputError("voxel_carving: no train view has any silhouette (mask) pixel")
-        origin, voxel, dims = grid_for_bounds(train.bounds, p.resolution)
+        integrate_all(self, captures)
+        _ = self.colours  # derived in the build, as before: not in the first query's time
+
+    def begin(self, header: CaptureSet) -> None:
+        """Start an empty map on the grid over `header.bounds` (`resolution` on its longest side)."""
+        origin, voxel, dims = grid_for_bounds(header.bounds, self.params.resolution)
+        self.origin, self.voxel = origin, voxel
+        self.occ = np.zeros(dims, bool)
+        self._sums = np.zeros((0, 8), np.float32)
+        self._colours = np.zeros((0, 3), np.uint8)
+        self._carved, self._stale, self._flat = False, False, None
+        self.background = header.background.astype(np.float32).copy()
+        self._gate = FrameGate(header)
+
+    def integrate(self, frame: Frame) -> None:
+        """Carve the grid with the frame's silhouette and add its colours to the survivors' sums.
+
+        Raises:
+            InputError: `begin` was not called, the frame has no mask, or it is unusable
+                otherwise (names the frame and the field); the map is then unchanged.
+        """
+        if self._gate is None:
+            raise InputError("voxel_carving: integrate() before begin()")
+        self._gate.check(frame)
+        if frame.mask is None:
+            raise InputError(f"frame {frame.index}: mask is missing; voxel carving carves silhouettes")
+        p = self.params
         carve = carve_fast if p.carver == "fast" else carve_reference
-        occ = carve(train.mask, train.cameras, origin, voxel, dims, p.keep_outside_image)
-        self.origin, self.voxel, self.occ = origin, voxel, occ
-        self.colours = colour_voxels(occ, origin, voxel, train)
-        self.background = train.background.copy()
-        self._flat = None
+        dims = self.occ.shape
+        kept = carve(frame.mask[None], [frame.camera], self.origin, self.voxel, dims, p.keep_outside_image)
+        if self._carved:
+            occ = self.occ & kept
+            sums = self._sums[kept.reshape(-1)[np.flatnonzero(self.occ)]]
+        else:
+            occ = kept
+            sums = np.zeros((int(occ.sum()), 8), np.float32)
+        pts = voxel_centres(np.argwhere(occ), self.origin, self.voxel)
+        add_view_colours(sums, pts, self.voxel, frame.camera, frame.mask, frame.rgb, frame.depth)
+        self.occ, self._sums = occ, sums
+        self._carved, self._stale, self._flat = True, True, None
+        self._gate.accept(frame)
 
     # ------------------------------------------------------------------ files
     def _comments(self) -> tuple[str, ...]:
@@ -296,7 +382,7 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         rep = cls()
         rep.origin, rep.voxel, rep.occ = origin.astype(np.float64), voxel, occ
         rep.background = parse_background(ply.name, ply.comments)
-        rep.colours = colours[order]
+        rep._colours = colours[order]
         rep.params = rep.params.replace(resolution=max(dims))
         return rep
 
@@ -323,7 +409,10 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         return render_grid(self.occ, self.origin, self.voxel, camera, self.background, colour)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
-        """`n` centres of surface voxels, sampled with a fixed seed (with replacement if fewer)."""
+        """`n` centres of surface voxels, sampled with a fixed seed (with replacement if fewer);
+        (0, 3) for an empty grid (no silhouette carved yet)."""
+        if not self.occ.any():
+            return np.zeros((0, 3), np.float32)
         return sample_surface_voxels(self.occ, self.origin, self.voxel, n, "voxel_carving: the grid is empty")
 
     def stats(self) -> dict[str, Any]:
@@ -349,12 +438,14 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
             points: (N, 3) world points, metres.
 
         Returns:
-            (N,) float32 metres.
+            (N,) float32 metres; +inf everywhere for an empty grid (no silhouette carved yet).
 
         Raises:
-            InputError: `points` not (N, 3) or not finite; or the grid is empty.
+            InputError: `points` not (N, 3) or not finite.
         """
         pts = check_points(points)
+        if not self.occ.any():
+            return np.full(len(pts), np.inf, np.float32)
         field = cached_field(
             self,
             (self.occ, self.origin, self.voxel),
