@@ -13,6 +13,12 @@ Each test builds on a tiny analytic capture made in memory: a sphere, 12 views 3
 and 24 high (not square, so a render with height and width swapped fails). Renders are checked
 by `repbench.core.outputs.check_render` and saves by `check_saved`, the checks `repbench run`
 applies, so a failure here reads as it would in a run's row.
+
+A plugin with the optional `Incremental` capability (`begin`/`integrate`) is also checked
+online: the train frames integrated one by one give `build`'s map (query within the class's
+`incremental_tolerance`), a map of zero frames answers "empty" with every capability it has,
+and a bad frame (non-finite pose, wrong-size depth, repeated or earlier timestamp) raises an
+`InputError` naming the frame and the field and leaves the map as it was.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import pytest
 from repbench.core.camera import Camera, look_at
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
+from repbench.core.incremental import Frame, Incremental, stream_frames, stream_header
 from repbench.core.outputs import PluginOutputError, check_render, check_saved
 from repbench.core.params import RepParams
 from repbench.core.representation import (
@@ -320,6 +327,93 @@ class ConformanceSuite:
         assert isinstance(loaded, Distance)
         pts = query_points(captures)
         np.testing.assert_array_equal(loaded.distance(pts), built.distance(pts))
+
+    # ------------------------------------------------------------------ online (optional)
+    @pytest.fixture
+    def online(self, rep_cls: type[Representation]) -> Representation:
+        """A fresh map of the plugin, skipped unless it has the `Incremental` capability."""
+        rep = rep_cls(rep_cls.profile_params(self.profile))
+        if not isinstance(rep, Incremental):
+            pytest.skip(f"{rep_cls.name} is not incremental (no begin/integrate)")
+        return rep
+
+    def test_online_matches_build(
+        self, online: Representation, built: Representation, captures: CaptureSet
+    ) -> None:
+        tol = type(online).incremental_tolerance
+        if tol is None:
+            pytest.skip(
+                f"{online.name}.incremental_tolerance is None: its online map differs from build by "
+                "design (see the class doc)"
+            )
+        assert isinstance(online, Incremental)
+        online.begin(stream_header(captures))
+        for frame in stream_frames(captures):
+            online.integrate(frame)
+        pts = query_points(captures)
+        diff = float(np.abs(online.query(pts) - built.query(pts)).max())
+        assert diff <= tol, (
+            f"integrating the train frames one by one gives a map whose query differs from build's "
+            f"by {diff:.4g} (> incremental_tolerance {tol})"
+        )
+
+    def test_online_zero_frames_is_empty(
+        self, online: Representation, built: Representation, tmp_path: Path
+    ) -> None:
+        # before its first frame a robot's map must answer, not raise: nothing is known yet
+        assert isinstance(online, Incremental)
+        grey = grey_captures()
+        online.begin(stream_header(grey))
+        pts = query_points(grey)
+        occ = online.query(pts)
+        assert occ.shape == (len(pts),) and occ.dtype == np.float32
+        assert len(np.unique(occ)) == 1 and 0.0 <= occ[0] <= 0.5, (
+            f"a map of zero frames must answer one 'no evidence' value everywhere (0 free or 0.5 "
+            f"unknown), got {np.unique(occ)[:5]}"
+        )
+        if isinstance(online, HasSurface):
+            sp = online.surface_points(100)
+            assert sp.shape == (0, 3) and sp.dtype == np.float32, (
+                f"surface_points of a map of zero frames must be (0, 3) float32, got {sp.shape} {sp.dtype}"
+            )
+        if isinstance(online, Renderable):
+            rgb, depth = render_checked(online, grey.cameras[int(grey.test[0])])
+            assert (rgb == GREY).all(), "a map of zero frames renders the header's background"
+            assert np.isnan(depth).all(), "a map of zero frames has NaN depth everywhere"
+        if isinstance(online, Distance):
+            dist = online.distance(pts)
+            assert dist.shape == (len(pts),) and dist.dtype == np.float32
+            assert np.isposinf(dist).all(), "a map of zero frames has no surface: distance +inf"
+        path = save_alone(online, tmp_path)
+        assert online.size() == path.stat().st_size, "size() must equal the saved file's bytes"
+        assert online.size() < built.size(), "a map of zero frames is smaller than a built one"
+        loaded = type(online).load(path)
+        np.testing.assert_array_equal(loaded.query(pts), occ)
+
+    def test_online_refuses_bad_frames(self, online: Representation, captures: CaptureSet) -> None:
+        assert isinstance(online, Incremental)
+        online.begin(stream_header(captures))
+        frames = list(stream_frames(captures))
+        for frame in frames[:2]:
+            online.integrate(frame)
+        pts = query_points(captures)
+        before = online.query(pts)
+        last, nxt = frames[1], frames[2]
+        bad_pose = nxt.camera.c2w.copy()
+        bad_pose[0, 3] = np.nan
+        bad: list[tuple[str, Frame]] = [
+            ("pose", dataclasses.replace(nxt, camera=dataclasses.replace(nxt.camera, c2w=bad_pose))),
+            ("depth", dataclasses.replace(nxt, depth=nxt.depth[:-1])),
+            ("timestamp", dataclasses.replace(nxt, timestamp=last.timestamp)),
+            ("timestamp", dataclasses.replace(nxt, timestamp=frames[0].timestamp)),
+        ]
+        for field, frame in bad:
+            with pytest.raises(InputError, match=rf"frame {frame.index}\b.*{field}"):
+                online.integrate(frame)
+            np.testing.assert_array_equal(
+                online.query(pts), before, err_msg=f"a frame refused for its {field} changed the map"
+            )
+        online.integrate(nxt)  # the refused frames left the stream where it was
 
 
 def _nan0(a: np.ndarray) -> np.ndarray:

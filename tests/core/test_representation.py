@@ -161,7 +161,7 @@ def test_rate_distortion_preset() -> None:
 # ----------------------------------------------------------------------------- optional protocols
 def test_optional_hooks_are_protocols() -> None:
     reg = load_registry()
-    assert capabilities(reg.get("tsdf")) == ["render", "surface_points", "distance"]
+    assert capabilities(reg.get("tsdf")) == ["render", "surface_points", "distance", "online"]
     assert capabilities(Toy) == [] and not isinstance(Toy(), HasStats)
     for name in ("octree", "voxel_carving", "tsdf"):
         assert issubclass(reg.get(name), HasStats), name
