@@ -19,18 +19,21 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Self, TypeVar
+from typing import Annotated, Any, Generic, Self, TypeVar
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
+from pydantic import Field
 
 from repbench.core import progress
+from repbench.core import schema as S
 from repbench.core.atomic import _finite
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.metrics import constant_baselines, is_collapsed, psnr
+from repbench.core.schema import Document, Number, Text, count, parse_json, read_document, validate
 
 #: seconds of training between progress reports (see `repbench.core.progress`)
 PROGRESS_SECONDS = 1.0
@@ -133,7 +136,7 @@ def read_checked(
         meta = f.metadata() or {}
         if meta.get("format") != fmt:
             raise InputError(f"not a {kind} file (format {meta.get('format')!r})")
-        params = make_params(**json.loads(meta["params"]))  # bounds checked here (ParamError)
+        params = make_params(**meta_params(meta))  # bounds checked here (ParamError)
         want = expected(meta, params)
         names = list(f.keys())
         got = {k: (tuple(f.get_slice(k).get_shape()), f.get_slice(k).get_dtype()) for k in names}
@@ -173,10 +176,118 @@ def vec3(value: Any, field: str) -> NDArray[np.float64]:
     return arr
 
 
+# ------------------------------------------------------------------ metadata schema
+#: metres: no bound, near or far of a map lies farther from the origin (the captures' own cap)
+MAX_EXTENT_M = 1e6
+#: cameras a map file may store (each is a few hundred bytes of JSON)
+MAX_CAMERAS = 10_000
+#: entries of one training-history series (a logged step each)
+MAX_HISTORY = 1_000_000
+
+Metres = Annotated[float, S.finite(ge=-MAX_EXTENT_M, le=MAX_EXTENT_M)]
+Vec3 = Annotated[list[Metres], Field(min_length=3, max_length=3)]
+Colour = Annotated[list[Annotated[float, S.finite(ge=0.0, le=1.0)]], Field(min_length=3, max_length=3)]
+Row4 = Annotated[list[Metres], Field(min_length=4, max_length=4)]
+
+
+class CameraDoc(Document):
+    """A stored train camera (`Camera.to_dict`): pixels for the intrinsics, metres for c2w."""
+
+    fx: Annotated[float, S.finite(gt=0.0, le=1e8)]
+    fy: Annotated[float, S.finite(gt=0.0, le=1e8)]
+    cx: Annotated[float, S.finite(ge=-1e6, le=1e6)]
+    cy: Annotated[float, S.finite(ge=-1e6, le=1e6)]
+    width: Annotated[int, count(1)]
+    height: Annotated[int, count(1)]
+    c2w: Annotated[list[Row4], Field(min_length=4, max_length=4)]
+
+
+#: the "cameras" metadata entry
+CameraList = Annotated[list[CameraDoc], Field(max_length=MAX_CAMERAS)]
+
+
+class CamerasDoc(Document):
+    """Wrapper that lets a bare JSON array be validated as a model (`cameras`)."""
+
+    cameras: CameraList
+
+
+Series = Annotated[list[Number | None], Field(max_length=MAX_HISTORY)]
+
+
+class HistoryDoc(Document):
+    """The "history" metadata entry (`TrainHistory.to_dict`): per-step series (numbers, or
+    null where a value was not finite), the verdict; a plugin's own series are further lists."""
+
+    step: Annotated[list[Annotated[int, count(0)]], Field(max_length=MAX_HISTORY)] = Field(
+        default_factory=list
+    )
+    seconds: Series = Field(default_factory=list)
+    loss: Series = Field(default_factory=list)
+    status: Annotated[str, Field(max_length=32)] = "ok"
+    train_psnr: Number | None = None
+    baselines: Annotated[dict[Text, Number | None], Field(max_length=64)] = Field(default_factory=dict)
+
+
+class StreamDoc(Document):
+    """The "stream" metadata entry of an online map: the frames it has integrated."""
+
+    frames: Annotated[int, count(0)]
+
+
+def meta_entry(meta: dict[str, str], key: str, model: type[Document]) -> Any:
+    """The metadata entry `key` parsed (`repbench.core.schema.parse_json`: bounded nesting and
+    integer size) and validated against `model`.
+
+    Raises:
+        InputError: the entry is absent, not JSON, or breaks the schema; the message names
+            "metadata <key>", the field's JSON path and the value (`load_named` adds the file).
+    """
+    if key not in meta:
+        raise InputError(f"metadata has no {key!r} entry")
+    return read_document(meta[key], model, f"metadata {key}")
+
+
+def meta_cameras(meta: dict[str, str], max_side: int) -> list[Camera]:
+    """The "cameras" entry: at most MAX_CAMERAS, each checked (`camera_from_dict`)."""
+    if "cameras" not in meta:
+        raise InputError("metadata has no 'cameras' entry")
+    cams = parse_json(meta["cameras"], "metadata cameras")
+    doc = validate(CamerasDoc, {"cameras": cams}, "metadata")  # the path reads "cameras[3].fx"
+    return [camera_from_dict(c.model_dump(), max_side) for c in doc.cameras]
+
+
+def meta_history(meta: dict[str, str]) -> dict[str, Any]:
+    """The "history" entry as a dict (`TrainHistory.from_dict` takes it), schema-checked."""
+    doc: HistoryDoc = meta_entry(meta, "history", HistoryDoc)
+    out = doc.model_dump()
+    for k, v in (doc.model_extra or {}).items():  # a plugin's own series: lists of numbers
+        if not (isinstance(v, list) and len(v) <= MAX_HISTORY and all(_number(x) for x in v)):
+            raise InputError(f"metadata history: {k}: must be a list of numbers")
+        out[k] = v
+    return out
+
+
+def _number(x: Any) -> bool:
+    return x is None or (isinstance(x, int | float) and not isinstance(x, bool))
+
+
+def meta_params(meta: dict[str, str]) -> dict[str, Any]:
+    """The "params" entry as a dict (its values' bounds are the params class's to check)."""
+    if "params" not in meta:
+        raise InputError("metadata has no 'params' entry")
+    doc = parse_json(meta["params"], "metadata params")
+    if not isinstance(doc, dict):
+        raise InputError("metadata params: must be a JSON object")
+    return doc
+
+
 def camera_from_dict(d: dict[str, Any], max_side: int) -> Camera:
-    """A train camera from file metadata: image sides in 1..max_side pixels (surface_points
-    renders them), a finite 4x4 c2w, finite intrinsics with fx, fy > 0."""
-    w, h = int(d["width"]), int(d["height"])
+    """A train camera from file metadata (`CameraDoc`): image sides in 1..max_side pixels
+    (surface_points renders them), a finite 4x4 c2w, finite intrinsics with fx, fy > 0."""
+    w, h = d["width"], d["height"]
+    if not all(isinstance(v, int) and not isinstance(v, bool) for v in (w, h)):
+        raise InputError(f"camera image size {w!r}x{h!r} must be integers")
     if not (1 <= w <= max_side and 1 <= h <= max_side):
         raise InputError(f"camera image {w}x{h} must be 1..{max_side} pixels a side")
     c2w = np.asarray(d["c2w"], np.float64)
@@ -186,6 +297,38 @@ def camera_from_dict(d: dict[str, Any], max_side: int) -> Camera:
     if not all(math.isfinite(v) for v in vals) or vals[0] <= 0 or vals[1] <= 0:
         raise InputError(f"camera intrinsics {vals} must be finite with fx, fy > 0")
     return Camera(vals[0], vals[1], vals[2], vals[3], w, h, c2w)
+
+
+def safetensors_meta(
+    fmt: str,
+    params: dict[str, Any],
+    scene: dict[str, Any],
+    bf16: bool,
+    cameras: list[Camera],
+    history: TrainHistory,
+    frames: int | None,
+) -> dict[str, str]:
+    """The metadata (a dict of str, JSON values) both NeRF plugins write: format, params,
+    scene, bf16, the train cameras, the history and, for an online map, "stream"."""
+    meta = {
+        "format": fmt,
+        "params": json.dumps(params),
+        "scene": json.dumps(scene),
+        "bf16": bf16_meta(bf16),
+        "cameras": json.dumps([c.to_dict() for c in cameras]),
+        "history": json.dumps(finite(history.to_dict())),
+    }
+    if frames is not None:
+        meta["stream"] = json.dumps({"frames": frames})
+    return meta
+
+
+def meta_frames(meta: dict[str, str]) -> int | None:
+    """An online map's integrated frames ("stream"); None for a batch build's file."""
+    if "stream" not in meta:
+        return None
+    doc: StreamDoc = meta_entry(meta, "stream", StreamDoc)
+    return doc.frames
 
 
 # ------------------------------------------------------------------ history and health
@@ -368,3 +511,104 @@ def train_loop(
                 break
     finally:
         pbar.close()
+
+
+# ------------------------------------------------------------------ online mapping
+class KeyframeBuffer(Generic[T]):
+    """The frames an online mapper trains on: every `every`-th integrated frame (a keyframe)
+    plus the latest one, at most `capacity` keyframes.
+
+    Policy: integrated frame k (0-based, counting only frames the mapper accepted) becomes a
+    keyframe when k is a multiple of the current spacing. When the keyframes exceed `capacity`,
+    every second one is dropped and the spacing doubles, so the buffer stays spread evenly over
+    the whole path (a loop's first frames are not forgotten, as a sliding window would forget
+    them) and holds at most `capacity + 1` frames. The latest frame is always in the buffer
+    (iSDF's rule: the newest view is what the map knows least).
+
+    Args:
+        every: the initial spacing (>= 1). capacity: the most keyframes kept (>= 1).
+    """
+
+    def __init__(self, every: int, capacity: int) -> None:
+        if every < 1 or capacity < 1:
+            raise ValueError(f"KeyframeBuffer: every {every} and capacity {capacity} must be >= 1")
+        self.every = int(every)
+        self.capacity = int(capacity)
+        self.count = 0
+        self.keyframes: list[T] = []
+        #: the integrated-frame number (0-based) of each keyframe
+        self.numbers: list[int] = []
+        self.latest: T | None = None
+
+    def add(self, item: T) -> None:
+        """Record one integrated frame (see the class doc for which frames stay)."""
+        k = self.count
+        self.count += 1
+        self.latest = item
+        if k % self.every:
+            return
+        self.keyframes.append(item)
+        self.numbers.append(k)
+        if len(self.keyframes) > self.capacity:
+            self.every *= 2
+            keep = [i for i, n in enumerate(self.numbers) if n % self.every == 0]
+            self.keyframes = [self.keyframes[i] for i in keep]
+            self.numbers = [self.numbers[i] for i in keep]
+
+    @property
+    def latest_is_key(self) -> bool:
+        """Whether the latest frame is also the newest keyframe."""
+        return bool(self.numbers) and self.numbers[-1] == self.count - 1
+
+    def items(self) -> list[T]:
+        """The keyframes, oldest first, then the latest frame when it is not one of them."""
+        if self.latest is None:
+            return []
+        return self.keyframes + ([] if self.latest_is_key else [self.latest])
+
+    def __len__(self) -> int:
+        return len(self.items())
+
+
+def empty_surface() -> NDArray[np.float32]:
+    """The (0, 3) surface points of a map that has integrated no frame yet."""
+    return np.zeros((0, 3), np.float32)
+
+
+def rendered_surface_points(
+    n: int,
+    cameras: list[Camera],
+    render: Callable[[Camera], tuple[Any, NDArray[np.float32]]],
+    query: Callable[[NDArray[np.float64]], NDArray[np.float32]],
+    lo: NDArray[np.floating],
+    hi: NDArray[np.floating],
+) -> NDArray[np.float32]:
+    """(n, 3) float32 points unprojected from `render`'s depth (NaN where nothing is hit)
+    of up to 8 of `cameras` (spread over the list), drawn with a fixed seed.
+
+    The NeRFs' rule: if no pixel reaches the depth threshold (an untrained field), the `n`
+    highest-`query` centres of a 32^3 grid of the bounds [lo, hi] (metres) instead.
+    """
+    rng = np.random.default_rng(0)
+    pts: list[NDArray[np.float64]] = []
+    if cameras:
+        for i in np.linspace(0, len(cameras) - 1, min(8, len(cameras))).round().astype(int):
+            cam = cameras[int(i)]
+            pts.append(cam.unproject(render(cam)[1])[0])
+    allp = np.concatenate(pts) if pts else np.zeros((0, 3))
+    if len(allp) == 0:
+        axes = [np.linspace(lo[k], hi[k], 32) for k in range(3)]
+        g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        allp = g[np.argsort(-query(g), kind="stable")[: max(n, 1)]]
+    return allp[rng.integers(0, len(allp), n)].astype(np.float32)
+
+
+def frame_target(
+    rgb: NDArray[np.uint8], mask: NDArray[np.bool_] | None, background: NDArray[np.floating]
+) -> NDArray[np.float32]:
+    """(H, W, 3) float32 photometric target of one frame: the colour in [0, 1], off-object
+    pixels set to the background where the frame has a mask (`CaptureSet.target_rgb`'s rule)."""
+    img = rgb.astype(np.float32) / 255.0
+    if mask is None:
+        return img
+    return np.where(mask[..., None], img, np.asarray(background, np.float32)).astype(np.float32)

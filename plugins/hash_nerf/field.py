@@ -108,6 +108,10 @@ class OccupancyGrid:
         self.bits = torch.ones((self.res,) * 3, dtype=torch.bool, device=lo.device)
         #: (R, R, R) bool cells allowed at all (the optional mask hull), or None
         self.allowed: torch.Tensor | None = None
+        #: (R, R, R) bool cells no integrated frame has looked at yet (an online map): every
+        #: update keeps them occupied, so a frame that first sees them can still put matter
+        #: there; None (a batch build): every cell is known
+        self.unknown: torch.Tensor | None = None
 
     @property
     def threshold_sigma(self) -> float:
@@ -143,6 +147,8 @@ class OccupancyGrid:
         self.density[cells] = torch.maximum(self.density[cells], sigma)
         thr = min(self.threshold_sigma, float(self.density.mean()))
         self.bits = (self.density > thr).reshape((self.res,) * 3)
+        if self.unknown is not None:
+            self.bits |= self.unknown
         if self.allowed is not None:
             self.bits &= self.allowed
 
@@ -150,6 +156,17 @@ class OccupancyGrid:
         """Allow only the cells of `allowed` (R, R, R) bool, now and after every update."""
         self.allowed = allowed.to(self.lo.device)
         self.bits &= self.allowed
+
+    def centres(self) -> torch.Tensor:
+        """(R^3, 3) world centres of the cells, metres, in the flat order of `bits`."""
+        ax = (torch.arange(self.res, device=self.lo.device, dtype=torch.float32) + 0.5) / self.res
+        g = torch.stack(torch.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+        return self.lo + g * (self.hi - self.lo)
+
+    def observe(self, seen: torch.Tensor) -> None:
+        """Mark the cells `seen` (R^3,) bool as looked at (no longer `unknown`)."""
+        if self.unknown is not None:
+            self.unknown &= ~seen.reshape((self.res,) * 3).to(self.lo.device)
 
     def set_bits(self, bits: torch.Tensor) -> None:
         """Replace the occupancy (a loaded map has bits, no running densities)."""

@@ -50,13 +50,11 @@ of the silhouette and of the colours):
 
 from __future__ import annotations
 
-import json
-import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Self
+from typing import Annotated, Any, ClassVar, Self
 
 import numpy as np
 import torch
@@ -66,21 +64,24 @@ from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
+from repbench.core.incremental import Frame, FrameGate
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.core.resources import Resources
+from repbench.core.schema import Document, finite
 from repbench.plugins import _neural as N
 from repbench.plugins.hash_nerf import train as T
 from repbench.plugins.hash_nerf.encoding import GridSpec
 from repbench.plugins.hash_nerf.field import HashField, OccupancyGrid
 from repbench.plugins.hash_nerf.hull import mask_hull
+from repbench.plugins.hash_nerf.online import OnlineConfig, OnlineTrainer
 from repbench.plugins.hash_nerf.render import Scene, render_camera
 
 FORMAT = "repbench.hash_nerf/1"
 #: the largest image side of a stored camera (surface_points renders full train images)
 MAX_IMAGE_SIDE = 4096
 #: stored cameras at most (each is a few hundred bytes of JSON)
-MAX_CAMERAS = 10_000
+MAX_CAMERAS = N.MAX_CAMERAS
 #: a fresh field's density over the occupancy threshold (a faint fog just under it)
 INIT_DENSITY_OVER_THRESHOLD = 0.5
 #: rays per render chunk
@@ -103,10 +104,18 @@ def auto_finest_resolution(train: CaptureSet, base_resolution: int) -> int:
     footprint, the held-out views within 0.12 dB; the module docstring), and a fixed count
     would be too coarse for larger images. Clamped to [base_resolution, AUTO_FINEST_MAX].
     """
-    lo, hi = (np.asarray(b, np.float64) for b in train.bounds)
+    lo, hi = train.bounds
+    return finest_for(lo, hi, train.cameras, base_resolution)
+
+
+def finest_for(
+    lo: NDArray[np.floating], hi: NDArray[np.floating], cameras: list[Camera], base_resolution: int
+) -> int:
+    """`auto_finest_resolution` of the bounds [lo, hi] (metres) seen by `cameras`."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     side = float((hi - lo).max())
     centre = (lo + hi) / 2
-    foot = [max(float(np.linalg.norm(c.origin - centre)), side / 4) / c.fy for c in train.cameras]
+    foot = [max(float(np.linalg.norm(c.origin - centre)), side / 4) / c.fy for c in cameras]
     cells = CELLS_PER_PIXEL * side / float(np.median(foot)) if foot else AUTO_FINEST_MAX
     return int(min(max(round(cells), base_resolution), AUTO_FINEST_MAX))
 
@@ -167,6 +176,28 @@ class HashNeRFParams(RepParams):
         le=1024,
     )
     log_every: int = param(25, "Steps between history entries.", ge=1)
+    online_steps_per_frame: int = param(
+        4, "Online (integrate): Adam steps run on the keyframe buffer per integrated frame.", ge=1, le=100_000
+    )
+    online_rays_per_batch: int = param(512, "Online: rays per step.", ge=1, le=1 << 20)
+    online_recent_fraction: float = param(
+        0.25,
+        "Online: share of a step's rays drawn from the latest frame (the rest from the buffer).",
+        ge=0,
+        le=1,
+    )
+    online_keyframe_every: int = param(
+        1,
+        "Online: every k-th integrated frame is a keyframe (k doubles when the buffer is full).",
+        ge=1,
+        le=10_000,
+    )
+    online_keyframes: int = param(
+        128,
+        "Online: keyframes kept at most (plus the latest frame); bounds the buffer's memory.",
+        ge=1,
+        le=10_000,
+    )
 
     def validate(self) -> None:
         if 0 < self.finest_resolution < self.base_resolution:
@@ -193,6 +224,14 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     the opacity one training sample at that point would have); zero outside the bounds and
     in empty occupancy cells (render skips those too). `render` marches full images;
     `surface_points` unprojects the rendered depth of up to 8 train cameras.
+
+    Online (`Incremental`): `begin` sets up an empty field over the header's bounds and
+    `integrate` trains it frame by frame from a bounded keyframe buffer
+    (`repbench.plugins.hash_nerf.online`); between frames every query answers on the field so
+    far, and with no frame the map is empty (occupancy 0, the background, no surface points).
+    `incremental_tolerance` is None: the online map is a different map by design, a fixed
+    number of steps per frame on the frames seen so far, not `iterations` steps on all views,
+    so it is not compared with `build`'s.
     """
 
     name: ClassVar[str] = "hash_nerf"
@@ -239,6 +278,8 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     #: own (imports, loading, saving, LPIPS)
     expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 20.0, "quick": 56.0}
 
+    incremental_tolerance: ClassVar[float | None] = None
+
     Params = HashNeRFParams
 
     def __init__(self, params: HashNeRFParams | None = None) -> None:
@@ -248,6 +289,11 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         self.cameras: list[Camera] = []
         self.history = T.History()
         self.bf16 = False
+        #: frames integrated by the online mapper (`begin` / `integrate`); None for a batch build
+        self.frames: int | None = None
+        self._online: OnlineTrainer | None = None
+        self._gate: FrameGate | None = None
+        self._background = np.ones(3, np.float32)
 
     # ------------------------------------------------------------------ build
     def build(
@@ -267,41 +313,144 @@ class HashNeRFMap(Representation[HashNeRFParams]):
                 finest_resolution=auto_finest_resolution(train, self.params.base_resolution)
             )
         p = self.params
+        self.frames, self._online, self._gate = None, None, None
+        with N.torch_threads(p.threads):
+            self._setup(train)
+            field, scene = self._ready()
+            if p.hull:
+                scene.grid.restrict(
+                    torch.from_numpy(mask_hull(train, train.bounds[0], train.bounds[1], p.occ_resolution))
+                )
+            self.cameras = list(train.cameras)
+            self.history = T.train(field, train, scene, self._config(max_seconds), callback)
+            self._round_tables()
+            self._check_health(train)
+
+    def _setup(self, captures: CaptureSet) -> None:
+        """A fresh field and scene over `captures`' bounds (the params' finest resolution resolved)."""
+        p = self.params
         dev = N.resolve_device(p.device)
         self.bf16 = p.precision == "bf16" or (p.precision == "auto" and N.bf16_supported(dev))
+        torch.manual_seed(p.seed)
+        lo, hi = captures.bounds
+        step = float(np.linalg.norm(hi - lo)) / p.march_steps
+        near = p.near or float(captures.near)
+        far = p.far or float(captures.far)
+        grid = OccupancyGrid(_t(lo, dev), _t(hi, dev), p.occ_resolution)
+        self._background = captures.background.astype(np.float32)
+        self.scene = _scene(lo, hi, near, far, captures.background, step, p.march_steps, grid, dev)
+        self.field = HashField(p.spec(), INIT_DENSITY_OVER_THRESHOLD * grid.threshold_sigma).to(dev)
+
+    def _config(self, max_seconds: float | None) -> T.TrainConfig:
+        p = self.params
+        return T.TrainConfig(
+            lr=p.lr,
+            seed=p.seed,
+            iterations=p.iterations,
+            rays_per_batch=p.rays_per_batch,
+            bf16=self.bf16,
+            warmup_steps=p.warmup_steps,
+            lr_final=p.lr_final,
+            weight_decay=p.weight_decay,
+            occ_every=p.occ_every,
+            occ_warmup=p.occ_warmup,
+            early_stop=p.early_stop,
+            log_every=p.log_every,
+            max_seconds=max_seconds,
+        )
+
+    def _round_tables(self) -> None:
+        """Round the tables to float16 when `fp16_tables`: what the file holds is what the map renders."""
+        if self.params.fp16_tables and self.field is not None:
+            with torch.no_grad():
+                table = self.field.encoding.table
+                table.copy_(table.half().float())
+
+    # ------------------------------------------------------------------ online
+    def begin(self, header: CaptureSet) -> None:
+        """Start an empty map over `header`'s bounds (the `Incremental` capability).
+
+        With the automatic finest resolution (0), the field is made again at the first
+        frame, whose camera gives the pixel footprint (`auto_finest_resolution`); until then
+        the map is empty: occupancy 0, the background rendered, no surface points.
+        """
+        self._gate = FrameGate(header)
+        self.frames = 0
+        self.history = T.History()
+        self.cameras = []
+        self._header = header
+        p = self.params
+        self._auto = p.finest_resolution == 0
+        if self._auto:  # resolved at the first frame; a placeholder till then
+            self.params = p.replace(finest_resolution=p.base_resolution)
         with N.torch_threads(p.threads):
-            torch.manual_seed(p.seed)
-            lo, hi = train.bounds
-            step = float(np.linalg.norm(hi - lo)) / p.march_steps
-            near = p.near or float(train.near)
-            far = p.far or float(train.far)
-            grid = OccupancyGrid(_t(lo, dev), _t(hi, dev), p.occ_resolution)
-            if p.hull:
-                grid.restrict(torch.from_numpy(mask_hull(train, lo, hi, p.occ_resolution)))
-            self.scene = _scene(lo, hi, near, far, train.background, step, p.march_steps, grid, dev)
-            self.field = HashField(p.spec(), INIT_DENSITY_OVER_THRESHOLD * grid.threshold_sigma).to(dev)
-            self.cameras = list(train.cameras)
-            cfg = T.TrainConfig(
-                lr=p.lr,
-                seed=p.seed,
-                iterations=p.iterations,
-                rays_per_batch=p.rays_per_batch,
-                bf16=self.bf16,
-                warmup_steps=p.warmup_steps,
-                lr_final=p.lr_final,
-                weight_decay=p.weight_decay,
-                occ_every=p.occ_every,
-                occ_warmup=p.occ_warmup,
-                early_stop=p.early_stop,
-                log_every=p.log_every,
-                max_seconds=max_seconds,
-            )
-            self.history = T.train(self.field, train, self.scene, cfg, callback)
-            if p.fp16_tables:  # what the file holds is what the built map renders
-                with torch.no_grad():
-                    table = self.field.encoding.table
-                    table.copy_(table.half().float())
-            self._check_health(train)
+            self._setup(header)
+            # the trainer is made now, before the stream starts (its optimizer's first use
+            # costs seconds of imports); an automatic resolution remakes it at the first frame
+            self._online = self._trainer()
+            self._ready()[1].grid.bits.zero_()  # nothing seen: empty everywhere
+
+    def integrate(self, frame: Frame) -> None:
+        """Buffer `frame` and run `online_steps_per_frame` steps on the buffer (see
+        `repbench.plugins.hash_nerf.online`).
+
+        Raises:
+            InputError: the frame is refused (`FrameGate`); the map is unchanged.
+            RuntimeError: `begin` was not called.
+        """
+        if self._gate is None or self.frames is None:
+            raise RuntimeError("hash_nerf: begin() before integrate()")
+        self._gate.check(frame)
+        with N.torch_threads(self.params.threads):
+            if self.frames == 0:
+                self._first_frame(frame)
+            trainer = self._online
+            assert trainer is not None
+            trainer.add(frame, self._background)
+            self.history = trainer.history
+            self.cameras = trainer.cameras()
+        self.frames += 1
+        self._gate.accept(frame)
+
+    def _first_frame(self, frame: Frame) -> None:
+        """At the first frame: the field remade when its resolution is automatic (this
+        frame's camera gives the pixel footprint), and every cell occupied until seen."""
+        p = self.params
+        if self._auto:
+            lo, hi = self._header.bounds
+            self.params = p.replace(finest_resolution=finest_for(lo, hi, [frame.camera], p.base_resolution))
+            self._setup(self._header)
+            self._online = self._trainer()
+        self._ready()[1].grid.bits.fill_(True)
+
+    def _trainer(self) -> OnlineTrainer:
+        field, scene = self._ready()
+        p = self.params
+        online = OnlineConfig(
+            steps_per_frame=p.online_steps_per_frame,
+            rays_per_batch=p.online_rays_per_batch,
+            recent_fraction=p.online_recent_fraction,
+            keyframe_every=p.online_keyframe_every,
+            keyframes=p.online_keyframes,
+        )
+        return OnlineTrainer(field, scene, self._config(None), online)
+
+    def refine(self, steps: int) -> None:
+        """Run `steps` more steps on the keyframe buffer without a new frame (a mapper with
+        time to spare: after the last frame, or while waiting for the next)."""
+        if self._online is None:
+            return
+        with N.torch_threads(self.params.threads):
+            self._online.run(steps)
+
+    @property
+    def buffer_frames(self) -> int:
+        """Frames in the online keyframe buffer (0 for a batch build)."""
+        return len(self._online.buffer) if self._online is not None else 0
+
+    def _empty(self) -> bool:
+        """Whether the map has integrated no frame yet (an online map after `begin`)."""
+        return self.frames == 0
 
     def _check_health(self, train: CaptureSet) -> None:
         """Classify the run on up to two train views (build never sees the test split)."""
@@ -374,21 +523,14 @@ class HashNeRFMap(Representation[HashNeRFParams]):
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
         """(n, 3) points unprojected from the rendered depth of up to 8 train cameras (spread
-        over the list), drawn with a fixed seed. If no pixel reaches opacity 0.5 (an
-        untrained field), the `n` highest-occupancy centres of a 32^3 grid of the bounds."""
+        over the list; an online map's: its buffered frames'), drawn with a fixed seed. If no
+        pixel reaches opacity 0.5 (an untrained field), the `n` highest-occupancy centres of a
+        32^3 grid of the bounds; (0, 3) for an online map that has integrated no frame."""
         _, scene = self._ready()
-        rng = np.random.default_rng(0)
-        pts: list[NDArray[np.float64]] = []
-        for i in np.linspace(0, len(self.cameras) - 1, min(8, len(self.cameras))).round().astype(int):
-            cam = self.cameras[int(i)]
-            pts.append(cam.unproject(self.render(cam)[1])[0])
-        allp = np.concatenate(pts) if pts else np.zeros((0, 3))
-        if len(allp) == 0:
-            lo, hi = scene.lo.cpu().numpy(), scene.hi.cpu().numpy()
-            axes = [np.linspace(lo[k], hi[k], 32) for k in range(3)]
-            g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-            allp = g[np.argsort(-self.query(g), kind="stable")[: max(n, 1)]]
-        return allp[rng.integers(0, len(allp), n)].astype(np.float32)
+        if self._empty():
+            return N.empty_surface()
+        lo, hi = scene.lo.cpu().numpy(), scene.hi.cpu().numpy()
+        return N.rendered_surface_points(n, self.cameras, self.render, self.query, lo, hi)
 
     # ------------------------------------------------------------------ files
     def _tensors(self) -> dict[str, torch.Tensor]:
@@ -404,24 +546,18 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         from safetensors.torch import save_file
 
         field, scene = self._ready()
-        meta = {
-            "format": FORMAT,
-            "params": json.dumps(self.params.to_dict()),
-            "scene": json.dumps(
-                {
-                    "lo": scene.lo.tolist(),
-                    "hi": scene.hi.tolist(),
-                    "near": scene.near,
-                    "far": scene.far,
-                    "background": scene.background.tolist(),
-                    "step": scene.step,
-                    "density_scale": field.density_scale,
-                }
-            ),
-            "bf16": N.bf16_meta(self.bf16),
-            "cameras": json.dumps([c.to_dict() for c in self.cameras]),
-            "history": json.dumps(N.finite(self.history.to_dict())),
-        }
+        sc = SceneDoc(
+            lo=scene.lo.tolist(),
+            hi=scene.hi.tolist(),
+            near=scene.near,
+            far=scene.far,
+            background=scene.background.tolist(),
+            step=scene.step,
+            density_scale=field.density_scale,
+        )
+        meta = N.safetensors_meta(
+            FORMAT, self.params.to_dict(), sc.model_dump(), self.bf16, self.cameras, self.history, self.frames
+        )
         with atomic_path(path) as tmp:
             save_file(self._tensors(), str(tmp), metadata=meta)
         return Path(path)
@@ -445,47 +581,44 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         meta, params, tensors = N.read_checked(
             path, FORMAT, "hash_nerf", cls.Params, lambda _, p: _expected_shapes(p)
         )
-        sc = json.loads(meta["scene"])
-        cams = json.loads(meta["cameras"])
-        if not isinstance(cams, list) or len(cams) > MAX_CAMERAS:
-            raise InputError(f"cameras must be a list of at most {MAX_CAMERAS}")
-        cameras = [N.camera_from_dict(c, MAX_IMAGE_SIDE) for c in cams]
-        return cls._assemble(params, sc, tensors, cameras, meta)
-
-    @classmethod
-    def _assemble(
-        cls,
-        params: HashNeRFParams,
-        sc: dict[str, Any],
-        tensors: dict[str, torch.Tensor],
-        cameras: list[Camera],
-        meta: dict[str, str],
-    ) -> Self:
-        lo, hi = N.vec3(sc["lo"], "scene.lo"), N.vec3(sc["hi"], "scene.hi")
-        near, far, step, scale = (float(sc[k]) for k in ("near", "far", "step", "density_scale"))
-        if not ((lo < hi).all() and all(map(math.isfinite, (near, far, step, scale)))):
+        sc: SceneDoc = N.meta_entry(meta, "scene", SceneDoc)
+        lo, hi = np.asarray(sc.lo, np.float64), np.asarray(sc.hi, np.float64)
+        if not (lo < hi).all() or not sc.near < sc.far:
             raise InputError(
-                f"scene bounds {sc['lo']}..{sc['hi']} or numbers {near, far, step, scale} are invalid"
+                f"metadata scene: bounds {sc.lo}..{sc.hi} or near/far {sc.near}, {sc.far} are empty"
             )
-        if not (0 <= near < far and step > 0 and scale > 0):
-            raise InputError(f"scene near/far {near}, {far}, step {step}, density_scale {scale} are invalid")
+        cameras = N.meta_cameras(meta, MAX_IMAGE_SIDE)
         dev = N.resolve_device(params.device)
         rep = cls(params)
         r = params.occ_resolution
         bits = np.unpackbits(tensors.pop("occupancy_bits").numpy().astype(np.uint8))[: r**3].astype(bool)
         grid = OccupancyGrid(_t(lo, dev), _t(hi, dev), r)
         grid.set_bits(torch.from_numpy(bits))
-        rep.scene = _scene(
-            lo, hi, near, far, np.asarray(sc["background"], np.float32), step, params.march_steps, grid, dev
-        )
-        field = HashField(params.spec(), scale)
+        bg = np.asarray(sc.background, np.float32)
+        rep.scene = _scene(lo, hi, sc.near, sc.far, bg, sc.step, params.march_steps, grid, dev)
+        rep._background = bg
+        field = HashField(params.spec(), sc.density_scale)
         tensors["encoding.table"] = tensors["encoding.table"].float()
         field.load_state_dict(tensors, strict=True)
         rep.field = field.to(dev)
         rep.bf16 = N.read_bf16(meta)
         rep.cameras = cameras
-        rep.history = T.History.from_dict(json.loads(meta["history"]))
+        rep.history = T.History.from_dict(N.meta_history(meta))
+        rep.frames = N.meta_frames(meta)
         return rep
+
+
+class SceneDoc(Document):
+    """The "scene" metadata entry: bounds, near and far in metres, the background colour,
+    the marching step (metres) and the field's density scale (1/metre)."""
+
+    lo: N.Vec3
+    hi: N.Vec3
+    near: Annotated[float, finite(ge=0.0, le=N.MAX_EXTENT_M)]
+    far: Annotated[float, finite(gt=0.0, le=N.MAX_EXTENT_M)]
+    background: N.Colour
+    step: Annotated[float, finite(gt=0.0, le=N.MAX_EXTENT_M)]
+    density_scale: Annotated[float, finite(gt=0.0, le=1e30)]
 
 
 def _expected_shapes(params: HashNeRFParams) -> dict[str, N.TensorSpec]:

@@ -85,7 +85,7 @@ def lr_factor(step: int, cfg: TrainConfig) -> float:
     return N.lr_factor(step, cfg.iterations, cfg.warmup_steps, cfg.lr_final)
 
 
-def _optimizer(model: HashField, cfg: TrainConfig) -> torch.optim.Adam:
+def optimizer(model: HashField, cfg: TrainConfig) -> torch.optim.Adam:
     # weight decay on the MLPs only: decaying hash entries would erase rarely visited cells
     groups = [
         {"params": [model.encoding.table], "weight_decay": 0.0},
@@ -111,7 +111,7 @@ def train(
     gen = torch.Generator().manual_seed(cfg.seed)
     t_setup = time.perf_counter()
     o_all, d_all, c_all = train_rays(captures, scene)
-    opt = _optimizer(model, cfg)
+    opt = optimizer(model, cfg)
     hist = History()
     train_s = time.perf_counter() - t_setup
     model.train()

@@ -87,7 +87,7 @@ def test_optimizer_is_fused_adam_with_instant_ngp_settings(monkeypatch: pytest.M
 
     cfg = T.TrainConfig(lr=0.1, seed=0, iterations=1, rays_per_batch=1, bf16=False, weight_decay=0.5)
     model = HashField(GridSpec(2, 2, 8, 2, 4))
-    opt = T._optimizer(model, cfg)
+    opt = T.optimizer(model, cfg)
     assert opt.defaults["fused"] and opt.defaults["eps"] == 1e-15 and opt.defaults["betas"] == (0.9, 0.99)
     assert [g["weight_decay"] for g in opt.param_groups] == [0.0, 0.5]  # no decay on the table
     real = torch.optim.Adam
@@ -98,7 +98,7 @@ def test_optimizer_is_fused_adam_with_instant_ngp_settings(monkeypatch: pytest.M
         return real(*args, **kw)
 
     monkeypatch.setattr(torch.optim, "Adam", no_fused)
-    old = T._optimizer(model, cfg)
+    old = T.optimizer(model, cfg)
     assert old.defaults["foreach"] and not old.defaults["fused"] and old.defaults["eps"] == 1e-15
 
 
