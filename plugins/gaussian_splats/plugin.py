@@ -38,6 +38,7 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
+from repbench.core.incremental import Frame, FrameGate
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.core.resources import Resources
@@ -45,6 +46,7 @@ from repbench.plugins import _neural as N
 from repbench.plugins.gaussian_splats import gaussians as G
 from repbench.plugins.gaussian_splats import ply, raster
 from repbench.plugins.gaussian_splats import train as T
+from repbench.plugins.gaussian_splats.online import OnlineConfig, OnlineTrainer
 
 #: Gaussians below this opacity are left out of the centres fallback of `surface_points`
 #: (3DGS prunes below 0.005)
@@ -106,6 +108,30 @@ class GaussianSplatsParams(RepParams):
         1, "torch CPU threads during build; 0 keeps torch's (1 measured fastest on the shared CPU).", ge=0
     )
     log_every: int = param(50, "Steps between history entries.", ge=1)
+    online_steps_per_frame: int = param(
+        4, "Online (integrate): Adam steps (one buffered view each) per integrated frame.", ge=1, le=100_000
+    )
+    online_recent_fraction: float = param(
+        0.5, "Online: probability that a step trains on the latest frame (else a keyframe).", ge=0, le=1
+    )
+    online_keyframe_every: int = param(
+        1,
+        "Online: every k-th integrated frame is a keyframe (k doubles when the buffer is full).",
+        ge=1,
+        le=10_000,
+    )
+    online_keyframes: int = param(
+        64,
+        "Online: keyframes kept at most (plus the latest frame); bounds the buffer's memory.",
+        ge=1,
+        le=10_000,
+    )
+    online_seed_points: int = param(
+        2000,
+        "Online: new Gaussians seeded per frame at most, where the map does not cover it.",
+        ge=0,
+        le=1 << 24,
+    )
 
     def validate(self) -> None:
         if self.lr_means_final > self.lr_means:
@@ -116,7 +142,16 @@ class GaussianSplatsParams(RepParams):
 
 
 class GaussianSplatsMap(Representation[GaussianSplatsParams]):
-    """3D Gaussians fitted to the train views (see the module doc for query, render, surface)."""
+    """3D Gaussians fitted to the train views (see the module doc for query, render, surface).
+
+    Online (`Incremental`): `begin` starts with no Gaussians over the header's bounds and
+    `integrate` seeds Gaussians where a frame sees the map empty and trains on a bounded
+    keyframe buffer (`repbench.plugins.gaussian_splats.online`); between frames every query
+    answers on the Gaussians so far, and with none the map is empty (occupancy 0, the
+    background, no surface points). `incremental_tolerance` is None: the online map is a
+    different map by design (seeded per frame, a fixed number of steps per frame, no
+    clone/split), so it is not compared with `build`'s.
+    """
 
     name: ClassVar[str] = "gaussian_splats"
     description: ClassVar[str] = (
@@ -148,6 +183,8 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
     #: own (imports, loading, saving, LPIPS)
     expected_cpu_s: ClassVar[Mapping[str, float]] = {"smoke": 28.0, "quick": 200.0}
 
+    incremental_tolerance: ClassVar[float | None] = None
+
     Params = GaussianSplatsParams
 
     def __init__(self, params: GaussianSplatsParams | None = None) -> None:
@@ -160,6 +197,10 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         self.cameras: list[Camera] = []
         #: whether the last build stopped at a seconds limit before `iterations` steps
         self.time_limited = False
+        #: frames integrated by the online mapper (`begin` / `integrate`); None for a batch build
+        self.frames: int | None = None
+        self._online: OnlineTrainer | None = None
+        self._gate: FrameGate | None = None
 
     # ------------------------------------------------------------------ build
     def _device_backend(self) -> tuple[torch.device, str]:
@@ -207,6 +248,69 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
             self._grid = None
             self.cameras = spread_cameras(train.cameras, SURFACE_CAMERAS)
             self._check_health(train)
+
+    # ------------------------------------------------------------------ online
+    def begin(self, header: CaptureSet) -> None:
+        """Start an empty map (no Gaussians) over `header`'s bounds (the `Incremental` capability)."""
+        p = self.params
+        dev, backend = self._device_backend()
+        self._gate = FrameGate(header)
+        self.frames = 0
+        self.time_limited = False
+        self.background = header.background.astype(np.float32)
+        self._grid = None
+        self.cameras = []
+        online = OnlineConfig(
+            steps_per_frame=p.online_steps_per_frame,
+            recent_fraction=p.online_recent_fraction,
+            keyframe_every=p.online_keyframe_every,
+            keyframes=p.online_keyframes,
+            seed_points=p.online_seed_points,
+        )
+        with N.torch_threads(p.threads):
+            torch.manual_seed(p.seed)
+            bg = torch.from_numpy(self.background).to(dev)
+            self._online = OnlineTrainer(
+                self._config(backend, None), online, (header.bounds[0], header.bounds[1]), bg, dev
+            )
+            self._sync()
+
+    def integrate(self, frame: Frame) -> None:
+        """Seed, buffer and train on `frame` (see `repbench.plugins.gaussian_splats.online`).
+
+        Raises:
+            InputError: the frame is refused (`FrameGate`); the map is unchanged.
+            RuntimeError: `begin` was not called.
+        """
+        if self._gate is None or self._online is None or self.frames is None:
+            raise RuntimeError("gaussian_splats: begin() before integrate()")
+        self._gate.check(frame)
+        with N.torch_threads(self.params.threads):
+            self._online.add(frame)
+        self.frames += 1
+        self._gate.accept(frame)
+        self._sync()
+
+    def refine(self, steps: int) -> None:
+        """Run `steps` more steps on the keyframe buffer without a new frame."""
+        if self._online is None:
+            return
+        with N.torch_threads(self.params.threads):
+            self._online.run(steps)
+        self._sync()
+
+    def _sync(self) -> None:
+        """The map's Gaussians, history and cameras from the online trainer's state."""
+        assert self._online is not None
+        self.gaussians = self._online.gaussians()
+        self.history = self._online.history
+        self.cameras = spread_cameras(self._online.cameras(), SURFACE_CAMERAS)
+        self._grid = None
+
+    @property
+    def buffer_frames(self) -> int:
+        """Frames in the online keyframe buffer (0 for a batch build)."""
+        return len(self._online.buffer) if self._online is not None else 0
 
     def _config(self, backend: str, max_seconds: float | None) -> T.TrainConfig:
         p = self.params
@@ -278,8 +382,12 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
     @torch.no_grad()
     def render(self, camera: Camera) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
         """One view: rgb (H, W, 3) float32 in [0, 1] on the background; depth (H, W) float32
-        metres (expected depth), NaN where the accumulated opacity is below 0.5."""
+        metres (expected depth), NaN where the accumulated opacity is below 0.5; with no
+        Gaussians (an online map before its first frame), the background and NaN."""
         g = self._ready()
+        if len(g) == 0:
+            rgb = np.broadcast_to(self.background, (camera.height, camera.width, 3)).copy()
+            return rgb.astype(np.float32), np.full((camera.height, camera.width), np.nan, np.float32)
         dev, backend = self._device_backend()
         if dev.type != "cpu":
             g = G.Gaussians(**{k: v.to(dev) for k, v in g.tensors().items()})
@@ -308,6 +416,8 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
         or no pixel reaching opacity 0.5, the centres of the Gaussians that are not
         near-transparent (opacity >= `SURFACE_MIN_OPACITY`; all of them if none).
         """
+        if len(self._ready()) == 0:  # an online map with no Gaussians yet: nothing to sample
+            return N.empty_surface()
         pts = [cam.unproject(self.render(cam)[1])[0] for cam in self.cameras]
         pool: NDArray[np.floating] = np.concatenate(pts) if pts else np.zeros((0, 3))
         if len(pool) == 0:

@@ -57,13 +57,14 @@ def property_names(degree: int) -> list[str]:
 
 def vertex_array(g: Gaussians) -> NDArray[Any]:
     """(N,) structured float32 array of the Gaussians in the 3DGS layout."""
-    n = len(g)
+    n, rest = len(g), 3 * (sh_bases(g.degree) - 1)
     cols = [
         g.means,
         torch.zeros(n, 3),
         g.sh_dc.reshape(n, 3),
-        # (N, K-1, 3) -> (N, 3, K-1): channel-major, as the Inria code flattens it
-        g.sh_rest.transpose(1, 2).reshape(n, -1),
+        # (N, K-1, 3) -> (N, 3, K-1): channel-major, as the Inria code flattens it (the
+        # width is explicit: a map of no Gaussians, an online one before its first frame)
+        g.sh_rest.transpose(1, 2).reshape(n, rest),
         g.opacity_logits.reshape(n, 1),
         g.log_scales,
         g.quats,

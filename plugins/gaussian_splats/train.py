@@ -144,7 +144,9 @@ def make_optimizer(g: Gaussians, cfg: TrainConfig, scale: float) -> torch.optim.
     return torch.optim.Adam(groups, eps=1e-15)
 
 
-def _edit(opt: torch.optim.Adam, g: Gaussians, keep: torch.Tensor, new: dict[str, torch.Tensor]) -> Gaussians:
+def edit_rows(
+    opt: torch.optim.Adam, g: Gaussians, keep: torch.Tensor, new: dict[str, torch.Tensor]
+) -> Gaussians:
     """Gaussians `keep` (index tensor) followed by `new` rows; Adam's moments follow
     (kept rows keep theirs, new rows start at zero)."""
     out: dict[str, torch.Tensor] = {}
@@ -224,14 +226,14 @@ def refine(
         new["log_scales"] = torch.log(sc / 1.6).repeat(2, 1)
         for k, v in _rows(g, clone).items():
             new[k] = torch.cat([new[k], v])
-        g = _edit(opt, g, torch.nonzero(kept).squeeze(1), new)
+        g = edit_rows(opt, g, torch.nonzero(kept).squeeze(1), new)
         drop = torch.sigmoid(g.opacity_logits.detach()) < cfg.prune_opacity
         if prune_big:
             drop |= torch.exp(g.log_scales.detach()).max(-1).values > cfg.prune_scale3d * scale
         if bool(drop.all()):  # never prune the last Gaussian: an empty map cannot train
             drop[0] = False
         empty = {k: v.detach()[:0] for k, v in g.tensors().items()}
-        return _edit(opt, g, torch.nonzero(~drop).squeeze(1), empty)
+        return edit_rows(opt, g, torch.nonzero(~drop).squeeze(1), empty)
 
 
 def reset_opacity(opt: torch.optim.Adam, g: Gaussians, cfg: TrainConfig) -> None:
