@@ -23,17 +23,17 @@ have one; this paper's network has none.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar, Self
+from typing import Annotated, Any, ClassVar, Self
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
+from pydantic import Field
 
 from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
@@ -42,6 +42,7 @@ from repbench.core.errors import InputError, ParamError
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.core.resources import Resources
+from repbench.core.schema import Document, count, finite
 from repbench.plugins import _neural as N
 from repbench.plugins._carving import silhouette_problem
 from repbench.plugins.tiny_nerf import rays as R
@@ -113,6 +114,8 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
     samples_per_ray metres (the opacity one training sample at that point would have); zero
     outside the bounds and, in fast mode, outside the visual hull. `render` renders full
     images in chunks; `surface_points` unprojects rendered depth of the train cameras.
+
+    No online mode (the `Incremental` capability): see `online_not_applicable`.
     """
 
     name: ClassVar[str] = "tiny_nerf"
@@ -123,6 +126,13 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
     resources = Resources(cpus=2, gpu=True, memory_bytes=1 << 30)
 
     Params = TinyNeRFParams
+    #: why there is no online mode (`begin` / `integrate`); the harness's `not_applicable` reason
+    online_not_applicable: ClassVar[str] = (
+        "tiny_nerf has no online mode: its fast mode samples inside the visual hull of all the "
+        "train masks, which does not exist until the last frame, and its 8-layer 256-wide MLP "
+        "costs about 0.3 CPU s a 512-ray step on the 2-core CPU, under one step per frame of a "
+        "10 Hz stream (hash_nerf's online mapper takes about 0.08 s a step)"
+    )
     #: smoke: 30 steps of 64 rays x 16 samples on a 24^3 hull (about 1.5 s on a 32x32 capture).
     #: quick: 750 fast steps, sized to a third of the quick run's limit (900 CPU seconds per
     #: thread) on the 2-core AMD EPYC (avx512_bf16, no AMX; benchmarks/neural_cost.py,
@@ -308,27 +318,15 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             return T.render_camera(model, scene, camera, self.params.samples_per_ray, self.bf16, chunk)
 
     def surface_points(self, n: int) -> NDArray[np.float32]:
-        """(n, 3) points unprojected from the rendered depth of the train cameras.
+        """(n, 3) points unprojected from rendered depth of the train cameras.
 
         Renders at most 8 train views (spread over the list), pools the points and draws
         `n` of them with a fixed seed. If no pixel reaches opacity 0.5 (an untrained
         model), falls back to the `n` highest-occupancy centres of a 32^3 grid of the bounds.
         """
         _, scene = self._ready()
-        rng = np.random.default_rng(0)
-        pts: list[NDArray[np.float64]] = []
-        if self.cameras:
-            for i in np.linspace(0, len(self.cameras) - 1, min(8, len(self.cameras))).round().astype(int):
-                cam = self.cameras[int(i)]
-                _, depth = self.render(cam)
-                pts.append(cam.unproject(depth)[0])
-        allp = np.concatenate(pts) if pts else np.zeros((0, 3))
-        if len(allp) == 0:
-            lo, hi = scene.lo.cpu().numpy(), scene.hi.cpu().numpy()
-            axes = [np.linspace(lo[k], hi[k], 32) for k in range(3)]
-            g = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-            allp = g[np.argsort(-self.query(g), kind="stable")[: max(n, 1)]]
-        return allp[rng.integers(0, len(allp), n)].astype(np.float32)
+        lo, hi = scene.lo.cpu().numpy(), scene.hi.cpu().numpy()
+        return N.rendered_surface_points(n, self.cameras, self.render, self.query, lo, hi)
 
     # ------------------------------------------------------------------ files
     def save(self, path: str | os.PathLike[str]) -> Path:
@@ -338,25 +336,19 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         tensors = {k: v.detach().float().cpu().contiguous() for k, v in model.state_dict().items()}
         if scene.grid is not None:
             tensors["hull_grid_bits"] = torch.from_numpy(np.packbits(scene.grid.cpu().numpy().reshape(-1)))
-        meta = {
-            "format": FORMAT,
-            "params": json.dumps(self.params.to_dict()),
-            "scene": json.dumps(
-                {
-                    "lo": scene.lo.tolist(),
-                    "hi": scene.hi.tolist(),
-                    "near": scene.near,
-                    "far": scene.far,
-                    "background": scene.background.tolist(),
-                    "grid_shape": list(scene.grid.shape) if scene.grid is not None else None,
-                }
-            ),
-            "num_freqs": str(model.num_freqs),
-            "density_scale": repr(model.density_scale),
-            "bf16": N.bf16_meta(self.bf16),
-            "cameras": json.dumps([c.to_dict() for c in self.cameras]),
-            "history": json.dumps(N.finite(self.history.to_dict())),
-        }
+        sc = SceneDoc(
+            lo=scene.lo.tolist(),
+            hi=scene.hi.tolist(),
+            near=scene.near,
+            far=scene.far,
+            background=scene.background.tolist(),
+            grid_shape=list(scene.grid.shape) if scene.grid is not None else None,
+        )
+        meta = N.safetensors_meta(
+            FORMAT, self.params.to_dict(), sc.model_dump(), self.bf16, self.cameras, self.history, None
+        )
+        meta["num_freqs"] = str(model.num_freqs)
+        meta["density_scale"] = repr(model.density_scale)
         with atomic_path(path) as tmp:
             save_file(tensors, str(tmp), metadata=meta)
         return Path(path)
@@ -379,9 +371,9 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
     @classmethod
     def _read(cls, path: Path) -> Self:
         def expected(meta: dict[str, str], params: TinyNeRFParams) -> dict[str, N.TensorSpec]:
-            if int(meta["num_freqs"]) != params.num_freqs:
-                raise InputError(f"metadata num_freqs {meta['num_freqs']} != params {params.num_freqs}")
-            shape = _grid_shape(json.loads(meta["scene"])["grid_shape"], params.hull_resolution)
+            if meta.get("num_freqs") != str(params.num_freqs):
+                raise InputError(f"metadata num_freqs {meta.get('num_freqs')!r} != params {params.num_freqs}")
+            shape = _grid_shape(N.meta_entry(meta, "scene", SceneDoc), params.hull_resolution)
             with torch.device("meta"):  # shapes only: nothing is allocated
                 model = TinyNeRF(params.num_freqs)
             want = {k: (tuple(v.shape), "F32") for k, v in model.state_dict().items()}
@@ -390,12 +382,10 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
             return want
 
         meta, params, tensors = N.read_checked(path, FORMAT, "tiny_nerf", cls.Params, expected)
-        density_scale = float(meta["density_scale"])
-        if not (math.isfinite(density_scale) and density_scale > 0):
-            raise InputError(f"density_scale {meta['density_scale']!r} must be finite and > 0")
+        sc: SceneDoc = N.meta_entry(meta, "scene", SceneDoc)
+        density_scale = _density_scale(meta.get("density_scale"))
         model = TinyNeRF(params.num_freqs, density_scale)  # small: num_freqs <= 32
-        sc = json.loads(meta["scene"])
-        shape = _grid_shape(sc["grid_shape"], params.hull_resolution)
+        shape = _grid_shape(sc, params.hull_resolution)
         rep = cls(params)
         dev = N.resolve_device(params.device)
         grid = None
@@ -404,27 +394,52 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
                 : int(np.prod(shape))
             ]
             grid = torch.from_numpy(bits.astype(bool).reshape(shape)).to(dev)
-        lo, hi = N.vec3(sc["lo"], "scene.lo"), N.vec3(sc["hi"], "scene.hi")
-        near, far = float(sc["near"]), float(sc["far"])
-        if not ((lo < hi).all() and math.isfinite(near) and math.isfinite(far) and 0 <= near < far):
-            raise InputError(f"scene bounds {sc['lo']}..{sc['hi']} or near/far {near}, {far} are invalid")
-        rep.scene = _scene(lo, hi, near, far, np.array(sc["background"], np.float32), grid, dev)
+        lo, hi = np.asarray(sc.lo, np.float64), np.asarray(sc.hi, np.float64)
+        if not ((lo < hi).all() and sc.near < sc.far):
+            raise InputError(
+                f"metadata scene: bounds {sc.lo}..{sc.hi} or near/far {sc.near}, {sc.far} are empty"
+            )
+        rep.scene = _scene(lo, hi, sc.near, sc.far, np.array(sc.background, np.float32), grid, dev)
         model.load_state_dict(tensors, strict=True)
         rep.model = model.to(dev)
         rep.bf16 = N.read_bf16(meta)
-        rep.cameras = [N.camera_from_dict(c, MAX_IMAGE_SIDE) for c in json.loads(meta["cameras"])]
-        rep.history = T.History.from_dict(json.loads(meta["history"]))
+        rep.cameras = N.meta_cameras(meta, MAX_IMAGE_SIDE)
+        rep.history = T.History.from_dict(N.meta_history(meta))
         return rep
 
 
-def _grid_shape(value: Any, cap: int) -> tuple[int, int, int] | None:
-    """The hull grid's shape from the metadata: None, or 3 ints in [1, cap] (hull_resolution)."""
+class SceneDoc(Document):
+    """The "scene" metadata entry: bounds, near and far in metres, the background colour, and
+    the hull grid's shape (cells per axis; null without a hull)."""
+
+    lo: N.Vec3
+    hi: N.Vec3
+    near: Annotated[float, finite(ge=0.0, le=N.MAX_EXTENT_M)]
+    far: Annotated[float, finite(gt=0.0, le=N.MAX_EXTENT_M)]
+    background: N.Colour
+    grid_shape: Annotated[list[Annotated[int, count(1)]], Field(min_length=3, max_length=3)] | None = None
+
+
+def _density_scale(value: str | None) -> float:
+    """The metadata's "density_scale" (a float's repr): finite and > 0."""
+    try:
+        scale = float(value) if value is not None and len(value) <= 64 else math.nan
+    except ValueError:
+        scale = math.nan
+    if not (math.isfinite(scale) and scale > 0):
+        raise InputError(f"metadata density_scale {value!r} must be a finite number > 0")
+    return scale
+
+
+def _grid_shape(sc: SceneDoc, cap: int) -> tuple[int, int, int] | None:
+    """The hull grid's shape: None, or 3 ints in [1, cap] (hull_resolution)."""
+    value = sc.grid_shape
     if value is None:
         return None
-    if not (isinstance(value, list) and len(value) == 3 and all(isinstance(v, int) for v in value)):
-        raise InputError(f"scene.grid_shape {value!r} must be a list of 3 integers")
     if not all(1 <= v <= cap for v in value):
-        raise InputError(f"scene.grid_shape {value} must lie in [1, hull_resolution={cap}] per axis")
+        raise InputError(
+            f"metadata scene: grid_shape {value} must lie in [1, hull_resolution={cap}] per axis"
+        )
     return (value[0], value[1], value[2])
 
 
