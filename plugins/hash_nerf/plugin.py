@@ -10,42 +10,14 @@ tensors' header shapes before reading any tensor.
 When `fp16_tables` is set, the trained tables are rounded to float16 at the end of the build,
 so the built map and the saved one render identically.
 
-Defaults, as measured on the shared 2-core Xeon (AMX/AVX512-BF16, torch 2.13 CPU) by
-benchmarks/neural_training.py on the default 106-view capture (mean PSNR of the 11 test views):
-- 1 thread: under the shared load, elementwise ops ran 3-5x faster than with 2 threads.
-- fp32 MLPs: bf16 autocast made a smoke build 2x slower (64-wide layers are too small). On
-  the 2-core AMD EPYC (AVX512-BF16, no AMX; benchmarks/neural_cost.py, 2026-12-21) the quick
-  build took 47.0 CPU s in bf16 against 37-46 in fp32, for 27.81 against 27.91 dB held out.
-- 8 levels x 4 features: the cost is the table gather and its scatter-add backward (about
-  100-200 ns per corner row with index_select's backward, about 40 ns with the fused gather
-  of `encoding`), so fewer levels with more features each.
-- lr 4e-2 (Instant-NGP's 1e-2 with its Adam eps 1e-15 and betas 0.9/0.99, times 4): on a
-  400-step schedule, held-out PSNR at steps 100 / 200 / 400 was 19.1 / 24.2 / 26.9 dB at
-  1e-2, 20.1 / 26.0 / 27.7 at 2e-2, 24.2 / 26.9 / 28.3 at 4e-2 and 25.0 / 26.8 / 28.4 at
-  8e-2 (benchmarks/hash_nerf_steps.py, 2026-12-14; CPU seconds about 14 / 23 / 39 at
-  load 8-15); 4e-2 is as fast to 26 dB as 8e-2 and further from the edge.
-- no torch.compile (not measured): the sample count changes every step, so the graph is
-  dynamic, and the step's time is in the gather and scatter, which compiling does not fuse.
-- hull off: with the masks' hull (load ~5-6) 26 dB came at <= 76 s against <= 120 s
-  without, but at 150 s both were at 28.0-28.3 dB; the default needs no masks.
-
-The 30 dB levers (3000- and 4000-step schedules, held-out PSNR by step with
-benchmarks/hash_nerf_steps.py, 2026-12-14; its train-view PSNR said the former plateau was a
-generalisation gap, 29.7 dB held out against 33-34 dB on train views, the error on the edges
-of the silhouette and of the colours):
-- render_oversample 2: the same trained map (finest 128, 3000 steps) rendered its held-out views
-  at 29.72 dB marching the training step, 30.05 dB at half of it, 30.10 dB at a quarter.
-- finest resolution 2 cells per pixel footprint (143 on the default capture, 72 footprints
-  across the bounds) against the former fixed 256 (3.6 per footprint): on a 3000-step
-  schedule 30.03 / 30.20 dB at steps 2000 / 3000 against 29.93 / 30.08 (train views 33.6
-  against 34.1 dB: less overfit); at 2000 steps of the old settings 29.46 against 29.26 dB.
-  The cost: the quick profile's 400 steps end at 27.88 against 28.23 dB.
-- lr_final 0.03 (was 0.1), rendered at half the step: at steps 2000 / 3000 / 4000, 29.72 /
-  30.07 / 29.97 dB at 0.1 (finest 128), 29.88 / 30.26 / 30.13 at 0.03 and 29.96 / 30.09 / -
-  at 0.01 (3500: 30.17).
-- not taken: march_steps 128 or 192 (more per step, no more per second), 2048 rays a step (the
-  same PSNR for the same samples), a random background behind off-mask targets (Instant-NGP's
-  trick: 29.35 against 29.52 dB at step 2000).
+How it works: the field (`field.HashField`) maps a point of the bounds to a density and a
+colour through the hash encoding (`encoding`) and two small MLPs; rays march through an
+occupancy grid that skips empty cells (`render`); the batch trainer fits random ray batches
+of all train views with Adam (`train`), the online trainer a bounded keyframe buffer frame by
+frame (`online`). The finest resolution follows the train views' pixel footprint
+(`auto_finest_resolution`). Why the defaults are what they are (threads, precision, levels,
+learning rate and its decay, the render step, no masks) is measured in
+docs/neural-training.md ("hash_nerf's defaults").
 """
 
 from __future__ import annotations
@@ -101,7 +73,7 @@ def auto_finest_resolution(train: CaptureSet, base_resolution: int) -> int:
 
     Why tie it to the pixels: cells much finer than a pixel's footprint add entries no single
     ray pins down (the train views overfit more: 34.1 against 33.6 dB at 3.6 and 2 cells per
-    footprint, the held-out views within 0.12 dB; the module docstring), and a fixed count
+    footprint, the held-out views within 0.12 dB; docs/neural-training.md), and a fixed count
     would be too coarse for larger images. Clamped to [base_resolution, AUTO_FINEST_MAX].
     """
     lo, hi = train.bounds

@@ -154,8 +154,8 @@ def render_camera(
 
     Why finer than training: training's jittered samples fit the field to the continuous
     volume-rendering integral, which midpoints on a finer step approximate more closely than
-    midpoints on the training step (measured in `repbench.plugins.hash_nerf.plugin`'s
-    docstring: +0.33 dB held out at 2 on the default capture).
+    midpoints on the training step (+0.33 dB held out at 2 on the default capture,
+    docs/neural-training.md).
 
     Returns:
         rgb (H, W, 3) float32 in [0, 1], the background where empty; depth (H, W) float32
