@@ -102,7 +102,9 @@ def measure_online(
     for clock in options.clocks:
         enter(f"stream {clock}")
         rep = rep_cls(params)
-        stream = StreamOptions(clock=clock, fps=options.fps, checkpoint_frames=options.checkpoint_frames)
+        # the size is read where the quality is: `size()` may save the whole map (seconds)
+        every = options.checkpoint_frames
+        stream = StreamOptions(clock=clock, fps=options.fps, checkpoint_frames=every, size_every=every)
         result = feed(rep, captures, stream, scorer, size=rep.size)
         series[clock] = result.to_json()
         online[clock] = result.summary()
