@@ -59,7 +59,7 @@ class CloudParams(RepParams):
 
     def accumulator(self, bounds: NDArray[np.float64]) -> CloudAccumulator:
         """An empty `CloudAccumulator` with these settings for scene `bounds` (2, 3)."""
-        return CloudAccumulator(self.voxel(bounds), self.nb_neighbors, self.std_ratio)
+        return CloudAccumulator(self.voxel(bounds), self.nb_neighbors, self.std_ratio, bounds)
 
 
 @dataclass(frozen=True)
@@ -79,6 +79,32 @@ class CloudData:
     view_dirs: NDArray[np.float64]
 
 
+def unproject_depth(
+    camera: Camera, depth: NDArray[np.floating]
+) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """`Camera.unproject` computed for the valid pixels only (the same float64 points).
+
+    `Camera.unproject` makes the world ray of every pixel first; a frame of a sparse view (an
+    object in a corner) pays for all of them. Here only the finite, positive depth pixels are
+    lifted, with the same arithmetic (camera-frame direction at depth 1, rotated, times the
+    depth, plus the centre), so the points are those of `Camera.unproject`.
+
+    Returns:
+        points: (K, 3) float64 world points. valid: (H, W) bool, which pixels gave them.
+    """
+    if depth.shape != (camera.height, camera.width):
+        raise ValueError(f"depth has shape {depth.shape}, camera is {(camera.height, camera.width)}")
+    valid = np.isfinite(depth) & (depth > 0)
+    vv, uu = np.nonzero(valid)
+    dirs = np.empty((len(uu), 3))
+    dirs[:, 0] = (uu + 0.5 - camera.cx) / camera.fx
+    dirs[:, 1] = -(vv + 0.5 - camera.cy) / camera.fy
+    dirs[:, 2] = -1.0
+    d = dirs @ camera.c2w[:3, :3].T
+    t = depth[valid].astype(np.float64)
+    return camera.origin + d * t[:, None], valid
+
+
 def view_samples(
     camera: Camera, depth: NDArray[np.floating], rgb: NDArray[np.uint8]
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
@@ -91,7 +117,7 @@ def view_samples(
     Returns:
         points (P, 3) m, colors (P, 3), view_dirs (P, 3), all float64.
     """
-    pts, valid = camera.unproject(depth)
+    pts, valid = unproject_depth(camera, depth)
     d = camera.origin - pts
     norm = np.linalg.norm(d, axis=1, keepdims=True)
     return pts, rgb[valid].astype(np.float64) / 255.0, d / np.maximum(norm, 1e-300)
@@ -107,9 +133,19 @@ class CloudAccumulator:
     until the next `add`.
     """
 
-    def __init__(self, voxel_size: float, nb_neighbors: int, std_ratio: float) -> None:
+    def __init__(
+        self,
+        voxel_size: float,
+        nb_neighbors: int,
+        std_ratio: float,
+        bounds: NDArray[np.float64] | None = None,
+    ) -> None:
         self.voxel_size, self.nb_neighbors, self.std_ratio = voxel_size, nb_neighbors, std_ratio
-        self._sums = KeySums(9)  # position, colour, direction
+        box = None
+        if bounds is not None and voxel_size > 0:
+            lo = np.floor(np.asarray(bounds[0], np.float64) / voxel_size).astype(np.int64)
+            box = (lo, np.floor(np.asarray(bounds[1], np.float64) / voxel_size).astype(np.int64) + 1 - lo)
+        self._sums = KeySums(9, box)  # position, colour, direction; rows found by table in bounds
         self._cloud: CloudData | None = None
 
     @property
@@ -220,7 +256,7 @@ def build_cloud(captures: CaptureSet, voxel_size: float, nb_neighbors: int, std_
             f"the capture has no valid depth pixels in its {train.num_views} train views "
             "(all depth is NaN or <= 0): nothing to build a point cloud from"
         )
-    acc = CloudAccumulator(voxel_size, nb_neighbors, std_ratio)
+    acc = CloudAccumulator(voxel_size, nb_neighbors, std_ratio, captures.bounds)
     for frame in stream_frames(captures):
         pts, cols, dirs = view_samples(frame.camera, frame.depth, frame.rgb)
         acc.add(acc.keys(pts, f"frame {frame.index}: depth"), pts, cols, dirs)

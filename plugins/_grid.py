@@ -288,17 +288,27 @@ def unpack_keys(packed: NDArray[np.int64]) -> NDArray[np.int64]:
     return np.stack([(packed >> 42) & mask, (packed >> 21) & mask, packed & mask], 1) - KEY_LIMIT
 
 
+#: a `KeySums` box table holds at most this many cells (int32: 64 MiB); larger boxes use the dict
+MAX_TABLE_CELLS = 1 << 24
+
+
 class KeySums:
     """Per-voxel sample counts and value sums of a map that grows one view at a time.
 
-    `add` merges one view's samples, keyed by voxel: a dict from packed key to row, so a view
-    costs O(its samples), whatever the map holds; the arrays grow by doubling. Rows keep the
-    order voxels were first seen in.
+    `add` merges one view's samples, keyed by voxel. A voxel's row is found in a dense int32
+    table over `box` (the scene bounds' cells, when it holds at most MAX_TABLE_CELLS), else in a
+    dict from packed key to row, so a view costs O(its samples) whatever the map holds; the
+    arrays grow by doubling. Rows keep the order voxels were first seen in.
     """
 
-    def __init__(self, channels: int) -> None:
+    def __init__(self, channels: int, box: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None) -> None:
         self.channels = channels
         self._rows: dict[int, int] = {}
+        self._box: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
+        self._table = np.zeros(0, np.int32)
+        if box is not None and 0 < int(np.prod(box[1])) <= MAX_TABLE_CELLS:
+            self._box = (np.asarray(box[0], np.int64), np.asarray(box[1], np.int64))
+            self._table = np.full(int(np.prod(box[1])), -1, np.int32)
         self._keys = np.zeros(0, np.int64)
         self._count = np.zeros(0, np.float64)
         self._sums = np.zeros((0, channels), np.float64)
@@ -316,25 +326,57 @@ class KeySums:
         is its own new row (no down-sampling)."""
         if len(values) == 0:
             return
-        if keys is not None:
-            uniq, inv = np.unique(pack_keys(keys), return_inverse=True)
-            inv = inv.reshape(-1)
-            count: NDArray[np.float64] = np.bincount(inv, minlength=len(uniq)).astype(np.float64)
-            sums: NDArray[np.float64] = np.stack(
-                [np.bincount(inv, values[:, a], len(uniq)) for a in range(self.channels)], 1
-            )
+        if keys is None:
+            self._append(np.full(len(values), -1, np.int64), np.ones(len(values)), values)
+            return
+        uniq, inv = np.unique(pack_keys(keys), return_inverse=True)
+        inv = inv.reshape(-1)
+        count: NDArray[np.float64] = np.bincount(inv, minlength=len(uniq)).astype(np.float64)
+        sums: NDArray[np.float64] = np.stack(
+            [np.bincount(inv, values[:, a], len(uniq)) for a in range(self.channels)], 1
+        )
+        rows = np.full(len(uniq), -1, np.int64)
+        in_box, flat = self._in_box(uniq)
+        rows[in_box] = self._table[flat]
+        out = np.flatnonzero(~in_box)
+        if len(out):
             get = self._rows.get
-            rows = np.fromiter((get(k, -1) for k in uniq.tolist()), np.int64, len(uniq))
-        else:
-            uniq, sums = np.full(len(values), -1, np.int64), values
-            count = np.ones(len(values))
-            rows = np.full(len(values), -1, np.int64)
+            rows[out] = np.fromiter((get(k, -1) for k in uniq[out].tolist()), np.int64, len(out))
         new = np.flatnonzero(rows < 0)
         rows[new] = self.n + np.arange(len(new))
-        if keys is not None:
-            self._rows.update(zip(uniq[new].tolist(), rows[new].tolist(), strict=True))
+        rows_in = rows[in_box]
+        fresh = rows_in >= self.n
+        self._table[flat[fresh]] = rows_in[fresh]
+        out_new = new[~in_box[new]]
+        self._rows.update(zip(uniq[out_new].tolist(), rows[out_new].tolist(), strict=True))
+        self._append_rows(rows, new, uniq, count, sums)
+
+    def _in_box(self, packed: NDArray[np.int64]) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
+        """Which packed keys lie in the table's box, and their flat table index (those only)."""
+        if self._box is None:
+            return np.zeros(len(packed), bool), np.zeros(0, np.int64)
+        k0, dims = self._box
+        rel = unpack_keys(packed) - k0
+        inside = ((rel >= 0) & (rel < dims)).all(1)
+        r = rel[inside]
+        return inside, (r[:, 0] * dims[1] + r[:, 1]) * dims[2] + r[:, 2]
+
+    def _append(
+        self, keys: NDArray[np.int64], count: NDArray[np.float64], values: NDArray[np.float64]
+    ) -> None:
+        rows = self.n + np.arange(len(values))
+        self._append_rows(rows, np.arange(len(values)), keys, count, values)
+
+    def _append_rows(
+        self,
+        rows: NDArray[np.int64],
+        new: NDArray[np.int64],
+        keys: NDArray[np.int64],
+        count: NDArray[np.float64],
+        sums: NDArray[np.float64],
+    ) -> None:
         self._grow(self.n + len(new))
-        self._keys[rows[new]] = uniq[new]
+        self._keys[rows[new]] = keys[new]
         self.n += len(new)
         # rows are unique within one call (np.unique), so fancy-index += adds each once
         self._count[rows] += count
