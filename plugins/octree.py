@@ -72,6 +72,7 @@ from repbench.core.incremental import Frame, FrameGate, stream_frames, stream_he
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
 from repbench.plugins._bt import OT_MAGIC, validate_bt, validate_ot
+from repbench.plugins._cloud import unproject_depth
 from repbench.plugins._distance import GridDistance, cached_field
 from repbench.plugins._grid import (
     KeySums,
@@ -193,6 +194,13 @@ def clipped_fusion(
     for g, n in view_groups([r.stop - r.start for r in rows], _GROUP, _GROUP_RAYS):
         grid.add_views(cloud, slice(rows[g].start, rows[g + n - 1].stop), g, n)
     return grid.k0, grid.state()
+
+
+def endpoint_cells(points: NDArray[np.float64], resolution: float) -> NDArray[np.float64]:
+    """The distinct OctoMap cells of one view's endpoints (P, 3), as cell centres (Q, 3), sorted
+    by key: what OctoMap's `discretize` ray-casts instead of the points."""
+    keys = np.unique(octomap_keys(points, resolution), axis=0)
+    return (keys + 0.5) * resolution
 
 
 def view_groups(rays: list[int], max_views: int, max_rays: int) -> list[tuple[int, int]]:
@@ -365,6 +373,11 @@ class OctreeParams(RepParams):
     max_range: float = param(
         0.0, "Longest ray inserted, metres (0: unlimited); longer rays only free space.", ge=0.0
     )
+    discretize: bool = param(
+        False,
+        "Cast one ray per distinct endpoint cell of a view, to its centre (OctoMap's "
+        "insertPointCloud(discretize=true)): fewer rays, the cells a ray grazes may differ.",
+    )
     free_space: str = param(
         "clipped",
         "clipped: rays from the bounds entry (NumPy fusion); full: insertPointCloud from the camera.",
@@ -431,7 +444,7 @@ class Octree(Representation[OctreeParams]):
                 self.integrate(frame)
         else:
             # the same per-view updates as `integrate`, several views per traversal
-            views = [frame.camera.unproject(frame.depth)[0] for frame in frames]
+            views = [self._rays_to(unproject_depth(frame.camera, frame.depth)[0]) for frame in frames]
             cloud = DepthPoints(
                 np.concatenate([np.zeros((0, 3)), *views]),
                 np.zeros((sum(map(len, views)), 3), np.uint8),
@@ -449,8 +462,8 @@ class Octree(Representation[OctreeParams]):
             starts = np.cumsum([0, *map(len, views)])
             for g, n in view_groups(list(map(len, views)), _GROUP, _GROUP_RAYS):
                 self._fusion.add_views(cloud, slice(int(starts[g]), int(starts[g + n])), g, n)
-            for frame, pts in zip(frames, views, strict=True):
-                self._add_colours(pts, frame)
+            for frame in frames:
+                self._add_colours(unproject_depth(frame.camera, frame.depth)[0], frame)
                 self._gate_accept(frame)
             self._stale = True
         self._sync()
@@ -471,7 +484,8 @@ class Octree(Representation[OctreeParams]):
                 header.bounds, res, p.prob_hit, p.prob_miss, p.clamping_min, p.clamping_max, p.max_range
             )
             self._live = None
-        self._colours = KeySums(3)
+        box = (self._fusion.k0, self._fusion.dims) if self._fusion is not None else None
+        self._colours = KeySums(3, box)
         self._gate = FrameGate(header)
         self.background = header.background.astype(np.float32).copy()
         self._stale = True
@@ -486,16 +500,20 @@ class Octree(Representation[OctreeParams]):
         if self._gate is None:
             raise InputError("octree: integrate() before begin()")
         self._gate.check(frame)
-        pts = frame.camera.unproject(frame.depth)[0]
+        pts = unproject_depth(frame.camera, frame.depth)[0]
         if len(pts):
             if self._fusion is not None:
-                self._fusion.add_view(pts, frame.camera.origin)
+                self._fusion.add_view(self._rays_to(pts), frame.camera.origin)
             else:
-                mr = self.params.max_range
-                self._live.insertPointCloud(pts, frame.camera.origin, mr if mr > 0 else -1.0, True, False)
+                mr, disc = self.params.max_range, self.params.discretize
+                self._live.insertPointCloud(pts, frame.camera.origin, mr if mr > 0 else -1.0, True, disc)
             self._add_colours(pts, frame)
             self._stale = True
         self._gate_accept(frame)
+
+    def _rays_to(self, pts: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The ray endpoints of one view: its depth points, or their distinct cells' centres."""
+        return endpoint_cells(pts, self._res) if self.params.discretize and len(pts) else pts
 
     def _gate_accept(self, frame: Frame) -> None:
         assert self._gate is not None

@@ -78,8 +78,11 @@ def test_between_frames_the_map_is_the_batch_map_of_the_frames_so_far(
             np.testing.assert_array_equal(got[key], want[key], err_msg=f"{cls.name} after {k} frames: {key}")
 
 
-def test_octree_full_free_space_online_is_build(caps: CaptureSet) -> None:
-    online, batch = _smoke(Octree, free_space="full"), _smoke(Octree, free_space="full")
+@pytest.mark.parametrize(
+    "options", [{"free_space": "full"}, {"discretize": True}, {"free_space": "full", "discretize": True}]
+)
+def test_octree_options_online_is_build(caps: CaptureSet, options: dict[str, Any]) -> None:
+    online, batch = _smoke(Octree, **options), _smoke(Octree, **options)
     online.begin(stream_header(caps))
     for frame in stream_frames(caps):
         online.integrate(frame)
