@@ -357,9 +357,10 @@ class KeySums:
             return np.zeros(len(packed), bool), np.zeros(0, np.int64)
         k0, dims = self._box
         rel = unpack_keys(packed) - k0
-        inside = ((rel >= 0) & (rel < dims)).all(1)
+        inside: NDArray[np.bool_] = np.asarray(((rel >= 0) & (rel < dims)).all(1), bool)
         r = rel[inside]
-        return inside, (r[:, 0] * dims[1] + r[:, 1]) * dims[2] + r[:, 2]
+        flat: NDArray[np.int64] = (r[:, 0] * dims[1] + r[:, 1]) * dims[2] + r[:, 2]
+        return inside, flat
 
     def _append(
         self, keys: NDArray[np.int64], count: NDArray[np.float64], values: NDArray[np.float64]
