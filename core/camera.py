@@ -65,7 +65,9 @@ class Camera:
             origins: (H*W, 3) float64. directions: (H*W, 3) float64, scaled so that the
             point `o + t * d` lies at depth t (metres along the optical axis), not unit length.
         """
-        d = self.pixel_dirs_camera().reshape(-1, 3) @ self.c2w[:3, :3].T
+        # a C-contiguous right operand: NumPy's matmul with the transposed view took ~300x as
+        # long here (80 ms against 0.24 ms for 100k rows, bit-identical results)
+        d = self.pixel_dirs_camera().reshape(-1, 3) @ np.ascontiguousarray(self.c2w[:3, :3].T)
         o = np.broadcast_to(self.origin, d.shape).copy()
         return o, d
 
@@ -98,7 +100,7 @@ class Camera:
             (negative behind it).
         """
         w2c = np.linalg.inv(self.c2w)
-        p = np.asarray(points, np.float64) @ w2c[:3, :3].T + w2c[:3, 3]
+        p = np.asarray(points, np.float64) @ np.ascontiguousarray(w2c[:3, :3].T) + w2c[:3, 3]
         z = -p[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             u = self.cx + self.fx * p[:, 0] / z

@@ -100,7 +100,7 @@ def unproject_depth(
     dirs[:, 0] = (uu + 0.5 - camera.cx) / camera.fx
     dirs[:, 1] = -(vv + 0.5 - camera.cy) / camera.fy
     dirs[:, 2] = -1.0
-    d = dirs @ camera.c2w[:3, :3].T
+    d = dirs @ np.ascontiguousarray(camera.c2w[:3, :3].T)  # a transposed view is ~300x slower
     t = depth[valid].astype(np.float64)
     return camera.origin + d * t[:, None], valid
 
