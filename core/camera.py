@@ -65,9 +65,7 @@ class Camera:
             origins: (H*W, 3) float64. directions: (H*W, 3) float64, scaled so that the
             point `o + t * d` lies at depth t (metres along the optical axis), not unit length.
         """
-        # a C-contiguous right operand: NumPy's matmul with the transposed view took ~300x as
-        # long here (80 ms against 0.24 ms for 100k rows, bit-identical results)
-        d = self.pixel_dirs_camera().reshape(-1, 3) @ np.ascontiguousarray(self.c2w[:3, :3].T)
+        d = rotate_rows(self.pixel_dirs_camera().reshape(-1, 3), self.c2w[:3, :3].T)
         o = np.broadcast_to(self.origin, d.shape).copy()
         return o, d
 
@@ -100,7 +98,7 @@ class Camera:
             (negative behind it).
         """
         w2c = np.linalg.inv(self.c2w)
-        p = np.asarray(points, np.float64) @ np.ascontiguousarray(w2c[:3, :3].T) + w2c[:3, 3]
+        p = rotate_rows(np.asarray(points, np.float64), w2c[:3, :3].T) + w2c[:3, 3]
         z = -p[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
             u = self.cx + self.fx * p[:, 0] / z
@@ -118,6 +116,29 @@ class Camera:
             "height": self.height,
             "c2w": self.c2w.tolist(),
         }
+
+
+#: rows per matmul in `rotate_rows`: below the size at which OpenBLAS splits a product over threads
+ROTATE_CHUNK = 1 << 16
+
+
+def rotate_rows(points: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
+    """`points @ m` for (N, 3) float64 rows and a (3, 3) matrix, bit-identical, fast on a busy CPU.
+
+    Two NumPy/OpenBLAS costs of this tiny product, measured on a loaded 2-core machine: a
+    transposed (non-contiguous) `m` took ~300x as long as a contiguous one (80 ms against
+    0.24 ms for 100k rows), and from about 250k rows OpenBLAS splits the product over threads
+    that then wait for a busy core (171 ms against 3 ms single-threaded for 300k rows). So `m`
+    is made contiguous and the rows go in blocks of ROTATE_CHUNK; every row's result is the
+    same as in one product.
+    """
+    mc = np.ascontiguousarray(m, np.float64)
+    if len(points) <= ROTATE_CHUNK:
+        return np.asarray(points @ mc, np.float64)
+    out = np.empty((len(points), mc.shape[1]), np.float64)
+    for s in range(0, len(points), ROTATE_CHUNK):
+        np.matmul(points[s : s + ROTATE_CHUNK], mc, out=out[s : s + ROTATE_CHUNK])
+    return out
 
 
 def look_at(

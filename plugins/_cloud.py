@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from repbench.core.camera import Camera
+from repbench.core.camera import Camera, rotate_rows
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.params import RepParams, param
@@ -100,7 +100,7 @@ def unproject_depth(
     dirs[:, 0] = (uu + 0.5 - camera.cx) / camera.fx
     dirs[:, 1] = -(vv + 0.5 - camera.cy) / camera.fy
     dirs[:, 2] = -1.0
-    d = dirs @ np.ascontiguousarray(camera.c2w[:3, :3].T)  # a transposed view is ~300x slower
+    d = rotate_rows(dirs, camera.c2w[:3, :3].T)
     t = depth[valid].astype(np.float64)
     return camera.origin + d * t[:, None], valid
 
