@@ -14,8 +14,11 @@ Each integrated frame:
    probability `recent_fraction`, else a keyframe drawn uniformly (SplaTAM maps on the
    current frame and keyframes; recent frames favoured as iSDF does).
 
-No clone/split (the seeding grows the map where it is empty); Gaussians whose opacity falls
-below `prune_opacity` are pruned at each frame, before seeding. Learning rates are the batch
+Where the map is not empty but wrong, the batch recipe's clone and split grow it: every
+`REFINE_EVERY` steps (3DGS's 100), when `densify` is on, a Gaussian whose mean view-space
+gradient is over `grow_grad2d` is cloned or split (`train.refine`, within the budget; no
+opacity reset, which would blank the map a robot is using). Gaussians whose opacity falls
+below `prune_opacity` are pruned at each frame, before seeding, and at each refinement. Learning rates are the batch
 recipe's, the position rate decaying on the batch schedule and held at its final value past
 `iterations`; one more SH band every 1/30 of `iterations` steps, as in the batch schedule.
 The scene scale (3DGS's camera extent, which scales the position learning rate) is half the
@@ -41,6 +44,8 @@ from repbench.plugins.gaussian_splats.gaussians import SH_C0, Gaussians, sh_base
 SILHOUETTE = 0.5
 #: the opacity of a seeded Gaussian (SplaTAM's)
 SEED_OPACITY = 0.5
+#: steps between clone/split rounds (3DGS's interval)
+REFINE_EVERY = 100
 
 
 @dataclass(frozen=True)
@@ -101,6 +106,7 @@ class OnlineTrainer:
             online.keyframe_every, online.keyframes
         )
         self.sched = T.Schedule.scaled(cfg.iterations)
+        self.stats = T.GradStats.zeros(0, device)
         self.history = T.History()
         self.steps = 0
         self.train_s = 0.0
@@ -138,6 +144,7 @@ class OnlineTrainer:
         if not bool(keep.all()):
             empty = {k: v.detach()[:0] for k, v in self.g.tensors().items()}
             self.g = T.edit_rows(self.opt, self.g, torch.nonzero(keep).squeeze(1), empty)
+            self.stats = T.GradStats.zeros(len(self.g), self.device)
 
     @torch.no_grad()
     def _seed(self, frame: Frame, view: raster.View) -> None:
@@ -176,7 +183,13 @@ class OnlineTrainer:
             "sh_dc": torch.from_numpy((cols - 0.5) / SH_C0)[:, None, :].to(dev),
             "sh_rest": torch.zeros(n, k - 1, 3, device=dev),
         }
-        self.g = T.edit_rows(self.opt, self.g, torch.arange(len(self.g), device=dev), new)
+        old = len(self.g)
+        self.g = T.edit_rows(self.opt, self.g, torch.arange(old, device=dev), new)
+        # the new rows start with no gradient history; the old rows keep theirs
+        grad, cnt = self.stats.grad, self.stats.count
+        self.stats = T.GradStats(
+            torch.cat([grad, torch.zeros(n, device=dev)]), torch.cat([cnt, torch.zeros(n, device=dev)])
+        )
 
     def _pick(self) -> BufferedView:
         """The latest frame with probability `recent_fraction`, else a keyframe drawn uniformly."""
@@ -208,8 +221,13 @@ class OnlineTrainer:
             loss.backward()
             lv = float(loss.detach())
             if math.isfinite(lv):  # no step on a NaN gradient
+                if cfg.densify:
+                    self.stats.add(out, b.view.width, b.view.height)
                 self.opt.step()
             self.opt.zero_grad(set_to_none=True)
+            if cfg.densify and i % REFINE_EVERY == 0:
+                self.g = T.refine(self.opt, self.g, self.stats, cfg, self.scale, False, self.gen)
+                self.stats = T.GradStats.zeros(len(self.g), self.device)
             self.train_s += time.perf_counter() - t0
             if i % cfg.log_every == 0 or not math.isfinite(lv):
                 self.history.log(i, self.train_s, lv, len(self.g))
