@@ -128,8 +128,8 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
     Params = TinyNeRFParams
     #: why there is no online mode (`begin` / `integrate`); the harness's `not_applicable` reason
     online_not_applicable: ClassVar[str] = (
-        "tiny_nerf has no online mode: its fast mode samples inside the visual hull of all the "
-        "train masks, which does not exist until the last frame, and its 8-layer 256-wide MLP "
+        "its fast mode samples inside the visual hull of all the train masks, which does not "
+        "exist until the last frame, and its 8-layer 256-wide MLP "
         "costs about 0.3 CPU s a 512-ray step on the 2-core CPU, under one step per frame of a "
         "10 Hz stream (hash_nerf's online mapper takes about 0.08 s a step)"
     )

@@ -194,7 +194,7 @@ def test_gaussian_splats_seeding_respects_the_budget(sphere_captures: CaptureSet
 def test_tiny_nerf_says_why_it_has_no_online_mode() -> None:
     assert not isinstance(TinyNeRFMap(), Incremental)
     reason = TinyNeRFMap.online_not_applicable
-    assert "visual hull" in reason and "online" in reason
+    assert "visual hull" in reason and "step" in reason
 
 
 def test_online_map_is_deterministic(sphere_captures: CaptureSet) -> None:
