@@ -5,9 +5,9 @@ their timestamps; the mapper integrates one frame (`Incremental.integrate`), and
 frame it gets is the latest that has arrived by then (frame int(elapsed * fps)); the frames
 that arrived while it was busy are dropped. When no new frame has arrived the mapper waits
 for the next one. After the last frame the mapper keeps training on its buffer (`refine`)
-for `--after` seconds. Checkpoints every `--every` seconds of mapper time render the
-held-out views (the interpolation test views, and the extrapolation views apart); their
-time is off the mapper's clock.
+for `--after` seconds (all of them, so the curve shows where it levels off). Checkpoints
+every `--every` seconds of mapper time render the held-out views (the interpolation test
+views, and the extrapolation views apart); their time is off the mapper's clock.
 
 The clock is the process's CPU seconds (torch runs on the plugin's `threads`, 1 by default,
 so this is the mapper's own compute), not wall seconds: on a machine shared with other jobs
@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     clock_at_last = clock
     at_last = checkpoint(clock, "last", kept)
     reached = clock - t_last if at_last.get("test", 0.0) >= args.target else None
-    while (clock - t_last < args.after and reached is None) or clock - t_last < args.min_after:
+    while clock - t_last < args.after:
         c0 = now()
         rep.refine(args.refine_steps)
         clock += now() - c0
@@ -174,7 +174,6 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--profile", default="quick", help="the params' profile (default quick)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="a param override")
     ap.add_argument("--after", type=float, default=30.0, help="mapper seconds to train after the last frame")
-    ap.add_argument("--min-after", type=float, default=0.0, help="train this long even once the target holds")
     ap.add_argument("--every", type=float, default=1.0, help="mapper seconds between checkpoints")
     ap.add_argument("--target", type=float, default=26.0, help="held-out PSNR dB whose time is reported")
     ap.add_argument("--refine-steps", type=int, default=5, help="steps per refine call after the stream")

@@ -28,6 +28,7 @@ bounds' diagonal: the cameras are not known in advance.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,8 +114,6 @@ class OnlineTrainer:
 
     def add(self, frame: Frame) -> None:
         """Prune, seed from `frame`'s depth where the map is empty, buffer it, run the steps."""
-        import time
-
         t0 = time.perf_counter()
         view = raster.View.of(frame.camera, self.device)
         bg = self.background.cpu().numpy()
@@ -202,8 +201,6 @@ class OnlineTrainer:
 
     def run(self, steps: int) -> None:
         """`steps` Adam steps on buffered views (none before a frame or without Gaussians)."""
-        import time
-
         cfg = self.cfg
         if self.buffer.latest is None or len(self.g) == 0:
             return

@@ -19,6 +19,7 @@ the batch trainer's step rule, except that cells no frame has looked at stay occ
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,8 +152,6 @@ class OnlineTrainer:
         """`steps` Adam steps on the buffer (none before the first frame)."""
         if self.buffer.latest is None:
             return
-        import time
-
         cfg = self.cfg
         self.field.train()
         for _ in range(steps):

@@ -266,6 +266,9 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         self._online: OnlineTrainer | None = None
         self._gate: FrameGate | None = None
         self._background = np.ones(3, np.float32)
+        #: the stream's header, and whether the finest resolution waits for the first frame
+        self._header: CaptureSet | None = None
+        self._auto = False
 
     # ------------------------------------------------------------------ build
     def build(
@@ -388,7 +391,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         """At the first frame: the field remade when its resolution is automatic (this
         frame's camera gives the pixel footprint), and every cell occupied until seen."""
         p = self.params
-        if self._auto:
+        if self._auto and self._header is not None:
             lo, hi = self._header.bounds
             self.params = p.replace(finest_resolution=finest_for(lo, hi, [frame.camera], p.base_resolution))
             self._setup(self._header)
