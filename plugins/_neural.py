@@ -69,6 +69,33 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+@dataclass(frozen=True)
+class Setup:
+    """What a NeRF's build (or online `begin`) resolves from its params before training.
+
+    Attributes:
+        device: where the field lives. bf16: whether the MLPs run under bf16 autocast.
+        near, far: the depth range in metres (the params', else the capture's).
+    """
+
+    device: torch.device
+    bf16: bool
+    near: float
+    far: float
+
+
+def setup(
+    device: str, precision: str, near: float, far: float, captures: CaptureSet, bf16_auto: bool = True
+) -> Setup:
+    """The NeRFs' common build preamble: the device ("auto": CUDA when present), bf16 when
+    asked ("bf16") or when `precision` is "auto", `bf16_auto` and the hardware has fast bf16
+    (`bf16_supported`), and near / far from the params where they are > 0, else from
+    `captures`."""
+    dev = resolve_device(device)
+    bf16 = precision == "bf16" or (precision == "auto" and bf16_auto and bf16_supported(dev))
+    return Setup(dev, bf16, near or float(captures.near), far or float(captures.far))
+
+
 @contextlib.contextmanager
 def torch_threads(threads: int) -> Iterator[None]:
     """torch's CPU threads set to `threads` for the block (0 keeps torch's), restored after."""

@@ -304,13 +304,11 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     def _setup(self, captures: CaptureSet) -> None:
         """A fresh field and scene over `captures`' bounds (the params' finest resolution resolved)."""
         p = self.params
-        dev = N.resolve_device(p.device)
-        self.bf16 = p.precision == "bf16" or (p.precision == "auto" and N.bf16_supported(dev))
+        st = N.setup(p.device, p.precision, p.near, p.far, captures)
+        dev, self.bf16, near, far = st.device, st.bf16, st.near, st.far
         torch.manual_seed(p.seed)
         lo, hi = captures.bounds
         step = float(np.linalg.norm(hi - lo)) / p.march_steps
-        near = p.near or float(captures.near)
-        far = p.far or float(captures.far)
         grid = OccupancyGrid(_t(lo, dev), _t(hi, dev), p.occ_resolution)
         self._background = captures.background.astype(np.float32)
         self.scene = _scene(lo, hi, near, far, captures.background, step, p.march_steps, grid, dev)

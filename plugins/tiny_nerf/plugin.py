@@ -190,15 +190,12 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         """
         p = self.params
         train = captures.train_set()
-        dev = N.resolve_device(p.device)
-        self.bf16 = p.precision == "bf16" or (
-            p.precision == "auto" and p.mode == "fast" and N.bf16_supported(dev)
-        )
+        # bf16 is "auto" only in fast mode: the reference mode is the paper's fp32 recipe
+        st = N.setup(p.device, p.precision, p.near, p.far, train, bf16_auto=p.mode == "fast")
+        dev, self.bf16, near, far = st.device, st.bf16, st.near, st.far
         with N.torch_threads(p.threads):
             torch.manual_seed(p.seed)
             lo, hi = train.bounds
-            near = p.near or float(train.near)
-            far = p.far or float(train.far)
             grid, self.masks_used, self.sampling = self._hull(train, dev)
             self.scene = _scene(lo, hi, near, far, train.background, grid, dev)
             self.model = TinyNeRF(p.num_freqs, 1.0 / self.scene.half).to(dev)
