@@ -266,6 +266,9 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         self._online: OnlineTrainer | None = None
         self._gate: FrameGate | None = None
         self._background = np.ones(3, np.float32)
+        #: the stream's header, and whether the finest resolution waits for the first frame
+        self._header: CaptureSet | None = None
+        self._auto = False
 
     # ------------------------------------------------------------------ build
     def build(
@@ -301,13 +304,11 @@ class HashNeRFMap(Representation[HashNeRFParams]):
     def _setup(self, captures: CaptureSet) -> None:
         """A fresh field and scene over `captures`' bounds (the params' finest resolution resolved)."""
         p = self.params
-        dev = N.resolve_device(p.device)
-        self.bf16 = p.precision == "bf16" or (p.precision == "auto" and N.bf16_supported(dev))
+        st = N.setup(p.device, p.precision, p.near, p.far, captures)
+        dev, self.bf16, near, far = st.device, st.bf16, st.near, st.far
         torch.manual_seed(p.seed)
         lo, hi = captures.bounds
         step = float(np.linalg.norm(hi - lo)) / p.march_steps
-        near = p.near or float(captures.near)
-        far = p.far or float(captures.far)
         grid = OccupancyGrid(_t(lo, dev), _t(hi, dev), p.occ_resolution)
         self._background = captures.background.astype(np.float32)
         self.scene = _scene(lo, hi, near, far, captures.background, step, p.march_steps, grid, dev)
@@ -388,7 +389,7 @@ class HashNeRFMap(Representation[HashNeRFParams]):
         """At the first frame: the field remade when its resolution is automatic (this
         frame's camera gives the pixel footprint), and every cell occupied until seen."""
         p = self.params
-        if self._auto:
+        if self._auto and self._header is not None:
             lo, hi = self._header.bounds
             self.params = p.replace(finest_resolution=finest_for(lo, hi, [frame.camera], p.base_resolution))
             self._setup(self._header)
