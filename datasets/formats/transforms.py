@@ -38,6 +38,7 @@ from repbench.core.atomic import atomic_dir
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import CaptureError
+from repbench.core.poses import interval_split
 from repbench.core.schema import validate
 from repbench.datasets import capture_schema as schema
 from repbench.datasets.formats._common import (
@@ -51,6 +52,7 @@ from repbench.datasets.formats._common import (
     read_object,
     resolve_inside,
 )
+from repbench.datasets.formats._sequence import TEST_FRACTION as SEQUENCE_TEST_FRACTION
 from repbench.datasets.formats.folders import check_output_folder, remove_stale_temps
 from repbench.datasets.formats.ground_truth_files import load_ground_truth, save_ground_truth
 from repbench.datasets.safe_read import read_npy
@@ -279,6 +281,8 @@ def load_transforms(folder: Path) -> CaptureSet:
     gt = load_ground_truth(folder, extra.get("ground_truth"), tpath) if "ground_truth" in extra else None
     if train.size + test.size == 0:
         train = np.setdiff1d(np.arange(n), extrapolation)
+    if "repbench" not in doc:  # another tool's file (nerfstudio's ns-process-data, COLMAP)
+        train, test, bounds, metadata = _foreign(doc, cams, depth, train, test, bounds)
     if train.size == 0:
         raise CaptureError(f"{tpath}: the train split is empty; a map needs at least one train view")
     return CaptureSet(
@@ -297,6 +301,47 @@ def load_transforms(folder: Path) -> CaptureSet:
         timestamps=timestamps,
         extrapolation=extrapolation,
     )
+
+
+#: the lens distortion fields of nerfstudio's OPENCV and OPENCV_FISHEYE camera models
+DISTORTION_FIELDS = ("k1", "k2", "k3", "k4", "p1", "p2")
+
+
+def _foreign(
+    doc: dict[str, Any],
+    cams: list[Camera],
+    depth: NDArray[np.float32],
+    train: NDArray[np.int64],
+    test: NDArray[np.int64],
+    bounds: NDArray[np.float64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.float64], dict[str, Any]]:
+    """(train, test, bounds, metadata) of a transforms.json that repbench did not write.
+
+    - the split: nerfstudio's `*_filenames` lists when the file has them, else every k-th
+      view held out (as the sequence layouts and the camera paths), not every view trained on;
+    - the bounds without depth: the cube about the camera centres' mean that holds them all,
+      padded by 5% (an inward-facing capture surrounds what it sees; a ring of cameras at one
+      height gives a flat box of centres, hence a cube), not a box about the origin;
+    - metadata: `has_masks` (whether any frame has a `mask_path`), the split rule, and the
+      lens distortion that is not undone (`distortion_ignored`), if any.
+    """
+    frames = doc["frames"]
+    meta: dict[str, Any] = {"format": "nerfstudio", "has_masks": any("mask_path" in fr for fr in frames)}
+    if "train_filenames" in doc:
+        meta["split"] = {"rule": "the file's train/test_filenames"}
+    elif len(frames) >= 2:
+        train, test = interval_split(len(frames), SEQUENCE_TEST_FRACTION)
+        meta["split"] = {"rule": "every k-th frame held out", "test_fraction": SEQUENCE_TEST_FRACTION}
+    distortion = {k: doc[k] for k in DISTORTION_FIELDS if isinstance(doc.get(k), int | float) and doc[k] != 0}
+    if distortion:
+        meta["distortion_ignored"] = distortion
+    if not np.isfinite(depth).any():
+        centres = np.array([c.origin for c in cams])
+        mid = centres.mean(0)
+        half = 1.05 * max(float(np.linalg.norm(centres - mid, axis=1).max()), 1e-3)
+        bounds = np.stack([mid - half, mid + half])
+        meta["bounds"] = "the cube about the camera centres that holds them all (no depth)"
+    return train, test, bounds, meta
 
 
 def _background(extra: dict[str, Any], where: Path) -> NDArray[np.float32]:
