@@ -6,6 +6,7 @@ traceback). Machine-readable output (`--json`) goes to stdout, progress to stder
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from collections.abc import Callable
@@ -148,6 +149,15 @@ _PATH_OPTIONS = (
     help="Sensor model on the train views: none, kinect, structured_light, realsense, stereo, "
     "lidar, low, high; NAME:field=value,... (e.g. kinect:scale=2); or a JSON file.",
 )
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["repbench", "tum", "replica", "scannet"]),
+    default="repbench",
+    show_default=True,
+    help="Layout of OUT: repbench's transforms.json, or the TUM RGB-D, Replica (NICE-SLAM) or "
+    "ScanNet export layout (no masks or ground truth kept; the split in repbench_split.json).",
+)
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @input_errors_exit_2
@@ -163,6 +173,7 @@ def capture_cmd(
     test_fraction: float,
     seed: int,
     noise: str,
+    fmt: str,
     force: bool,
     as_json: bool,
     **path_options: Any,
@@ -174,7 +185,9 @@ def capture_cmd(
     path order with timestamps, every k-th frame is held out (interpolation) and the views off
     the path (extrapolation) are held out beside them. At most 10000 views, 4096 pixels a side
     and 2^27 pixels in all (about 1.1 GB in memory); a progress bar on stderr when it is a
-    terminal.
+    terminal. With `--format tum|replica|scannet` OUT is in that layout instead, as a recorded
+    sequence would be (what `repbench run --captures OUT` reads back: a known answer for a
+    pipeline that reads those layouts).
     """
     from repbench.datasets.formats import check_output_folder
 
@@ -193,7 +206,7 @@ def capture_cmd(
         seed=seed,
         **path_options,
     )
-    _write_locked(out, force, lambda: _capture(out, opts, as_json))
+    _write_locked(out, force, lambda: _capture(out, opts, fmt, as_json))
 
 
 def _capture_options(obj: str | None, scene: str | None, noise: str, **fields: Any) -> Any:
@@ -229,12 +242,12 @@ def _write_locked(out: Path, force: bool, write: Callable[[], None]) -> None:
         sys.exit(EXIT_INTERRUPTED)
 
 
-def _capture(out: Path, opts: Any, as_json: bool) -> None:
-    """Render `opts` (`CaptureOptions`) and save the capture in `out` (`capture_cmd` holds the
-    folder's lock around it)."""
+def _capture(out: Path, opts: Any, fmt: str, as_json: bool) -> None:
+    """Render `opts` (`CaptureOptions`) and save the capture in `out` in the layout `fmt`
+    (`capture_cmd` holds the folder's lock around it)."""
     from tqdm import tqdm
 
-    from repbench.datasets.formats import save_captures
+    from repbench.datasets.formats import WRITERS, save_captures
     from repbench.datasets.pybullet_capture import generate_captures
     from repbench.datasets.summary import capture_summary, format_summary
 
@@ -249,12 +262,17 @@ def _capture(out: Path, opts: Any, as_json: bool) -> None:
 
         captures = generate_captures(opts, progress=step)
     try:
-        save_captures(captures, out)  # atomic: on any error the temporary folder is removed
+        # atomic: on any error the temporary folder is removed
+        WRITERS.get(fmt, save_captures)(captures, out)
     except OSError as exc:  # disk full, a read-only mount, quota
         raise InputError(
             f"{out}: cannot write the capture ({exc.strerror or exc}); nothing was written"
         ) from None
+    if fmt != "repbench":  # the summary of what OUT holds
+        captures = dataclasses.replace(captures, ground_truth=None)
     summary = capture_summary(captures, out)
+    if fmt != "repbench":
+        summary["format"] = f"{fmt} (no masks or ground truth in this layout)"
     if model is not None:
         summary["noise"] = f"{model.name} (train views; parameters in metadata.noise)"
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
