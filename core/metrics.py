@@ -1,4 +1,5 @@
-"""Quality metrics: images (PSNR, SSIM, LPIPS), geometry (Chamfer-L1, F-score, IoU), baselines.
+"""Quality metrics: images (PSNR, SSIM, LPIPS), depth (abs rel, RMSE, delta < 1.25), geometry
+(Chamfer-L1, F-score, IoU), baselines.
 
 Pure functions on NumPy arrays. Images are float in [0, 1] with data range 1; points are
 world coordinates in metres. A perfect image has an infinite PSNR: it is returned as
@@ -335,6 +336,63 @@ def _points(x: NDArray[np.floating], what: str) -> NDArray[np.float64]:
     if arr.ndim != 2 or arr.shape[1] != 3:
         raise ValueError(f"{what} must have shape (N, 3), got {arr.shape}")
     return arr
+
+
+# ----------------------------------------------------------------------------- depth
+#: a pixel is "within 1.25" when max(pred / target, target / pred) < this (delta < 1.25)
+DEPTH_DELTA = 1.25
+
+
+class DepthErrors(TypedDict):
+    """Rendered depth against a sensor's depth on the pixels both have (Eigen et al. 2014, as
+    the depth-estimation and SLAM papers report them).
+
+    abs_rel: mean |pred - target| / target. rmse: sqrt(mean (pred - target)^2), metres.
+    delta_1_25: share of pixels with max(pred / target, target / pred) < 1.25.
+    pixels: how many pixels were scored. coverage: that count over the pixels with a sensor
+    depth (a map that renders nothing somewhere is not scored there, and says so here).
+    """
+
+    abs_rel: float
+    rmse: float
+    delta_1_25: float
+    pixels: int
+    coverage: float
+
+
+def depth_errors(pred: NDArray[np.floating], target: NDArray[np.floating]) -> DepthErrors:
+    """Depth error of `pred` against `target`, valid pixels only.
+
+    Args:
+        pred: depth in metres along the optical axis (any shape, e.g. (H, W) or (V, H, W)),
+            NaN (or <= 0) where the map renders nothing.
+        target: the sensor's depth, the same shape, NaN (or <= 0) where it measured nothing.
+
+    Returns:
+        `DepthErrors` over the pixels where both are finite and positive, pooled (for the mean
+        over views of per-view values, call this per view). With no such pixel the three
+        errors are NaN and `pixels` is 0.
+    """
+    p = np.asarray(pred, np.float64)
+    t = np.asarray(target, np.float64)
+    if p.shape != t.shape:
+        raise ValueError(f"depth maps differ in shape: {p.shape} vs {t.shape}")
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(t) & (t > 0)
+        both = valid & np.isfinite(p) & (p > 0)
+    n = int(both.sum())
+    coverage = n / int(valid.sum()) if valid.any() else 0.0
+    if n == 0:
+        return DepthErrors(abs_rel=math.nan, rmse=math.nan, delta_1_25=math.nan, pixels=0, coverage=coverage)
+    pv, tv = p[both], t[both]
+    ratio = np.maximum(pv / tv, tv / pv)
+    return DepthErrors(
+        abs_rel=float(np.mean(np.abs(pv - tv) / tv)),
+        rmse=float(np.sqrt(np.mean((pv - tv) ** 2))),
+        delta_1_25=float(np.mean(ratio < DEPTH_DELTA)),
+        pixels=n,
+        coverage=coverage,
+    )
 
 
 # ----------------------------------------------------------------------------- baselines
