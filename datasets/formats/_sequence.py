@@ -263,7 +263,7 @@ def _read_rgb(fr: Frame, hw: tuple[int, int], *, resize: bool) -> NDArray[np.uin
     return np.asarray(Image.fromarray(img).resize((hw[1], hw[0]), Image.Resampling.BILINEAR))
 
 
-def depth_near_far(depth: NDArray[np.float32], listing: Path) -> tuple[float, float]:
+def depth_near_far(depth: NDArray[np.float32], listing: str | Path) -> tuple[float, float]:
     """(near, far) metres: 0.9 x the nearest and 1.1 x the farthest finite depth.
 
     Raises:
