@@ -26,7 +26,7 @@ import numpy as np
 from repbench.core.atomic import atomic_dir
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import CaptureError
-from repbench.datasets.formats._common import MAX_VIEWS, read_image, read_object
+from repbench.datasets.formats._common import MAX_VIEWS, read_image, read_object, resolve_inside
 from repbench.datasets.formats._sequence import (
     CV_TO_GL,
     Frame,
@@ -123,11 +123,12 @@ def load_replica(folder: Path, split: Path | None = None) -> CaptureSet:
             ) from None
         if m.size != 16:
             raise CaptureError(f"{where}: a pose is 16 numbers (a row-major 4x4), got {m.size}")
-        rgb = results / f"frame{k:06d}.jpg"
+        # through resolve_inside: a symlinked image must not lead out of the folder
+        rgb = resolve_inside(folder, f"results/frame{k:06d}.jpg", where)
         frames.append(
             Frame(
                 rgb=rgb,
-                depth=results / f"depth{k:06d}.png",
+                depth=resolve_inside(folder, f"results/depth{k:06d}.png", where),
                 c2w_gl=opencv_pose(m.reshape(4, 4), where),
                 name=f"results/{rgb.name}",
                 where=f"{rgb} (pose: {where})",

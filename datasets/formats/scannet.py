@@ -26,7 +26,7 @@ from numpy.typing import NDArray
 from repbench.core.atomic import atomic_dir
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import CaptureError
-from repbench.datasets.formats._common import MAX_VIEWS, read_image
+from repbench.datasets.formats._common import MAX_VIEWS, read_image, resolve_inside
 from repbench.datasets.formats._sequence import (
     CV_TO_GL,
     Frame,
@@ -94,17 +94,18 @@ def load_scannet(folder: Path, split: Path | None = None) -> CaptureSet:
     """
     frames, lost = [], 0
     for i in _frame_ids(folder / "color"):
-        pose_path = folder / "pose" / f"{i}.txt"
+        pose_path = resolve_inside(folder, f"pose/{i}.txt", f"{folder / 'color'}/{i}.jpg")
         m = _matrix(pose_path)
         if np.isnan(m).any():
             raise CaptureError(f"{pose_path}: the pose holds NaN (lost tracking is written as -inf)")
         if np.isinf(m).any():
             lost += 1
             continue
+        # through resolve_inside: a symlinked image must not lead out of the folder
         frames.append(
             Frame(
-                rgb=folder / "color" / f"{i}.jpg",
-                depth=folder / "depth" / f"{i}.png",
+                rgb=resolve_inside(folder, f"color/{i}.jpg", str(pose_path)),
+                depth=resolve_inside(folder, f"depth/{i}.png", str(pose_path)),
                 c2w_gl=opencv_pose(m, str(pose_path)),
                 name=f"color/{i}.jpg",
                 where=f"{folder / 'color' / f'{i}.jpg'} (pose: {pose_path})",

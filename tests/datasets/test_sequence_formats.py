@@ -262,3 +262,17 @@ def test_a_colmap_transforms_json_is_a_scene_without_masks(tmp_path: Path) -> No
     lo, hi = c.bounds
     assert (lo < 0).all() and (hi > 0).all()  # the cameras look at the origin: it is inside
     assert c.ground_truth is None and np.isnan(c.depth).all()
+
+
+@pytest.mark.parametrize(
+    ("fmt", "image"), [("replica", "results/frame000001.jpg"), ("scannet", "color/1.jpg")]
+)
+def test_a_symlinked_image_may_not_leave_the_folder(
+    fmt: str, image: str, seq: CaptureSet, tmp_path: Path
+) -> None:
+    out = WRITERS[fmt](seq, tmp_path / fmt)
+    outside = tmp_path / "outside.jpg"
+    (out / image).rename(outside)
+    (out / image).symlink_to(outside)
+    with pytest.raises(CaptureError, match="escapes the capture folder"):
+        load_captures(out)
