@@ -133,7 +133,8 @@ def stereo_pair_captures(
         near=near,
         far=far,
         bounds=depth_bounds(cams, depth),
-        background=np.zeros(3, np.float32),
+        # what a map shows where it holds nothing: white, as in repbench's own captures
+        background=np.ones(3, np.float32),
         train=np.array([0]),
         test=np.array([1]),
         ground_truth=None,

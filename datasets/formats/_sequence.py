@@ -9,6 +9,8 @@ line of the listing file that named them) and `sequence_captures` turns them int
   not of an object on a background: every pixel is a target (`CaptureSet.target_rgb` keeps
   the whole image), and a map that needs object silhouettes says `not_applicable`.
 - depth: metres along the optical axis, NaN where the sensor gave 0 (no measurement).
+- background: white, what a map shows where it holds nothing (as in repbench's own captures);
+  with no masks it is never part of a target image.
 - cameras: OpenCV's pixel convention puts the centre of pixel (0, 0) at (0, 0); repbench's
   (`repbench.core.camera`) at (0.5, 0.5): cx and cy gain 0.5 on reading, lose it on writing.
   OpenCV axes (x right, y down, z forward) become OpenGL's (x right, y up, z backward) by
@@ -223,7 +225,8 @@ def sequence_captures(
         near=near,
         far=far,
         bounds=depth_bounds(cams, depth),
-        background=np.zeros(3, np.float32),
+        # what a map shows where it holds nothing: white, as in repbench's own captures
+        background=np.ones(3, np.float32),
         train=train,
         test=test,
         ground_truth=None,
