@@ -15,9 +15,10 @@ line of the listing file that named them) and `sequence_captures` turns them int
   (`repbench.core.camera`) at (0.5, 0.5): cx and cy gain 0.5 on reading, lose it on writing.
   OpenCV axes (x right, y down, z forward) become OpenGL's (x right, y up, z backward) by
   negating the camera's y and z axes: c2w_gl = c2w_cv @ diag(1, -1, -1, 1).
-- the split: `repbench_split.json` in the folder when there is one (or a file given),
-  else every k-th frame is held out (`repbench.core.poses.interval_split`, as the camera
-  paths of `repbench capture`), recorded in `metadata["split"]`.
+- the split: `repbench_split.json` in the folder when there is one (or a file given: lists
+  of frame names, or a stride that reads every s-th frame of a long sequence), else every
+  k-th frame is held out (`repbench.core.poses.interval_split`, as the camera paths of
+  `repbench capture`), recorded in `metadata["split"]` (`frame_split`).
 - near/far from the finite depth (0.9 x the nearest, 1.1 x the farthest), bounds the box of
   every unprojected depth pixel padded by 5% of its largest side.
 """
@@ -203,6 +204,8 @@ def sequence_captures(
     Raises:
         CaptureError: naming the file and line of the first bad frame or image.
     """
+    chosen = frame_split([fr.name for fr in frames], folder, split)
+    frames = [frames[i] for i in chosen.keep]
     n, (h, w) = len(frames), _image_size(frames, listing, rgb_size)
     rgb = np.empty((n, h, w, 3), np.uint8)
     depth = np.empty((n, h, w), np.float32)
@@ -210,7 +213,6 @@ def sequence_captures(
         rgb[i] = _read_rgb(fr, (h, w), resize=rgb_size is not None)
         depth[i] = read_depth_png(fr.depth, fr.where, (h, w), depth_scale)
     cams = [intrinsics.camera(w, h, fr.c2w_gl) for fr in frames]
-    train, test, extrapolation, split_meta = frame_split([fr.name for fr in frames], folder, split)
     near, far = depth_near_far(depth, listing)
     times = [fr.timestamp for fr in frames]
     timestamps = None
@@ -227,14 +229,14 @@ def sequence_captures(
         bounds=depth_bounds(cams, depth),
         # what a map shows where it holds nothing: white, as in repbench's own captures
         background=np.ones(3, np.float32),
-        train=train,
-        test=test,
+        train=chosen.train,
+        test=chosen.test,
         ground_truth=None,
         metadata=dict(
-            metadata, source=str(folder), has_masks=False, depth_scale=depth_scale, split=split_meta
+            metadata, source=str(folder), has_masks=False, depth_scale=depth_scale, split=chosen.record
         ),
         timestamps=timestamps,
-        extrapolation=extrapolation,
+        extrapolation=chosen.extrapolation,
     )
 
 
@@ -249,7 +251,8 @@ def _image_size(frames: list[Frame], listing: Path, rgb_size: tuple[int, int] | 
     h, w = int(hw[0]), int(hw[1])
     if len(frames) * h * w > MAX_TOTAL_PIXELS:
         raise CaptureError(
-            f"{listing}: {len(frames)} frames of {h}x{w} is over the {MAX_TOTAL_PIXELS} total pixel limit"
+            f"{listing}: {len(frames)} frames of {h}x{w} is over the {MAX_TOTAL_PIXELS} total pixel limit; "
+            f'read every k-th frame with {{"stride": k}} in {SPLIT_FILE}'
         )
     return h, w
 
@@ -292,25 +295,59 @@ def depth_bounds(cams: list[Camera], depth: NDArray[np.float32]) -> NDArray[np.f
     return np.stack([lo - pad, hi + pad])
 
 
-def frame_split(
-    names: list[str], folder: Path, split: Path | None
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], dict[str, Any]]:
-    """(train, test, extrapolation) frame indices and how they were chosen.
+@dataclass(frozen=True)
+class Split:
+    """Which frames of a sequence are read, and their split.
 
-    A split file (JSON: {"test": [names], "train": [names], "extrapolation": [names]}, each
-    name a frame's RGB path relative to the folder as the layout lists it; "train" defaults to
-    every frame in no other list) wins; else every k-th frame is held out.
+    Attributes:
+        keep: (K,) int64 indices of the listed frames that are read, ascending.
+        train, test, extrapolation: int64 indices into the kept frames.
+        record: how they were chosen (`metadata["split"]`).
+    """
+
+    keep: NDArray[np.int64]
+    train: NDArray[np.int64]
+    test: NDArray[np.int64]
+    extrapolation: NDArray[np.int64]
+    record: dict[str, Any]
+
+
+def _every_kth(n: int, stride: int, test_fraction: float, record: dict[str, Any]) -> Split:
+    keep = np.arange(0, n, stride, dtype=np.int64)
+    train, test = interval_split(len(keep), test_fraction)
+    k = len(keep) / max(len(test), 1)
+    rule = {"rule": "every k-th frame held out", "test_fraction": test_fraction, "k": k, "stride": stride}
+    return Split(keep, train, test, np.zeros(0, np.int64), {**rule, **record})
+
+
+def frame_split(names: list[str], folder: Path, split: Path | None) -> Split:
+    """Which of the frames named `names` are read, and the split (see `Split`).
+
+    Without a split file every frame is read and every k-th held out (`TEST_FRACTION`). A
+    split file (JSON, `SPLIT_FILE` in the folder unless another is given) holds either
+
+    - {"stride": s, "test_fraction": f}: read every s-th frame (a long sequence within the
+      pixel cap), then hold out every k-th of those (f defaults to `TEST_FRACTION`); or
+    - {"test": [names], "train": [names], "extrapolation": [names]}: each name a frame's RGB
+      path relative to the folder, as the layout lists it. With "train" only the listed frames
+      are read; without it every frame in no other list trains.
 
     Raises:
-        CaptureError: a malformed split file, a name that is no frame, a frame in two lists.
+        CaptureError: a malformed split file, a name that is no frame, a frame in two lists,
+            an empty train split.
     """
     spath = split if split is not None else folder / SPLIT_FILE
+    n = len(names)
     if split is None and not spath.is_file():
-        train, test = interval_split(len(names), TEST_FRACTION)
-        k = len(names) / max(len(test), 1)
-        rule = {"rule": "every k-th frame held out", "test_fraction": TEST_FRACTION, "k": k}
-        return train, test, np.zeros(0, np.int64), rule
+        return _every_kth(n, 1, TEST_FRACTION, {})
     doc = read_object(spath)
+    if "stride" in doc:
+        stride, frac = doc["stride"], doc.get("test_fraction", TEST_FRACTION)
+        if not isinstance(stride, int) or isinstance(stride, bool) or stride < 1:
+            raise CaptureError(f"{spath}: 'stride' must be a whole number of frames >= 1, got {stride!r}")
+        if not isinstance(frac, int | float) or isinstance(frac, bool) or not 0 <= frac < 1:
+            raise CaptureError(f"{spath}: 'test_fraction' must be a number in [0, 1), got {frac!r}")
+        return _every_kth(n, stride, float(frac), {"file": str(spath)})
     index = {name: i for i, name in enumerate(names)}
     lists: dict[str, NDArray[np.int64]] = {}
     for key in ("test", "extrapolation", "train"):
@@ -325,10 +362,14 @@ def frame_split(
     if np.unique(held).size != held.size or np.intersect1d(held, lists["train"]).size:
         raise CaptureError(f"{spath}: a frame is in more than one of train, test and extrapolation")
     if "train" not in doc:
-        lists["train"] = np.setdiff1d(np.arange(len(names), dtype=np.int64), held)
-    if not lists["train"].size:
-        raise CaptureError(f"{spath}: the train split is empty; a map needs at least one train view")
-    return lists["train"], lists["test"], lists["extrapolation"], {"rule": "split file", "file": str(spath)}
+        lists["train"] = np.setdiff1d(np.arange(n, dtype=np.int64), held)
+    if not lists["train"].size or np.unique(lists["train"]).size != lists["train"].size:
+        raise CaptureError(f"{spath}: the train split must list distinct frames, at least one")
+    keep = np.sort(np.concatenate([lists["train"], held]))
+    at = {int(j): k for k, j in enumerate(keep)}  # listed frame -> position among the kept
+    train, test, extrap = ([at[int(j)] for j in lists[k]] for k in ("train", "test", "extrapolation"))
+    record = {"rule": "split file", "file": str(spath), "frames_not_listed": n - len(keep)}
+    return Split(keep, *(np.asarray(v, np.int64) for v in (train, test, extrap)), record)
 
 
 def split_document(captures: CaptureSet, names: list[str]) -> dict[str, list[str]]:

@@ -68,6 +68,24 @@ def test_without_a_split_file_every_kth_frame_is_held_out(seq: CaptureSet, tmp_p
     split.write_text(json.dumps({"test": [names[0], names[4]]}))
     c = load_captures(out, split=split)
     assert c.test.tolist() == [0, 4] and c.train.tolist() == [1, 2, 3, 5]
+    # with "train" only the listed frames are read
+    split.write_text(json.dumps({"train": [names[1], names[3]], "test": [names[2]]}))
+    c = load_captures(out, split=split)
+    assert c.num_views == 3 and c.train.tolist() == [0, 2] and c.test.tolist() == [1]
+    np.testing.assert_allclose(c.cameras[1].c2w, seq.cameras[2].c2w, atol=1e-12)
+    assert c.metadata["split"]["frames_not_listed"] == 3
+    # a stride reads every s-th frame of a long sequence
+    split.write_text(json.dumps({"stride": 2, "test_fraction": 0.34}))
+    c = load_captures(out, split=split)
+    assert c.num_views == 3 and c.test.tolist() == [1]
+    np.testing.assert_allclose(c.cameras[2].c2w, seq.cameras[4].c2w, atol=1e-12)
+    for bad, match in (
+        ({"stride": 0}, "'stride' must be"),
+        ({"train": [], "test": [names[0]]}, "train split"),
+    ):
+        split.write_text(json.dumps(bad))
+        with pytest.raises(CaptureError, match=match):
+            load_captures(out, split=split)
 
 
 def test_tum_poses_are_opencv_camera_to_world(tmp_path: Path) -> None:
