@@ -367,9 +367,11 @@ def frame_split(names: list[str], folder: Path, split: Path | None) -> Split:
         raise CaptureError(f"{spath}: the train split must list distinct frames, at least one")
     keep = np.sort(np.concatenate([lists["train"], held]))
     at = {int(j): k for k, j in enumerate(keep)}  # listed frame -> position among the kept
-    train, test, extrap = ([at[int(j)] for j in lists[k]] for k in ("train", "test", "extrapolation"))
+    train, test, extrap = (
+        np.asarray([at[int(j)] for j in lists[k]], np.int64) for k in ("train", "test", "extrapolation")
+    )
     record = {"rule": "split file", "file": str(spath), "frames_not_listed": n - len(keep)}
-    return Split(keep, *(np.asarray(v, np.int64) for v in (train, test, extrap)), record)
+    return Split(keep, train, test, extrap, record)
 
 
 def split_document(captures: CaptureSet, names: list[str]) -> dict[str, list[str]]:
