@@ -161,8 +161,10 @@ def read_depth_png(path: Path, where: str, hw: tuple[int, int], scale: float) ->
             image's), or not 16 bits (an 8-bit PNG cannot hold the layout's depth).
     """
     img = read_image(path, where, hw, (1,))
-    if img.dtype != np.uint16:
-        bits = img.dtype.itemsize * 8
+    # Pillow opens a 16-bit PNG as "I;16" (uint16), or as "I" (int32) in some versions
+    wide = img.dtype == np.int32 and (img.size == 0 or (img.min() >= 0 and img.max() <= 65535))
+    if img.dtype != np.uint16 and not wide:
+        bits = 1 if img.dtype == np.bool_ else img.dtype.itemsize * 8
         raise CaptureError(
             f"{where}: depth image {path.name} has {bits}-bit pixels ({img.dtype}); the layout's depth "
             f"is 16-bit (value / {scale:g} = metres)"
