@@ -97,7 +97,7 @@ class Camera:
             covers [j, j+1) x [i, i+1)). depth: (N,) float64 metres in front of the camera
             (negative behind it).
         """
-        w2c = np.linalg.inv(self.c2w)
+        w2c = np.asarray(np.linalg.inv(self.c2w), np.float64)
         p = rotate_rows(np.asarray(points, np.float64), w2c[:3, :3].T) + w2c[:3, 3]
         z = -p[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
