@@ -21,7 +21,8 @@ import numpy as np
 import pytest
 from numpy.typing import NDArray
 
-from repbench.bench.harness import MeasureOptions, geometry_metrics, psnr_summary
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.harness.measurements import geometry_metrics, psnr_summary
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.registry import Registry, load_registry

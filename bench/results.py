@@ -11,7 +11,7 @@ Layout (every file written atomically, so an interrupted run keeps what finished
         maps/<plugin><suffix> the saved representations (the files `size_bytes` measures)
         renders/<plugin>/view_<k>.png     the first held-out views each renderer drew
         renders/ground_truth/view_<k>.png the same views' targets
-        figures/*.png, report.md, report.html   written by bench.report
+        figures/*.png, report.md, report.html   written by bench.report.run_report
 
 run.json holds "interrupted": False from the start; an interrupted run (Ctrl-C) rewrites it
 with True (`RunFolder.mark_interrupted`), so the report can say the run is incomplete.
@@ -21,7 +21,7 @@ Rows are flat dicts (see `COLUMNS`); "status" is "ok", "failed" (with "error" an
 (spread "psnr_std"), "psnr_pooled" the PSNR of the pooled MSE. Geometry: the headline keys
 compare with the surface the cameras saw ("geometry_reference": "visible") or the whole
 surface ("whole") when the capture does not say what was seen; the "*_whole" keys always
-compare with the whole surface. Distance (`bench.distance`, maps with `distance` only):
+compare with the whole surface. Distance (`bench.harness.distance`, maps with `distance` only):
 "distance_mae", "distance_p95", "distance_mae_near" (metres), "distance_unsafe_free" (a
 fraction), "distance_rate" (points/s). "peak_rss_bytes" is the build's own high-water mark, measured
 as "rss_method" says, beside "baseline_rss_bytes" (RSS just before the build). "build_s" and

@@ -1,7 +1,7 @@
 """A benchmark run as a library call: choose the plugins and their params, build and measure each.
 
 `run_benchmark` builds every selected plugin on one capture set, one after another, each in
-its own child process (`harness.run_plugin`), writing each row to the run folder as it exists
+its own child process (`harness.parent.run_plugin`), writing each row to the run folder as it exists
 (`results.RunFolder`); `write_report_or_reason` then writes the report (`report`). The CLI's
 `repbench run` is these calls behind click options; a script can make them directly.
 """
@@ -16,9 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from repbench.bench import harness
 from repbench.bench.environment import collect_environment
-from repbench.bench.harness import MeasureOptions, PluginJob
+from repbench.bench.harness import parent
+from repbench.bench.harness.job import MeasureOptions, PluginJob
 from repbench.bench.results import RunFolder
 from repbench.core.atomic import atomic_path
 from repbench.core.errors import InputError, ParamError
@@ -176,8 +176,8 @@ def _run_one(
     def stage(name: str, text: str, elapsed: float) -> None:
         emit("stage", {"name": name, "stage": text, "elapsed_s": elapsed})
 
-    # through the module, so a test (or a wrapper) that replaces harness.run_plugin is used
-    row = harness.run_plugin(
+    # through the module, so a test (or a wrapper) that replaces parent.run_plugin is used
+    row = parent.run_plugin(
         job, captures_dir, folder.root, options, stage, memory_limit_bytes=memory_limit_bytes
     )
     folder.write_result(row, [j.name for j in jobs])
@@ -190,7 +190,7 @@ def write_report_or_reason(run_dir: Path) -> str | None:
 
     The rows are on disk before the report is written, so a failure here loses nothing else.
     """
-    from repbench.bench.report import write_report
+    from repbench.bench.report.run_report import write_report
 
     try:
         write_report(run_dir)

@@ -32,7 +32,7 @@ GRID = {"resolution": ["16", "24", "32", "48"], "keep_outside_image": ["false", 
 
 def _sweep(spec: Any, captures: Path, out: Path, options: Any, executor: Any, workers: int) -> float:
     """Wall seconds of one sweep into a fresh folder (every run must end ok)."""
-    from repbench.bench.sweep import run_sweep
+    from repbench.bench.sweeps.grid import run_sweep
 
     shutil.rmtree(out, ignore_errors=True)
     t = time.perf_counter()
@@ -79,10 +79,10 @@ def main(argv: list[str] | None = None) -> int:
 
     import ray
 
-    from repbench.bench.capture_pack import pack_folder
-    from repbench.bench.harness import MeasureOptions
-    from repbench.bench.ray_executor import make_ray_executor
-    from repbench.bench.sweep import make_spec
+    from repbench.bench.harness.job import MeasureOptions
+    from repbench.bench.sweeps.capture_pack import pack_folder
+    from repbench.bench.sweeps.grid import make_spec
+    from repbench.bench.sweeps.ray_executor import make_ray_executor
     from repbench.core.registry import load_registry
     from repbench.datasets.cache import cached_capture_dir
 

@@ -2,7 +2,7 @@
 
 Builds gaussian_splats once (quick profile by default) on the default 106-view capture and
 scores two point sets of the same map with the harness's own geometry metrics
-(`repbench.bench.harness.geometry_metrics`: Chamfer-L1, F-score at 1 % of the ground truth's
+(`repbench.bench.harness.measurements.geometry_metrics`: Chamfer-L1, F-score at 1 % of the ground truth's
 diagonal, against the visible ground-truth surface, and the whole surface beside it):
 `surface_points` (the expected depth of the stored train cameras, unprojected) and the
 centres of the Gaussians that are not near-transparent (what `surface_points` gave before).
@@ -32,7 +32,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path(".benchmarks/splat_surface"))
     args = ap.parse_args(argv)
 
-    from repbench.bench.harness import MeasureOptions, geometry_metrics
+    from repbench.bench.harness.job import MeasureOptions
+    from repbench.bench.harness.measurements import geometry_metrics
     from repbench.core.atomic import write_json
     from repbench.datasets.cache import default_captures
     from repbench.plugins.gaussian_splats.plugin import GaussianSplatsMap

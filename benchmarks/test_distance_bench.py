@@ -8,7 +8,7 @@ A group holds only timings of the same work on the same points, so pytest-benchm
 column is true:
 - `query-1M-<plugin>`: the map's occupancy `query` on 1M points uniform in the scene bounds
   (the harness's `query_rate`), each map at its quick-profile parameters.
-- `distance-1M-<plugin>`: `distance` on 1M points of the harness's mix (`bench.distance`: half
+- `distance-1M-<plugin>`: `distance` on 1M points of the harness's mix (`bench.harness.distance`: half
   uniform in the bounds, half within 10 cm of the seen surface), and for point_cloud and
   poisson_mesh their exact search `distance_exact` (the baseline the sampled field replaces).
 - `distance-reference-<plugin>`: the fast path against its plain reference on the same few
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from repbench.bench.distance import distance_query_points, score_distance
+from repbench.bench.harness.distance import distance_query_points, score_distance
 from repbench.core.captures import CaptureSet
 from repbench.core.registry import load_registry
 from repbench.core.representation import Distance, Representation

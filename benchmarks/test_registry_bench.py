@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from repbench.bench.harness import MeasureOptions, geometry_metrics, image_metrics
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.harness.measurements import geometry_metrics, image_metrics
 from repbench.core.captures import CaptureSet
 from repbench.core.registry import load_registry
 from repbench.core.representation import HasSurface, Renderable, Representation

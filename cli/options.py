@@ -101,7 +101,7 @@ def check_memory_limit(ctx: click.Context, param: click.Parameter, value: str | 
     where the total is unknown, and then there is no limit).
     """
     if value is None:
-        from repbench.bench.harness import default_memory_limit_bytes
+        from repbench.bench.harness.parent import default_memory_limit_bytes
 
         return default_memory_limit_bytes()
     try:
@@ -181,7 +181,7 @@ class _MemoryLimitOption(click.Option):
         record = super().get_help_record(ctx)
         if record is None:
             return None
-        from repbench.bench.harness import DEFAULT_MEMORY_FRACTION, default_memory_limit_bytes
+        from repbench.bench.harness.parent import DEFAULT_MEMORY_FRACTION, default_memory_limit_bytes
 
         limit = default_memory_limit_bytes()
         here = f"{limit / 1024**3:.1f}G here" if limit else "no limit here: the total is unknown"
@@ -256,7 +256,7 @@ def set_option(func: F) -> F:
 
 def timeout_help(what: str) -> str:
     """The `--timeout` help of each `what`: both time limits, with the harness's numbers."""
-    from repbench.bench.harness import DEFAULT_TIMEOUT_S, EXPECTED_COST_FACTOR, WALL_BACKSTOP_FACTOR
+    from repbench.bench.harness.job import DEFAULT_TIMEOUT_S, EXPECTED_COST_FACTOR, WALL_BACKSTOP_FACTOR
 
     defaults = ", ".join(f"{v:g} {k}" for k, v in DEFAULT_TIMEOUT_S.items())
     return (

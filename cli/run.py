@@ -18,7 +18,7 @@ from typing import Any
 
 import click
 
-from repbench.bench.harness import MeasureOptions
+from repbench.bench.harness.job import MeasureOptions
 from repbench.bench.results import check_can_create, encode_row, is_failure
 from repbench.bench.run import (
     check_cuda_devices,
@@ -91,7 +91,7 @@ def _print_results(run_dir: Path, rows: list[dict[str, Any]], as_json: bool) -> 
     if as_json:
         click.echo(results_json(run_dir, rows))
     else:
-        from repbench.bench.report import format_table
+        from repbench.bench.report.run_report import format_table
 
         click.echo(format_table(rows))
         click.echo(f"\nrun folder: {run_dir}")
@@ -116,7 +116,7 @@ def results_json(run_dir: Path, rows: list[dict[str, Any]]) -> str:
 @opts.input_errors_exit_2
 def report_cmd(run_dir: Path, as_json: bool) -> None:
     """Write report.md and a self-contained report.html for RUN_DIR."""
-    from repbench.bench.report import write_report
+    from repbench.bench.report.run_report import write_report
 
     if not (run_dir / "run.json").is_file():
         raise InputError(f"{run_dir}: not a run folder (no run.json)")

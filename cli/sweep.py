@@ -1,5 +1,5 @@
 """`repbench sweep`: a parameter grid over one plugin, the rate-distortion presets of all, or
-(`--scaling`, `bench.scaling`) every plugin on captures that grow one factor at a time.
+(`--scaling`, `bench.sweeps.scaling`) every plugin on captures that grow one factor at a time.
 
 Exit codes: 0 every run finished (collapsed and diverged runs are results), 1 a run failed
 (its row says why), 2 bad input (a non-finite or non-positive --timeout, an unreadable
@@ -19,17 +19,11 @@ from typing import Any
 
 import click
 
-from repbench.bench.harness import MeasureOptions
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.report.sweep_report import table1, table2, write_rate_distortion, write_sweep_report
 from repbench.bench.run import select_plugins
-from repbench.bench.scaling import (
-    PyBulletSource,
-    ScalingPlan,
-    run_scaling,
-    scaling_config,
-    scaling_params,
-    scaling_plan,
-)
-from repbench.bench.sweep import (
+from repbench.bench.sweep_folder import SweepFolder
+from repbench.bench.sweeps.grid import (
     SweepInterrupted,
     SweepSpec,
     check_out_path,
@@ -40,8 +34,14 @@ from repbench.bench.sweep import (
     rate_distortion_grid,
     run_sweep,
 )
-from repbench.bench.sweep_folder import SweepFolder
-from repbench.bench.sweep_report import table1, table2, write_rate_distortion, write_sweep_report
+from repbench.bench.sweeps.scaling import (
+    PyBulletSource,
+    ScalingPlan,
+    run_scaling,
+    scaling_config,
+    scaling_params,
+    scaling_plan,
+)
 from repbench.cli import options as opts
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
@@ -358,7 +358,7 @@ def _rate_distortion(
 def _scaling(
     registry: Registry, plugins: Sequence[str], out: Path | None, settings: SweepSettings, plan: ScalingPlan
 ) -> None:
-    """Run the scaling sweep (`bench.scaling`) into OUT; print the exponents; exit 1 on a failed run."""
+    """Run the scaling sweep (`bench.sweeps.scaling`) into OUT; print the exponents; exit 1 on a failed run."""
     if settings.captures is not None:
         raise InputError("--scaling makes its own captures (one per setting); use --object, not --captures")
     classes = select_plugins(registry, plugins)
@@ -429,10 +429,10 @@ def _rate_distortion_specs(
 def _noise_sweep(
     plugins: Sequence[str], noise: Sequence[str], out: Path | None, settings: SweepSettings
 ) -> None:
-    """The quality-against-noise sweep (`bench.noise_sweep`): report, figure, exit 1 on a failure."""
-    from repbench.bench.noise_figure import noise_markdown, noise_records, write_noise_report
-    from repbench.bench.noise_sweep import make_noise_sweep, parse_levels, run_noise_sweep
+    """The quality-against-noise sweep (`bench.sweeps.noise`): report, figure, exit 1 on a failure."""
+    from repbench.bench.report.noise_figure import noise_markdown, noise_records, write_noise_report
     from repbench.bench.run import select_plugins
+    from repbench.bench.sweeps.noise import make_noise_sweep, parse_levels, run_noise_sweep
 
     levels = parse_levels(noise)
     registry = _registry.load_registry()

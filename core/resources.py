@@ -2,7 +2,7 @@
 
 A plugin states it with the class attribute `resources: ClassVar[Resources]` (default
 `Resources()`: one CPU, no GPU, no memory estimate). The Ray executor
-(`repbench.bench.ray_executor`) turns it into each task's `num_cpus`, `num_gpus` and `memory`,
+(`repbench.bench.sweeps.ray_executor`) turns it into each task's `num_cpus`, `num_gpus` and `memory`,
 so Ray places a build only on a node that can hold it; the harness divides a run's CPU seconds
 by the same `build_cpus` to count its time limit.
 """

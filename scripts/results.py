@@ -145,8 +145,8 @@ def distance_table(doc: Doc) -> str:
 
 def paper_table(doc: Doc) -> str:
     """The paper's sizes and times beside the run's, and its conclusion recomputed (the same
-    table and claims as the run's own report, `repbench.bench.report`)."""
-    from repbench.bench.report import claims_lines, paper_claims, paper_comparison
+    table and claims as the run's own report, `repbench.bench.report.run_report`)."""
+    from repbench.bench.report.run_report import claims_lines, paper_claims, paper_comparison
 
     rows = [dict(r) for r in doc["results"]]
     header, body = paper_comparison(rows)

@@ -170,7 +170,7 @@ def test_a_run_folder_becomes_a_result_file_and_its_tables(results: ModuleType, 
     assert "| voxel_carving | signed | 9.62 | 37.55 | 10.49 | 0.116 | 4.02 |" in page
     assert "(results/r.json)" in page  # the link is relative to the page
     assert "| voxel map | voxel_carving | 21.2 | 1.979 | 0.0933x | 166 | 0.56 | 0.00337x |" in page
-    # the run report's own table and claims (bench.report.paper_comparison, claims_lines)
+    # the run report's own table and claims (bench.report.run_report.paper_comparison, claims_lines)
     missing = "not measured (a plugin is missing or failed)"
     assert f"| Tiny-NeRF | tiny_nerf | 1.5 | {missing} | - | 1808.33 | {missing} | - |" in page
     assert f"ours {missing}" in page

@@ -1,4 +1,4 @@
-"""`bench.capture_pack`: a folder as checksummed bytes and back, nothing written outside the target."""
+"""`bench.sweeps.capture_pack`: a folder as checksummed bytes and back, nothing written outside the target."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from repbench.bench.capture_pack import pack_folder, safe_target, unpack
+from repbench.bench.sweeps.capture_pack import pack_folder, safe_target, unpack
 from repbench.core.errors import InputError
 
 

@@ -1,4 +1,4 @@
-"""bench/distance.py: query points, ground truth and metrics, checked against independent code
+"""bench/harness/distance.py: query points, ground truth and metrics, checked against independent code
 (a sphere's and a box's analytic distance, hand-computed errors), and the harness's call.
 
 Named test_distance_metrics, not test_distance: tests/ has no packages, so pytest needs basenames
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from repbench.bench import report
-from repbench.bench.distance import (
+from repbench.bench.harness.child import measure
+from repbench.bench.harness.distance import (
     NEAR_M,
     ROBOT_RADIUS_M,
     UNIFORM_FRACTION,
@@ -25,7 +25,8 @@ from repbench.bench.distance import (
     score_distance,
     true_distance,
 )
-from repbench.bench.harness import MeasureOptions, measure
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.report import run_report as report
 from repbench.core.analytic import analytic_captures, analytic_ground_truth
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError

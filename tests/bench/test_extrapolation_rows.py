@@ -11,8 +11,9 @@ import _harness_plugins
 import numpy as np
 import pytest
 
-from repbench.bench import report
-from repbench.bench.harness import MeasureOptions, measure
+from repbench.bench.harness.child import measure
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.report import run_report as report
 from repbench.core import metrics
 from repbench.core.captures import CaptureSet
 from repbench.datasets.formats import save_captures

@@ -6,7 +6,7 @@ import itertools
 
 import pytest
 
-from repbench.bench.figures import pyplot, style_size_axes
+from repbench.bench.report.figures import pyplot, style_size_axes
 
 
 @pytest.mark.parametrize(("lo", "hi"), [(0.33, 0.42), (0.28, 0.48), (0.12, 0.9), (1e-3, 30.0)])

@@ -17,14 +17,9 @@ import psutil
 import pytest
 from click.testing import CliRunner
 
-from repbench.bench.harness import (
-    MeasureOptions,
-    PluginJob,
-    _forward_progress,
-    format_report,
-    resolve_class,
-    run_plugin,
-)
+from repbench.bench.harness.child import _forward_progress, resolve_class
+from repbench.bench.harness.job import MeasureOptions, PluginJob
+from repbench.bench.harness.parent import format_report, run_plugin
 from repbench.cli.main import main
 from repbench.core import progress
 from repbench.core import registry as core_registry
@@ -254,7 +249,8 @@ DRIVER = """
 import sys
 sys.path.insert(0, sys.argv[3])
 import _harness_plugins as hp
-from repbench.bench.harness import MeasureOptions, PluginJob, run_plugin
+from repbench.bench.harness.job import MeasureOptions, PluginJob
+from repbench.bench.harness.parent import run_plugin
 job = PluginJob.from_class(hp.HangMap, hp.HangMap.Params())
 run_plugin(job, sys.argv[1], sys.argv[2], MeasureOptions(timeout_s=120),
            lambda name, stage, t: print(stage, flush=True))

@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from repbench.bench.harness import MeasureOptions, geometry_metrics, image_metrics, psnr_summary
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.harness.measurements import geometry_metrics, image_metrics, psnr_summary
 from repbench.core import metrics
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet, GroundTruth

@@ -10,14 +10,9 @@ import numpy as np
 import psutil
 import pytest
 
-from repbench.bench.harness import (
-    RSS_METHOD_HWM,
-    BuildMemory,
-    MeasureOptions,
-    PluginJob,
-    default_memory_limit_bytes,
-    run_plugin,
-)
+from repbench.bench.harness.child import RSS_METHOD_HWM, BuildMemory
+from repbench.bench.harness.job import MeasureOptions, PluginJob
+from repbench.bench.harness.parent import default_memory_limit_bytes, run_plugin
 from repbench.core.analytic import analytic_captures
 from repbench.datasets.formats import save_captures
 

@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from repbench.bench import noise_figure as NF
-from repbench.bench import noise_sweep as NS
-from repbench.bench.executors import Task
-from repbench.bench.harness import MeasureOptions
-from repbench.bench.sweep import SweepInterrupted
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.report import noise_figure as NF
 from repbench.bench.sweep_folder import SweepFolder
+from repbench.bench.sweeps import noise as NS
+from repbench.bench.sweeps.executors import Task
+from repbench.bench.sweeps.grid import SweepInterrupted
 from repbench.cli.main import main
 from repbench.core.errors import InputError
 from repbench.core.registry import load_registry

@@ -18,8 +18,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from repbench.bench.harness import MeasureOptions, PluginJob, run_plugin
-from repbench.bench.report import format_table, render_markdown
+from repbench.bench.harness.job import MeasureOptions, PluginJob
+from repbench.bench.harness.parent import run_plugin
+from repbench.bench.report.run_report import format_table, render_markdown
 from repbench.bench.results import RunFolder, is_failure
 from repbench.bench.sweep_folder import SweepFolder, run_status
 from repbench.core.analytic import analytic_captures

@@ -10,7 +10,10 @@ import numpy as np
 import pytest
 from _mistake_plugins import Float64Render, GoodBall, SidecarSave, SwappedRender, Uint8Render
 
-from repbench.bench.harness import MeasureOptions, PluginJob, image_metrics, run_plugin, save_alone
+from repbench.bench.harness.child import save_alone
+from repbench.bench.harness.job import MeasureOptions, PluginJob
+from repbench.bench.harness.measurements import image_metrics
+from repbench.bench.harness.parent import run_plugin
 from repbench.core.analytic import analytic_captures
 from repbench.core.captures import CaptureSet
 from repbench.core.outputs import PluginOutputError

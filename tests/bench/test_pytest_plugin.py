@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from repbench.bench.harness import MeasureOptions, geometry_metrics
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.harness.measurements import geometry_metrics
 from repbench.core.analytic import analytic_captures
 from repbench.datasets.formats import load_captures, save_captures
 from repbench.plugins.point_cloud import PointCloud

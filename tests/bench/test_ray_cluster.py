@@ -18,10 +18,10 @@ from typing import Any
 import pytest
 from _ray_plugins import Sleepy
 
-from repbench.bench import ray_executor as RE
-from repbench.bench import sweep as S
-from repbench.bench.harness import MeasureOptions
-from repbench.bench.ray_executor import make_ray_executor
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.sweeps import grid as S
+from repbench.bench.sweeps import ray_executor as RE
+from repbench.bench.sweeps.ray_executor import make_ray_executor
 from repbench.core.errors import InputError
 from repbench.plugins.voxel_carving import VoxelCarving
 

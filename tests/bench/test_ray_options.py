@@ -8,10 +8,10 @@ from typing import Any, ClassVar
 import pytest
 from _ray_plugins import Sleepy
 
-from repbench.bench import ray_executor as RE
-from repbench.bench.capture_pack import pack_folder
-from repbench.bench.executors import Task
-from repbench.bench.harness import MeasureOptions, PluginJob
+from repbench.bench.harness.job import MeasureOptions, PluginJob
+from repbench.bench.sweeps import ray_executor as RE
+from repbench.bench.sweeps.capture_pack import pack_folder
+from repbench.bench.sweeps.executors import Task
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
 from repbench.core.resources import Resources

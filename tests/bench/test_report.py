@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from repbench.bench import paper, report
+from repbench.bench.report import paper
+from repbench.bench.report import run_report as report
 from repbench.bench.results import RunFolder, decode_row, encode_row
 from repbench.core.analytic import analytic_captures
 

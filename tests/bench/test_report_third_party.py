@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from repbench.bench import report
+from repbench.bench.report import run_report as report
 from repbench.bench.results import RunFolder
 
 LEFT_OUT = "The paper's table is left out: this run selected none of its plugins ("

@@ -94,7 +94,7 @@ def test_a_render_whose_header_claims_60000_pixels_is_refused_by_name(tmp_path: 
     import struct
     import zlib
 
-    from repbench.bench.report import _render_image
+    from repbench.bench.report.run_report import _render_image
 
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))

@@ -11,8 +11,8 @@ import _harness_plugins as hp
 import pytest
 from click.testing import CliRunner
 
-from repbench.bench import scaling as S
-from repbench.bench.harness import MeasureOptions
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.sweeps import scaling as S
 from repbench.core.analytic import analytic_captures
 from repbench.core.errors import EXIT_BAD_INPUT, InputError
 from repbench.datasets.formats import save_captures
@@ -184,7 +184,7 @@ def test_cli_bad_scaling_options_exit_2(args: list[str], message: str, tmp_path:
 def test_every_setting_is_checked_before_the_first_run(
     views: str | None, sizes: str | None, message: str
 ) -> None:
-    from repbench.bench.scaling import scaling_plan
+    from repbench.bench.sweeps.scaling import scaling_plan
     from repbench.core.errors import InputError
 
     with pytest.raises(InputError, match=message):

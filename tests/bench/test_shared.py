@@ -9,10 +9,11 @@ from typing import Any
 
 import pytest
 
-from repbench.bench import report, sweep_report
+from repbench.bench.report import run_report as report
+from repbench.bench.report import sweep_report
+from repbench.bench.report.tables import Link, markdown_table
 from repbench.bench.results import RunFolder, read_json_object
 from repbench.bench.sweep_folder import SweepFolder
-from repbench.bench.tables import Link, markdown_table
 from repbench.core.errors import InputError
 
 

@@ -12,11 +12,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from repbench.bench import executors, paper
-from repbench.bench import sweep as S
 from repbench.bench import sweep_folder as F
-from repbench.bench import sweep_report as R
-from repbench.bench.harness import MeasureOptions
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.report import paper
+from repbench.bench.report import sweep_report as R
+from repbench.bench.sweeps import executors
+from repbench.bench.sweeps import grid as S
 from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
@@ -491,7 +492,7 @@ def test_cli_timeout_must_be_finite_and_positive(cli: Any, capture_dir: Path, va
 @pytest.fixture
 def limit_aware_harness(monkeypatch: pytest.MonkeyPatch) -> list[int | None]:
     """A run_plugin that takes memory_limit_bytes (as the harness's will) and records it."""
-    from repbench.bench import harness
+    from repbench.bench.harness import parent as harness
 
     real = harness.run_plugin
     seen: list[int | None] = []
@@ -539,7 +540,7 @@ def test_cli_memory_limit_reaches_every_run(
 def test_without_memory_limit_the_harness_default_applies(
     cli: Any, capture_dir: Path, tmp_path: Path, log: Path, limit_aware_harness: list[int | None]
 ) -> None:
-    from repbench.bench import harness
+    from repbench.bench.harness import parent as harness
 
     out = tmp_path / "s"
     res = cli("grid_toy", "--grid", "b=1", "--captures", str(capture_dir), "--out", str(out))

@@ -21,18 +21,17 @@ import _harness_plugins as hp
 import psutil
 import pytest
 
-from repbench.bench.harness import (
+from repbench.bench.harness.job import (
     DEFAULT_TIMEOUT_S,
     EXPECTED_COST_FACTOR,
-    POLL_S,
     WALL_BACKSTOP_FACTOR,
     MeasureOptions,
     PluginJob,
     TimeLimit,
     result_options,
-    run_plugin,
     time_limit,
 )
+from repbench.bench.harness.parent import POLL_S, run_plugin
 from repbench.core.analytic import analytic_captures
 from repbench.core.errors import InputError
 from repbench.core.params import RepParams, param

@@ -78,8 +78,8 @@ def test_the_tree_keeps_the_contract(tmp_path: Path) -> None:
         ("cli/run.py", "import repbench.cli.main  # noqa", "No import cycles between the modules of a layer"),
         # the cycle that sweep_report had: the tables importing the sweep runner back
         (
-            "bench/sweep_report.py",
-            "import repbench.bench.sweep  # noqa",
+            "bench/report/sweep_report.py",
+            "import repbench.bench.sweeps.grid  # noqa",
             "No import cycles between the modules of a layer",
         ),
     ],

@@ -10,8 +10,8 @@ import _harness_plugins as hp
 import pytest
 from click.testing import CliRunner
 
-from repbench.bench import harness
 from repbench.bench import run as bench_run
+from repbench.bench.harness import parent as harness
 from repbench.cli import options
 from repbench.cli.main import main
 from repbench.core import registry as core_registry
@@ -118,7 +118,7 @@ def test_memory_limit_reaches_the_harness(
         return {"name": job.name, "status": "ok", "error": None, "params": job.params}
 
     monkeypatch.setattr(harness, "run_plugin", fake)
-    monkeypatch.setattr("repbench.bench.report.write_report", lambda root: {})
+    monkeypatch.setattr("repbench.bench.report.run_report.write_report", lambda root: {})
     assert (
         _run(
             "--captures", str(captures_dir), *FAST, "--memory-limit", "2G", "--out", str(tmp_path / "a")
@@ -186,7 +186,7 @@ def test_a_report_that_cannot_be_written_keeps_the_rows(
     def full_disk(root: Path) -> None:
         raise OSError(28, "No space left on device", str(root / "report.html"))
 
-    monkeypatch.setattr("repbench.bench.report.write_report", full_disk)
+    monkeypatch.setattr("repbench.bench.report.run_report.write_report", full_disk)
     out = tmp_path / "r"
     res = _run("--captures", str(captures_dir), *FAST, "--out", str(out), "--json")
     assert res.exit_code == EXIT_PLUGIN_FAILED
@@ -249,7 +249,7 @@ def test_report_command_on_a_full_disk_says_so(tmp_path: Path, monkeypatch: pyte
     def full_disk(root: Path) -> None:
         raise OSError(28, "No space left on device", str(root / "report.md"))
 
-    monkeypatch.setattr("repbench.bench.report.write_report", full_disk)
+    monkeypatch.setattr("repbench.bench.report.run_report.write_report", full_disk)
     res = CliRunner().invoke(main, ["report", str(tmp_path / "run")], catch_exceptions=False)
     assert res.exit_code == EXIT_PLUGIN_FAILED
     assert (

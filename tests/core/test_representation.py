@@ -129,7 +129,7 @@ OLD_PROFILES: dict[str, dict[str, dict[str, Any]]] = {
     },
 }
 
-#: bench/sweep.py's RATE_DISTORTION_GRIDS and tsdf's attribute before the presets moved
+#: bench/sweeps/grid.py's RATE_DISTORTION_GRIDS and tsdf's attribute before the presets moved
 OLD_PRESETS: dict[str, dict[str, list[Any]]] = {
     "voxel_carving": {"resolution": [32, 64, 128, 256]},
     "octree": {"resolution_fraction": [0.04, 0.02, 0.01]},

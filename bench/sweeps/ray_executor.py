@@ -30,8 +30,8 @@ from collections.abc import Callable, Generator, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.capture_pack import pack_folder, unpack
-from repbench.bench.sweep_tasks import Executor, Task, failed_row, import_ray
+from repbench.bench.sweeps.capture_pack import pack_folder, unpack
+from repbench.bench.sweeps.tasks import Executor, Task, failed_row, import_ray
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
 from repbench.core.resources import GIB, Resources, build_cpus
@@ -141,7 +141,7 @@ def run_task(
             f"repbench {mine} on node {node}, but the driver runs {driver_version}; install the same version"
         )
         return {"row": None, "error": error, "artifacts": None, "node": node}
-    from repbench.bench.harness import run_plugin
+    from repbench.bench.harness.parent import run_plugin
 
     with tempfile.TemporaryDirectory(prefix="repbench-ray-") as tmp:
         try:
@@ -245,7 +245,7 @@ def _plan(ray: Any, tasks: list[Task], placement: Placement | None) -> list[tupl
     Raises:
         InputError: a run no node can hold (`unplaceable`), or a bad `resources` / device.
     """
-    from repbench.bench.harness import resolve_class
+    from repbench.bench.harness.child import resolve_class
 
     gpus = float(ray.cluster_resources().get("GPU", 0))
     nodes = ray.nodes()

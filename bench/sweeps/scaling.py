@@ -47,11 +47,11 @@ from typing import Any
 
 import numpy as np
 
-from repbench.bench.executors import Executor, Task, executor_for
-from repbench.bench.harness import PluginJob, result_options
+from repbench.bench.harness.job import PluginJob, result_options
 from repbench.bench.run import capture_baselines, plugin_params
-from repbench.bench.sweep import record_results
 from repbench.bench.sweep_folder import SweepFolder, check_out_path, run_status
+from repbench.bench.sweeps.executors import Executor, Task, executor_for
+from repbench.bench.sweeps.grid import record_results
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
 from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEWS
@@ -566,7 +566,7 @@ def _cell(key: str, value: Any) -> str:
 
 def records_markdown(records: Sequence[Mapping[str, Any]]) -> str:
     """Every run: setting, status and the metrics (bytes in MB)."""
-    from repbench.bench.tables import markdown_table
+    from repbench.bench.report.tables import markdown_table
 
     header = [c.replace("_bytes", " MB") for c in RECORD_COLUMNS]
     return markdown_table(header, [[_cell(c, r.get(c)) for c in RECORD_COLUMNS] for r in records])
@@ -574,7 +574,7 @@ def records_markdown(records: Sequence[Mapping[str, Any]]) -> str:
 
 def exponents_markdown(fits: Sequence[Mapping[str, Any]]) -> str:
     """The exponents: one row per plugin and factor, one column per metric."""
-    from repbench.bench.tables import markdown_table
+    from repbench.bench.report.tables import markdown_table
 
     header = ["plugin", "factor", "runs", "train pixels", *(f"k {label}" for _, label, _ in METRICS)]
     body = [
@@ -596,8 +596,8 @@ def _exponent_text(k: Any) -> str:
 
 def write_scaling_report(root: str | Path, info: Mapping[str, Any] | None = None) -> dict[str, Path]:
     """(Re)write scaling.csv/.md, exponents.csv/.md, scaling.png and report.md from the rows."""
+    from repbench.bench.report.scaling_figure import figure_scaling
     from repbench.bench.results import records_csv
-    from repbench.bench.scaling_figure import figure_scaling
     from repbench.core.atomic import write_text
 
     folder = SweepFolder(root)

@@ -23,7 +23,7 @@ from collections.abc import Generator
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.sweep_tasks import RAY_MISSING, Executor, Task, failed_row, import_ray
+from repbench.bench.sweeps.tasks import RAY_MISSING, Executor, Task, failed_row, import_ray
 from repbench.core.errors import InputError
 
 __all__ = [
@@ -50,7 +50,7 @@ def local_executor(
     """
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
-    from repbench.bench.harness import run_plugin
+    from repbench.bench.harness.parent import run_plugin
 
     started = time.time()
     pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="repbench-sweep")
@@ -116,7 +116,7 @@ def executor_for(executor: str | Executor, address: str | None = None) -> Execut
         return executor
     if executor == "ray":
         import_ray()
-        from repbench.bench.ray_executor import make_ray_executor
+        from repbench.bench.sweeps.ray_executor import make_ray_executor
 
         return make_ray_executor(address)
     if executor == "local":

@@ -1,7 +1,7 @@
 """Parameter sweeps: a grid over one plugin's build parameters, resumable, on one capture set.
 
 A sweep expands `--grid name=v1,v2,...` factors into their product, runs every point with
-`bench.harness.run_plugin` (each in its own child process with a time limit) and writes each
+`bench.harness.parent.run_plugin` (each in its own child process with a time limit) and writes each
 run's row as soon as it finishes. Running the same sweep again into the same folder skips the
 runs already there, so an interrupt (Ctrl-C, a killed worker, a lost machine) loses nothing
 that finished. One sweep runs in a folder at a time: it holds the folder's lock
@@ -17,7 +17,7 @@ Folder layout (every file written atomically)::
         .sweep.lock          the lock file of the running sweep
         runs/<run_id>.json   one row per finished run (the harness row plus run_id, factors)
         runs/<run_id>/       that run's run folder: maps/, renders/
-        table1.csv/.md       one row per run (bench.sweep_report)
+        table1.csv/.md       one row per run (bench.report.sweep_report)
         table2.csv/.md       means per non-seed factor combination over ok runs
         heatmap.png          PSNR mean per pair of factors; report.md links it all
 
@@ -47,9 +47,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.executors import Executor, Task, executor_for
-from repbench.bench.harness import result_options
-from repbench.bench.paper import PAPER_GRID
+from repbench.bench.harness.job import result_options
+from repbench.bench.report.paper import PAPER_GRID
+from repbench.bench.report.sweep_report import write_tables
 from repbench.bench.run import capture_baselines, plugin_params
 from repbench.bench.sweep_folder import (
     SweepFolder,
@@ -57,7 +57,7 @@ from repbench.bench.sweep_folder import (
     format_value,
     run_status,
 )
-from repbench.bench.sweep_report import write_tables
+from repbench.bench.sweeps.executors import Executor, Task, executor_for
 from repbench.core.errors import InputError, ParamError
 from repbench.core.representation import Representation
 
@@ -383,7 +383,7 @@ def _sweep_info(
 
 def _todo(spec: SweepSpec, folder: SweepFolder, retry_failed: bool) -> tuple[list[Task], list[str]]:
     """The runs still to do (as tasks) and the ids of those already finished (skipped)."""
-    from repbench.bench.harness import PluginJob
+    from repbench.bench.harness.job import PluginJob
 
     return todo_tasks(
         spec.points(),

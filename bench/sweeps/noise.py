@@ -28,10 +28,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.executors import Task, executor_for
-from repbench.bench.harness import result_options
+from repbench.bench.harness.job import result_options
+from repbench.bench.report.sweep_report import write_tables
 from repbench.bench.run import capture_baselines, plugin_params
-from repbench.bench.sweep import (
+from repbench.bench.sweep_folder import SweepFolder, check_out_path
+from repbench.bench.sweeps.executors import Task, executor_for
+from repbench.bench.sweeps.grid import (
     FORMAT_VERSION,
     SweepResult,
     captures_fingerprint,
@@ -39,8 +41,6 @@ from repbench.bench.sweep import (
     record_results,
     todo_tasks,
 )
-from repbench.bench.sweep_folder import SweepFolder, check_out_path
-from repbench.bench.sweep_report import write_tables
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
 from repbench.datasets.sensor_noise import SensorNoise, parse_noise
@@ -319,7 +319,7 @@ def run_noise_sweep(
 
 def _todo(sweep: NoiseSweep, folder: SweepFolder, retry_failed: bool) -> tuple[list[Task], list[str]]:
     """The runs still to do (level by level) and the ids of those already finished."""
-    from repbench.bench.harness import PluginJob
+    from repbench.bench.harness.job import PluginJob
 
     def job_of(point: Mapping[str, Any]) -> PluginJob:
         cls, params = sweep.plugins[point[PLUGIN_FACTOR]]

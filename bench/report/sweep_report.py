@@ -21,11 +21,17 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.figures import QUALITY_PANELS, pyplot, save_figure, size_and_quality, style_size_axes
-from repbench.bench.paper import PAPER_GRID, PAPER_PLUGIN, paper_psnr, paper_status
+from repbench.bench.report.figures import (
+    QUALITY_PANELS,
+    pyplot,
+    save_figure,
+    size_and_quality,
+    style_size_axes,
+)
+from repbench.bench.report.paper import PAPER_GRID, PAPER_PLUGIN, paper_psnr, paper_status
+from repbench.bench.report.tables import markdown_table
 from repbench.bench.results import records_csv
 from repbench.bench.sweep_folder import SEED_FACTOR, SweepFolder, format_value, run_status
-from repbench.bench.tables import markdown_table
 from repbench.core.atomic import write_text
 from repbench.core.metrics import format_metric
 

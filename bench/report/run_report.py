@@ -19,8 +19,14 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.figures import QUALITY_PANELS, pyplot, save_figure, size_and_quality, style_size_axes
-from repbench.bench.paper import (
+from repbench.bench.report.figures import (
+    QUALITY_PANELS,
+    pyplot,
+    save_figure,
+    size_and_quality,
+    style_size_axes,
+)
+from repbench.bench.report.paper import (
     CLAIMS,
     MB,
     PAPER_NERF_TABLE_TIME_S,
@@ -28,6 +34,7 @@ from repbench.bench.paper import (
     image_size_text,
     paper_caveats,
 )
+from repbench.bench.report.tables import Cell, Link, markdown_table
 from repbench.bench.results import (
     STATUS_NOT_APPLICABLE,
     STATUS_OK,
@@ -35,7 +42,6 @@ from repbench.bench.results import (
     is_failure,
     not_applicable_text,
 )
-from repbench.bench.tables import Cell, Link, markdown_table
 from repbench.core.atomic import write_text
 from repbench.core.errors import InputError
 from repbench.core.metrics import format_metric

@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.figures import pyplot, save_figure
+from repbench.bench.report.figures import pyplot, save_figure
 
 # (metric key, axis label, factor from the record's unit to the axis unit)
 PANELS: tuple[tuple[str, str, float], ...] = (

@@ -16,10 +16,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.figures import pyplot, save_figure
+from repbench.bench.report.figures import pyplot, save_figure
+from repbench.bench.report.sweep_report import table1, table1_markdown, to_csv, write_tables
+from repbench.bench.report.tables import markdown_table
 from repbench.bench.sweep_folder import SweepFolder, format_value, run_status
-from repbench.bench.sweep_report import table1, table1_markdown, to_csv, write_tables
-from repbench.bench.tables import markdown_table
 from repbench.core.atomic import write_text
 from repbench.core.metrics import format_metric
 

@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.paper import MB  # decimal MB, as the paper and the tables count
+from repbench.bench.report.paper import MB  # decimal MB, as the paper and the tables count
 from repbench.core.atomic import atomic_path
 
 
