@@ -39,6 +39,7 @@ import io
 import json
 import math
 import os
+import statistics
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,26 @@ def decode_row(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def upgrade_row(row: dict[str, Any]) -> dict[str, Any]:
+    """A row of an older harness in today's fields (a current row comes back as it is).
+
+    Rows written before the harness measured the per-view mean had "psnr" as the pooled PSNR
+    and neither "psnr_pooled" nor "psnr_std". Their "psnr" moves to "psnr_pooled"; the mean and
+    its sample standard deviation (ddof 1; None for one view) come from "psnr_views" when those
+    are all finite, else both are None, so an old run is never shown with a mean it did not
+    measure.
+    """
+    if "psnr" not in row or "psnr_pooled" in row or "psnr_std" in row:
+        return row
+    views = row.get("psnr_views")
+    vals = [float(v) for v in views if isinstance(v, int | float)] if isinstance(views, list) else []
+    out = {**row, "psnr_pooled": row["psnr"], "psnr": None, "psnr_std": None}
+    if vals and all(math.isfinite(v) for v in vals):
+        out["psnr"] = statistics.fmean(vals)
+        out["psnr_std"] = statistics.stdev(vals) if len(vals) >= 2 else None
+    return out
+
+
 def rows_to_csv(rows: list[dict[str, Any]]) -> str:
     """CSV text of `COLUMNS` (inf written as "inf", missing as empty, params as JSON)."""
     return records_csv(rows, COLUMNS)
@@ -283,14 +304,15 @@ def csv_cell(value: Any, text: Callable[[Any], str] = str) -> str:
 
 
 def read_row(path: Path, what: str) -> dict[str, Any]:
-    """One result row from `path`, checked against `run_schema.Row`, infinities restored.
+    """One result row from `path`, checked against `run_schema.Row`, infinities restored and
+    an older harness's fields upgraded (`upgrade_row`): every reader of rows goes through it.
 
     Raises:
         InputError: not JSON, not an object, or a field of the wrong type or range.
     """
     row = read_json_object(path, what)
     validate(Row, row, path)
-    return decode_row(row)
+    return upgrade_row(decode_row(row))
 
 
 def read_json_object(path: Path, what: str, *, missing_ok: bool = False) -> dict[str, Any]:

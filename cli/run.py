@@ -31,7 +31,7 @@ from repbench.bench.run import (
 from repbench.cli import options as opts
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
-from repbench.core.atomic import _finite
+from repbench.core.atomic import finite_or_none
 from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
 
 
@@ -107,7 +107,7 @@ def _print_results(run_dir: Path, rows: list[dict[str, Any]], as_json: bool) -> 
 def results_json(run_dir: Path, rows: list[dict[str, Any]]) -> str:
     """The rows as strict JSON (infinite values null and listed under "infinite")."""
     doc = {"run_dir": str(run_dir), "results": [encode_row(r) for r in rows]}
-    return json.dumps(_finite(doc), indent=2, default=str)
+    return json.dumps(finite_or_none(doc), indent=2, default=str)
 
 
 @click.command("report")

@@ -45,7 +45,7 @@ from repbench.bench.sweeps.scaling import (
 from repbench.cli import options as opts
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
-from repbench.core.atomic import _finite
+from repbench.core.atomic import finite_or_none
 from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError, ParamError
 from repbench.core.registry import Registry
 
@@ -335,7 +335,7 @@ def _finish(folders: list[Path], as_json: bool) -> None:
             click.echo(f"all runs: {root / 'table1.md'}; report: {root / 'report.md'}\n")
     if as_json:
         doc: Any = docs[0] if len(docs) == 1 else {"sweeps": docs}
-        click.echo(json.dumps(_finite(doc), indent=2, default=str))
+        click.echo(json.dumps(finite_or_none(doc), indent=2, default=str))
     if failed:
         sys.exit(EXIT_PLUGIN_FAILED)
 
@@ -462,7 +462,7 @@ def _noise_sweep(
     records = noise_records(result.rows, SweepFolder(result.folder).read_info())
     if settings.as_json:
         doc = {"folder": str(result.folder), "noise": records, "paths": {k: str(v) for k, v in paths.items()}}
-        click.echo(json.dumps(_finite(doc), indent=2, default=str))
+        click.echo(json.dumps(finite_or_none(doc), indent=2, default=str))
     else:
         click.echo(noise_markdown(records))
         click.echo(

@@ -96,17 +96,21 @@ def write_text(path: str | os.PathLike[str], text: str) -> Path:
 
 def write_json(path: str | os.PathLike[str], obj: Any) -> Path:
     """Write `obj` as indented JSON to `path` atomically (NaN and inf are written as null)."""
-    return write_text(path, json.dumps(_finite(obj), indent=2, sort_keys=False) + "\n")
+    return write_text(path, json.dumps(finite_or_none(obj), indent=2, sort_keys=False) + "\n")
 
 
-def _finite(obj: Any) -> Any:
-    # strict JSON has no NaN/Infinity; readers in other languages reject them
+def finite_or_none(obj: Any) -> Any:
+    """`obj` with every NaN and infinite float, in nested dicts, lists and tuples, as None.
+
+    Strict JSON has no NaN or Infinity, and readers in other languages reject them; tuples
+    come back as lists.
+    """
     if isinstance(obj, float) and (obj != obj or obj in (float("inf"), float("-inf"))):
         return None
     if isinstance(obj, dict):
-        return {k: _finite(v) for k, v in obj.items()}
+        return {k: finite_or_none(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
+        return [finite_or_none(v) for v in obj]
     return obj
 
 

@@ -26,7 +26,7 @@ import torch
 from numpy.typing import NDArray
 
 from repbench.core import progress
-from repbench.core.atomic import _finite
+from repbench.core.atomic import finite_or_none
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
@@ -39,7 +39,7 @@ T = TypeVar("T")
 
 #: non-finite floats to None in nested dicts and lists: JSON has no NaN, and the metadata must
 #: stay readable by other languages (the core's own rule, one copy)
-finite = _finite
+finite = finite_or_none
 
 
 # ------------------------------------------------------------------ device

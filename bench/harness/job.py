@@ -136,7 +136,7 @@ class MeasureOptions:
             many as `query_points`.
     """
 
-    timeout_s: float | None = 900.0
+    timeout_s: float | None = DEFAULT_TIMEOUT_S["quick"]
     limit_profile: str | None = None
     backstop_factor: float = WALL_BACKSTOP_FACTOR
     query_points: int = 1_000_000

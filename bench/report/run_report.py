@@ -14,7 +14,6 @@ import base64
 import html
 import math
 import os
-import statistics
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -79,27 +78,12 @@ def _status_short(row: dict[str, Any]) -> Cell:
     return "not applicable" if row.get("status") == STATUS_NOT_APPLICABLE else _status(row)
 
 
-def psnr_summary(row: dict[str, Any]) -> tuple[float | None, float | None, float | None]:
-    """(mean of per-view PSNR, its spread, pooled PSNR) of a row, in dB.
-
-    Rows of the current harness carry `psnr` (the mean), `psnr_std` and `psnr_pooled`. In rows
-    of older runs `psnr` was the pooled value and there is no `psnr_pooled`: then the mean and
-    sample standard deviation come from `psnr_views` (when it has finite values) and `psnr` is
-    shown as pooled, so an old run is not labelled with a mean it never measured.
-    """
-    if "psnr_pooled" in row or "psnr_std" in row:
-        return _num(row, "psnr"), _num(row, "psnr_std"), _num(row, "psnr_pooled")
-    views = row.get("psnr_views")
-    vals = [float(v) for v in views if isinstance(v, int | float)] if isinstance(views, list) else []
-    if not vals or not all(math.isfinite(v) for v in vals):
-        return None, None, _num(row, "psnr")
-    std = statistics.stdev(vals) if len(vals) >= 2 else None
-    return statistics.fmean(vals), std, _num(row, "psnr")
-
-
 def _psnr_headline(row: dict[str, Any]) -> Cell:
-    """Mean of the per-view PSNR "± std" (the spread over test views), "(collapsed)" flagged."""
-    mean, std, _ = psnr_summary(row)
+    """Mean of the per-view PSNR "± std" (the spread over test views), "(collapsed)" flagged.
+
+    The row is in today's fields: an older run's rows were upgraded when read
+    (`results.upgrade_row`)."""
+    mean, std = _num(row, "psnr"), _num(row, "psnr_std")
     text = format_metric(mean, 2)
     if std is not None and text != "-":
         text += f" ± {format_metric(std, 2)}"
@@ -114,7 +98,7 @@ def _psnr_extrap(row: dict[str, Any]) -> Cell:
 
 
 def _psnr_pooled(row: dict[str, Any]) -> Cell:
-    return format_metric(psnr_summary(row)[2], 2)
+    return format_metric(_num(row, "psnr_pooled"), 2)
 
 
 def _over_baseline(row: dict[str, Any]) -> Cell:

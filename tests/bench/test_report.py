@@ -16,7 +16,7 @@ from PIL import Image
 
 from repbench.bench.report import paper
 from repbench.bench.report import run_report as report
-from repbench.bench.results import RunFolder, decode_row, encode_row
+from repbench.bench.results import RunFolder, decode_row, encode_row, upgrade_row
 from repbench.core.analytic import analytic_captures
 
 MB = 1_000_000
@@ -332,7 +332,8 @@ def _rich_row() -> dict[str, object]:
 
 
 def test_tables_show_mean_std_pooled_whole_geometry_memory_and_map_links() -> None:
-    rows = [_rich_row(), _row("old_row", 1.0, 1.0, psnr=20.0)]  # an older row lacks the new fields
+    # an older row lacks the new fields; the reader upgrades it (`upgrade_row`)
+    rows = [_rich_row(), upgrade_row(_row("old_row", 1.0, 1.0, psnr=20.0))]
     tables = {title: t for title, t, _ in report.result_tables(rows)}
     header, body = tables["Held-out views"]
     cells = dict(zip(header, body[0], strict=True))
@@ -355,15 +356,31 @@ def test_tables_show_mean_std_pooled_whole_geometry_memory_and_map_links() -> No
     assert report.map_link({"map_file": "../x.ply"}) == "../x.ply"
 
 
+def _psnr(row: dict[str, object]) -> tuple[object, object, object]:
+    return row["psnr"], row["psnr_std"], row["psnr_pooled"]
+
+
 def test_an_older_row_gets_its_mean_and_spread_from_psnr_views() -> None:
-    old = _row("old", 1.0, 1.0, psnr=21.0, psnr_views=[20.0, 22.0, 24.0])
-    assert report.psnr_summary(old) == (22.0, 2.0, 21.0)
+    old = upgrade_row(_row("old", 1.0, 1.0, psnr=21.0, psnr_views=[20.0, 22.0, 24.0]))
+    assert _psnr(old) == (22.0, 2.0, 21.0)
     assert report._psnr_headline(old) == "22.00 ± 2.00"
-    assert report.psnr_summary(_row("one", 1.0, 1.0, psnr=20.0, psnr_views=[20.0])) == (20.0, None, 20.0)
-    perfect = _row("perfect", 1.0, 1.0, psnr=math.inf, psnr_views=[math.inf, 30.0])
-    assert report.psnr_summary(perfect) == (None, None, math.inf)
+    assert _psnr(upgrade_row(_row("one", 1.0, 1.0, psnr=20.0, psnr_views=[20.0]))) == (20.0, None, 20.0)
+    perfect = upgrade_row(_row("perfect", 1.0, 1.0, psnr=math.inf, psnr_views=[math.inf, 30.0]))
+    assert _psnr(perfect) == (None, None, math.inf)
     new = _row("new", 1.0, 1.0, psnr=22.0, psnr_std=0.5, psnr_pooled=21.5, psnr_views=[1.0, 2.0])
-    assert report.psnr_summary(new) == (22.0, 0.5, 21.5)  # the harness's own fields win
+    assert upgrade_row(new) == new  # the harness's own fields win
+    no_images = _row("points_only", 1.0, 1.0)
+    assert upgrade_row(no_images) == no_images
+
+
+def test_the_row_reader_upgrades_an_older_row_once(tmp_path: Path) -> None:
+    folder = RunFolder(tmp_path / "run")
+    folder.create()
+    folder.write_result(_row("old", 1.0, 1.0, psnr=21.0, psnr_views=[20.0, 22.0, 24.0]))
+    (row,) = folder.read_rows()
+    assert _psnr(row) == (22.0, 2.0, 21.0)
+    folder.write_result(row)  # written back in today's fields, it reads the same
+    assert _psnr(folder.read_rows()[0]) == (22.0, 2.0, 21.0)
 
 
 def test_per_view_psnr_table() -> None:

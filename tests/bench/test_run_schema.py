@@ -31,9 +31,11 @@ def _folder(
 
 
 def test_a_good_folder_reads(tmp_path: Path) -> None:
-    folder = RunFolder(_folder(tmp_path, row={**GOOD_ROW, "psnr": None, "infinite": ["psnr"]}))
+    perfect = {**GOOD_ROW, "psnr": None, "psnr_pooled": None, "infinite": ["psnr", "psnr_pooled"]}
+    folder = RunFolder(_folder(tmp_path, row=perfect))
     assert folder.read_run_info()["profile"] == "smoke"
-    assert folder.read_rows()[0]["psnr"] == float("inf")  # the encoded infinity comes back
+    row = folder.read_rows()[0]
+    assert row["psnr"] == row["psnr_pooled"] == float("inf")  # the encoded infinities come back
 
 
 @pytest.mark.parametrize(
