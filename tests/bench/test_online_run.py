@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from repbench.bench.online_report import batch_table, figure_curves, latency_table, markdown_section
-from repbench.bench.online_run import OnlineOptions, measure_online, not_online
+from repbench.bench.report.online import batch_table, figure_curves, latency_table, markdown_section
+from repbench.bench.harness.online import OnlineOptions, measure_online, not_online
 from repbench.core import registry as _registry
 from repbench.core.analytic import analytic_captures
 from repbench.core.captures import CaptureSet
