@@ -13,8 +13,8 @@ import math
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.report.figures import pyplot, save_figure
 from repbench.bench.harness.streaming import CLOCKS
+from repbench.bench.report.figures import pyplot, save_figure
 
 #: the anytime curves' panels: (checkpoint key, axis label, factor to the axis unit)
 CURVES: tuple[tuple[str, str, float], ...] = (

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from repbench.bench.report.online import batch_table, figure_curves, latency_table, markdown_section
 from repbench.bench.harness.online import OnlineOptions, measure_online, not_online
+from repbench.bench.report.online import batch_table, figure_curves, latency_table, markdown_section
 from repbench.core import registry as _registry
 from repbench.core.analytic import analytic_captures
 from repbench.core.captures import CaptureSet
@@ -24,12 +24,20 @@ def path_captures() -> CaptureSet:
     return caps
 
 
-def test_tsdf_streamed_under_both_clocks_matches_its_batch_map(path_captures: CaptureSet, tmp_path: Path) -> None:
+def test_tsdf_streamed_under_both_clocks_matches_its_batch_map(
+    path_captures: CaptureSet, tmp_path: Path
+) -> None:
     cls = _registry.load_registry().get("tsdf")
     stages: list[str] = []
     out: dict[str, object] = {}
     rep = measure_online(
-        cls, cls.Params(), path_captures, tmp_path, OnlineOptions(checkpoint_frames=4, fps=1.0), out, stages.append
+        cls,
+        cls.Params(),
+        path_captures,
+        tmp_path,
+        OnlineOptions(checkpoint_frames=4, fps=1.0),
+        out,
+        stages.append,
     )
     assert stages == ["stream fast", "stream realtime", "batch baseline"]
     online = out["online"]
@@ -41,7 +49,9 @@ def test_tsdf_streamed_under_both_clocks_matches_its_batch_map(path_captures: Ca
     # integrating every train frame is the batch map: no difference in any headline metric
     assert online["delta"] and all(abs(v) < 1e-9 for v in online["delta"].values()), online["delta"]
     series = json.loads((tmp_path / online["series_file"]).read_text())
-    assert [c["frames"] for c in series["fast"]["checkpoints"]] == [4, 8, n][: len(series["fast"]["checkpoints"])]
+    assert [c["frames"] for c in series["fast"]["checkpoints"]] == [4, 8, n][
+        : len(series["fast"]["checkpoints"])
+    ]
     assert len(series["realtime"]["frames"]) == n and series["realtime"]["dropped"] == []
     assert rep.query(path_captures.bounds.mean(0, keepdims=True)).shape == (1,)
     row = {"name": "tsdf", **out}
