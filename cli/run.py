@@ -29,6 +29,7 @@ from repbench.bench.run import (
     write_report_or_reason,
 )
 from repbench.cli import options as opts
+from repbench.cli.online import online_from_options, online_options
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
 from repbench.core.atomic import finite_or_none
@@ -43,6 +44,7 @@ from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
 @opts.set_option
 @opts.profile_option("quick", "quick: the whole run in minutes on a 2-core CPU; paper: the paper's protocol.")
 @opts.limit_options("plugin")
+@online_options
 @opts.out_option("Run folder (default: runs/<timestamp>).")
 @opts.json_option("Print the results as JSON on stdout.")
 @opts.input_errors_exit_2
@@ -54,16 +56,26 @@ def run_cmd(
     profile: str,
     timeout: float | None,
     memory_limit: int | None,
+    online: bool,
+    clock: str | None,
+    fps: float | None,
+    checkpoint_every: int | None,
+    batch_baseline: bool | None,
     out: Path | None,
     as_json: bool,
 ) -> None:
-    """Build and measure every registered representation on one capture set."""
+    """Build and measure every registered representation on one capture set.
+
+    With --online each map is built frame by frame along the capture's path instead (the
+    plugins without an online mode are `not applicable`).
+    """
     registry = _registry.load_registry()
     classes = select_plugins(registry, plugins)
     overrides = opts.group_sets(sets, list(classes), registry, "run")
     params = {n: plugin_params(cls, profile, overrides[n]) for n, cls in classes.items()}
     check_cuda_devices(params)
-    options = MeasureOptions.for_profile(profile, timeout)
+    streaming = online_from_options(online, clock, fps, checkpoint_every, batch_baseline)
+    options = MeasureOptions.for_profile(profile, timeout, online=streaming)
     run_dir = out if out is not None else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
     check_can_create(run_dir)
     try:

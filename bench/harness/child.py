@@ -35,6 +35,7 @@ from repbench.bench.harness.measurements import (
     geometry_metrics,
     image_metrics,
 )
+from repbench.bench.harness.online import measure_online, not_online
 from repbench.bench.results import NOT_APPLICABLE_KEY
 from repbench.core import metrics
 from repbench.core.representation import Representation
@@ -271,16 +272,32 @@ def measure(
         out[NOT_APPLICABLE_KEY] = reason  # no build, so no number: the row says why instead
         return
 
-    enter("build")
-    rep = rep_cls(params)
+    if options.online is not None:
+        reason = not_online(rep_cls)
+        if reason is not None:
+            out[NOT_APPLICABLE_KEY] = reason
+            return
     memory = BuildMemory()
-    out["baseline_rss_bytes"] = memory.start()
-    wall0, cpu0 = time.perf_counter(), _rusage_cpu()
-    rep.build(train)
-    out["build_s"] = time.perf_counter() - wall0
-    out["cpu_s"] = _rusage_cpu() - cpu0
-    # the build's high-water mark: the loaded captures (the baseline) plus what build needed
-    out["peak_rss_bytes"] = memory.peak()
+    if options.online is not None:
+        out["baseline_rss_bytes"] = memory.start()
+
+        def streamed() -> None:
+            # the streams' high-water mark, before the batch baseline builds its own map
+            out["peak_rss_bytes"] = memory.peak()
+
+        rep = measure_online(
+            rep_cls, params, captures, run_dir, options.online, out, enter, options.seed, streamed
+        )
+    else:
+        enter("build")
+        rep = rep_cls(params)
+        out["baseline_rss_bytes"] = memory.start()
+        wall0, cpu0 = time.perf_counter(), _rusage_cpu()
+        rep.build(train)
+        out["build_s"] = time.perf_counter() - wall0
+        out["cpu_s"] = _rusage_cpu() - cpu0
+        # the build's high-water mark: the loaded captures (the baseline) plus what build needed
+        out["peak_rss_bytes"] = memory.peak()
     out["rss_method"] = memory.method
     out["build_info"] = rep.build_info()
 

@@ -20,6 +20,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from repbench.bench.harness.online import OnlineOptions
 from repbench.core.errors import InputError
 from repbench.core.representation import PROFILES, Representation
 from repbench.core.resources import Resources, build_cpus
@@ -134,6 +135,8 @@ class MeasureOptions:
         distance_points: points for the distance metrics of a `Distance` map (half uniform in
             the bounds, half within 10 cm of the seen surface: `bench.harness.distance`); None: as
             many as `query_points`.
+        online: stream each plugin's train frames instead of a batch build
+            (`bench.harness.online`); None: a batch run.
     """
 
     timeout_s: float | None = DEFAULT_TIMEOUT_S["quick"]
@@ -146,6 +149,7 @@ class MeasureOptions:
     fscore_fraction: float = 0.01
     seed: int = 0
     distance_points: int | None = None
+    online: OnlineOptions | None = None
 
     @classmethod
     def for_profile(cls, profile: str, timeout_s: float | None = None, **fields: Any) -> MeasureOptions:

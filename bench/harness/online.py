@@ -87,12 +87,15 @@ def measure_online(
     out: dict[str, Any],
     enter: Callable[[str], None],
     seed: int = 0,
+    streamed: Callable[[], None] | None = None,
 ) -> Representation[Any]:
     """Stream the train frames into a new `rep_cls(params)` per clock; fill `out`; return the last map.
 
     Fills "online" ({clock: summary, "series_file", "batch", "delta"}), "build_s" (the last
     clock's mapper seconds: the integration time, checkpoints excluded) and "cpu_s" (its
-    integration CPU seconds). The caller measures the returned map as it measures a batch one.
+    integration CPU seconds). `streamed` is called when the streams are done, before the
+    batch baseline (the caller reads its memory high-water mark there). The caller measures
+    the returned map as it measures a batch one.
     """
     scorer = CheckpointScorer(captures, CheckpointOptions(test_views=options.checkpoint_views, seed=seed))
     online: dict[str, Any] = {}
@@ -114,6 +117,8 @@ def measure_online(
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, series)
     online["series_file"] = str(path.relative_to(run_dir))
+    if streamed is not None:
+        streamed()
     if options.batch_baseline:
         enter("batch baseline")
         final = CheckpointScorer(

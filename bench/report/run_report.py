@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from repbench.bench.report import online
 from repbench.bench.report.figures import (
     QUALITY_PANELS,
     pyplot,
@@ -690,6 +691,7 @@ def write_figures(folder: RunFolder, rows: list[dict[str, Any]]) -> dict[str, Pa
         ),
         "pareto": figure_pareto(rows, fdir / "pareto.png"),
         "views": figure_views(folder, rows, list(info.get("render_views", [])), fdir / "views.png"),
+        "online": online.figure_curves(folder.root, rows, fdir / "online.png"),
     }
     return {k: v for k, v in made.items() if v is not None}
 
@@ -699,6 +701,7 @@ FIGURE_TITLES = {
     "build_time": "Build time, log scale (bars: ours; red marks: the paper)",
     "pareto": "Size against quality",
     "views": "Held-out views: ground truth, then every representation",
+    "online": "Online mapping: quality at checkpoints (against frames and mapper seconds), memory, size, latency",
 }
 
 
@@ -816,6 +819,7 @@ def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
         out += [f"### {title}", "", markdown_table(*table), "", note, ""]
     if ctx["per_view"] is not None:
         out += ["### PSNR per held-out view (dB)", "", markdown_table(*ctx["per_view"]), ""]
+    out += online.markdown_section(rows, None)
     skipped = [r for r in rows if r.get("status") == STATUS_NOT_APPLICABLE]
     if skipped:
         out += ["Not applicable (not built):", ""]
@@ -870,6 +874,7 @@ def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
         parts += [f"<h3>{esc(title)}</h3>", _html_table(*table), f"<p>{esc(note)}</p>"]
     if ctx["per_view"] is not None:
         parts += ["<h3>PSNR per held-out view (dB)</h3>", _html_table(*ctx["per_view"])]
+    parts += online.html_section(rows, None)
     parts += _not_applicable_html(rows)
     failed = [r for r in rows if is_failure(r)]
     if failed:
