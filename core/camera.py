@@ -122,7 +122,7 @@ class Camera:
 ROTATE_CHUNK = 1 << 16
 
 
-def rotate_rows(points: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
+def rotate_rows(points: NDArray[np.float64], m: NDArray[np.floating]) -> NDArray[np.float64]:
     """`points @ m` for (N, 3) float64 rows and a (3, 3) matrix, bit-identical, fast on a busy CPU.
 
     Two NumPy/OpenBLAS costs of this tiny product, measured on a loaded 2-core machine: a
