@@ -10,7 +10,8 @@ Per plugin and frame size it prints the median, p95 and max wall milliseconds of
 `integrate`, the median CPU milliseconds (all threads, `time.process_time`), and the slope of
 the wall latency against the frame index (a least-squares line over the frames after the
 first `--skip`, ms per frame, with the line's change over the series in %: what "latency does
-not grow with the map" means in numbers). poisson_mesh's `integrate` only merges the cloud;
+not grow with the map" means in numbers; the CPU series' slope beside it, less noisy on a
+shared machine). poisson_mesh's `integrate` only merges the cloud;
 its lazy solve is timed once after the last frame (`solve_ms`), since an online run pays it
 at every checkpoint that asks for the mesh.
 
@@ -59,13 +60,17 @@ def params_for(name: str, fraction: float) -> dict[str, Any]:
     }[name]
 
 
-def series(name: str, captures: Any, fraction: float) -> dict[str, Any]:
-    """Integrate every view of `captures` into a fresh map of plugin `name`, timing each frame."""
+def series(name: str, captures: Any, fraction: float, extra: dict[str, str]) -> dict[str, Any]:
+    """Integrate every view of `captures` into a fresh map of plugin `name`, timing each frame.
+
+    `extra`: more parameters as strings (`--set`), parsed by the plugin's `Params`.
+    """
     from repbench.core.incremental import stream_frames, stream_header
     from repbench.core.registry import load_registry
 
     cls = load_registry().get(name)
-    rep = cls(cls.Params(**params_for(name, fraction)))
+    given = {k: str(v) for k, v in params_for(name, fraction).items()}
+    rep = cls(cls.Params.from_strings({**given, **extra}))
     rep.begin(stream_header(captures))
     wall, cpu = [], []
     for frame in stream_frames(captures, np.arange(captures.num_views)):
@@ -87,7 +92,9 @@ def summary(s: dict[str, Any], skip: int) -> dict[str, float]:
     k = np.arange(len(wall))[skip:]
     slope, icpt = np.polyfit(k, wall[skip:], 1)
     fit0, fit1 = icpt + slope * k[0], icpt + slope * k[-1]
+    cpu_slope = float(np.polyfit(k, cpu[skip:], 1)[0])
     return {
+        "cpu_slope_ms_per_frame": cpu_slope,
         "median_ms": float(np.median(wall)),
         "p95_ms": float(np.percentile(wall, 95)),
         "max_ms": float(wall.max()),
@@ -110,10 +117,13 @@ def main() -> None:
     ap.add_argument("--fraction", type=float, default=0.01, help="cell edge / bounds (default 0.01)")
     ap.add_argument("--skip", type=int, default=2, help="first frames left out of the slope fit")
     ap.add_argument("--json", default="", help="write the per-frame series and summaries here")
+    ap.add_argument(
+        "--set", action="append", default=[], help="plugin.param=value, e.g. octree.discretize=true"
+    )
     args = ap.parse_args()
 
     print(f"CPU: {cpu_model()}; {os.cpu_count()} cores visible; load average {os.getloadavg()}")
-    print(f"frames: {args.frames} per stream, resolution {args.fraction:g} of the bounds")
+    print(f"frames: {args.frames} per stream, resolution {args.fraction:g} of the bounds; set {args.set}")
     result: dict[str, Any] = {
         "cpu": cpu_model(),
         "frames": args.frames,
@@ -122,20 +132,25 @@ def main() -> None:
     }
     header = (
         f"{'group':>9} {'plugin':>14} {'median':>8} {'p95':>8} {'max':>8} {'cpu med':>8} "
-        f"{'slope ms/fr':>11} {'change':>7} {'derive':>8}"
+        f"{'slope ms/fr':>11} {'change':>7} {'cpu slope':>9} {'derive':>8}"
     )
     for size in args.sizes.split(","):
         w, h = (int(v) for v in size.split("x"))
         caps = analytic_captures("sphere", size=0.5, views=args.frames, width=w, height=h)
         print(f"\n{header}")
         for name in args.plugins.split(","):
-            s = series(name, caps, args.fraction)
+            extra = {
+                k.split(".", 1)[1]: v
+                for k, v in (item.split("=", 1) for item in args.set)
+                if k.split(".", 1)[0] == name
+            }
+            s = series(name, caps, args.fraction, extra)
             m = summary(s, args.skip)
             result["runs"][f"{size}/{name}"] = {**m, "wall_s": s["wall_s"], "cpu_s": s["cpu_s"]}
             print(
                 f"{size:>9} {name:>14} {m['median_ms']:8.1f} {m['p95_ms']:8.1f} {m['max_ms']:8.1f} "
                 f"{m['cpu_median_ms']:8.1f} {m['slope_ms_per_frame']:11.3f} "
-                f"{m['change_over_series_pct']:6.0f}% {m['derive_ms']:8.0f}",
+                f"{m['change_over_series_pct']:6.0f}% {m['cpu_slope_ms_per_frame']:9.3f} {m['derive_ms']:8.0f}",
                 flush=True,
             )
     print(

@@ -19,9 +19,13 @@ camera and the map must answer between them. A plugin opts in by implementing tw
 `header` is the capture set with zero views (`stream_header`): bounds, near/far, background,
 image size (`header.image_size`) and metadata, no pixels. Between frames `query`, `size`,
 `save` and the other capabilities the plugin has answer on what has been integrated so far;
-with zero frames they answer "empty" (occupancy 0, no surface points, the background colour),
-never an error. The conformance suite checks that `integrate_all` of the train frames gives the
-map `build` gives, within the plugin's `incremental_tolerance`.
+with zero frames they answer "empty", never an error: one "no evidence" occupancy everywhere
+(0 free, or 0.5 unknown), `surface_points(n)` of shape (0, 3), renders of the header's
+background with NaN depth, `distance` +inf (no obstacle known), and a file `load` reads back.
+Keep `integrate`'s cost set by the frame, not by the map: derive what the queries need
+(meshes, trees, distance fields) lazily, on the first call after new frames. The conformance
+suite checks that `integrate_all` of the train frames gives the map `build` gives, within the
+plugin's `incremental_tolerance`, the empty answers, and that a refused frame changes nothing.
 """
 
 from __future__ import annotations
