@@ -128,8 +128,8 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
     Params = TinyNeRFParams
     #: why there is no online mode (`begin` / `integrate`); the harness's `not_applicable` reason
     online_not_applicable: ClassVar[str] = (
-        "tiny_nerf has no online mode: its fast mode samples inside the visual hull of all the "
-        "train masks, which does not exist until the last frame, and its 8-layer 256-wide MLP "
+        "its fast mode samples inside the visual hull of all the train masks, which does not "
+        "exist until the last frame, and its 8-layer 256-wide MLP "
         "costs about 0.3 CPU s a 512-ray step on the 2-core CPU, under one step per frame of a "
         "10 Hz stream (hash_nerf's online mapper takes about 0.08 s a step)"
     )
@@ -190,15 +190,12 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
         """
         p = self.params
         train = captures.train_set()
-        dev = N.resolve_device(p.device)
-        self.bf16 = p.precision == "bf16" or (
-            p.precision == "auto" and p.mode == "fast" and N.bf16_supported(dev)
-        )
+        # bf16 is "auto" only in fast mode: the reference mode is the paper's fp32 recipe
+        st = N.setup(p.device, p.precision, p.near, p.far, train, bf16_auto=p.mode == "fast")
+        dev, self.bf16, near, far = st.device, st.bf16, st.near, st.far
         with N.torch_threads(p.threads):
             torch.manual_seed(p.seed)
             lo, hi = train.bounds
-            near = p.near or float(train.near)
-            far = p.far or float(train.far)
             grid, self.masks_used, self.sampling = self._hull(train, dev)
             self.scene = _scene(lo, hi, near, far, train.background, grid, dev)
             self.model = TinyNeRF(p.num_freqs, 1.0 / self.scene.half).to(dev)
