@@ -280,6 +280,8 @@ class Distance(Protocol):
 
         Returns:
             (N,) float32 metres, finite; >= 0 unless the plugin is signed (see the class doc).
+            An empty map (an `Incremental` one before its first frame) answers +inf: no
+            obstacle is known.
 
         Raises:
             InputError: `points` is not (N, 3) or not finite; the message names the argument.

@@ -91,9 +91,9 @@ def measure_online(
 ) -> Representation[Any]:
     """Stream the train frames into a new `rep_cls(params)` per clock; fill `out`; return the last map.
 
-    Fills "online" ({clock: summary, "series_file", "batch", "delta"}), "build_s" (the last
-    clock's mapper seconds: the integration time, checkpoints excluded) and "cpu_s" (its
-    integration CPU seconds). `streamed` is called when the streams are done, before the
+    Fills "online" ({clock: summary, "series_file", "batch", "final", "delta"}), "build_s"
+    (the last clock's integration seconds, the sum of its frames' latencies: checkpoints and
+    waits for frames excluded) and "cpu_s" (their CPU seconds). `streamed` is called when the streams are done, before the
     batch baseline (the caller reads its memory high-water mark there). The caller measures
     the returned map as it measures a batch one.
     """
@@ -111,7 +111,9 @@ def measure_online(
         result = feed(rep, captures, stream, scorer, size=rep.size)
         series[clock] = result.to_json()
         online[clock] = result.summary()
-        out["build_s"] = online[clock]["mapper_s"]
+        # the build time of an online map is its integration time (the realtime clock's
+        # waits for frames to arrive are in online[clock]["mapper_s"])
+        out["build_s"] = math.fsum(f.latency_s for f in result.frames)
         out["cpu_s"] = math.fsum(f.cpu_s for f in result.frames)
     path = run_dir / SERIES_DIR / f"{rep_cls.name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -158,7 +158,7 @@ def figure_curves(run_dir: Path, rows: list[dict[str, Any]], path: Path) -> Path
                 axes[1][j].plot([p[1] for p in pts], [p[2] for p in pts], marker=".", label=name)
             axes[0][j].set_title(label, fontsize=8)
             axes[0][j].set_xlabel("frames integrated")
-            axes[1][j].set_xlabel("mapper seconds")
+            axes[1][j].set_xlabel("mapper clock, s")
         frames = s.get("frames", [])
         k = list(range(1, len(frames) + 1))
         axes[0][-2].plot(k, [f["rss_bytes"] / 1e6 for f in frames], label=name)
