@@ -8,16 +8,22 @@ A plugin needs this one import line::
 importing it is cheap: numpy and pluggy, no torch, Open3D, SciPy or matplotlib (a test keeps
 it so); heavy libraries are imported inside the functions that use them. The conformance
 suite needs pytest and stays a module of its own: `repbench.core.conformance`.
+
+`__all__` is the plugin author's surface: the contract (`Representation`, `RepParams`,
+`param`, the capability protocols, the incremental stream), the registry hook, the capture
+model, the output checks, the errors a plugin raises and the geometry helpers the shipped
+plugins use. What the harness uses besides (`load_registry`, `contract_problems`,
+`analytic_captures`, the atomic writers, the metrics) is imported from its own module
+(`repbench.core.registry`, `repbench.core.representation`, ...).
 """
 
 from __future__ import annotations
 
-from repbench.core import geometry, metrics, progress
-from repbench.core.analytic import analytic_captures
-from repbench.core.atomic import atomic_dir, atomic_path, file_in_the_way, write_bytes, write_json, write_text
-from repbench.core.camera import Camera, look_at
+from repbench.core import progress
+from repbench.core.atomic import atomic_path
+from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet, GroundTruth
-from repbench.core.errors import CaptureError, InputError, ParamError
+from repbench.core.errors import InputError, ParamError
 from repbench.core.geometry import DepthPoints, ray_box, sample_surface, slab_intervals, unproject_views
 from repbench.core.hookspecs import hookimpl
 from repbench.core.incremental import (
@@ -29,12 +35,10 @@ from repbench.core.incremental import (
     stream_header,
     stream_order,
 )
-from repbench.core.outputs import PluginOutputError, check_render, check_saved
-from repbench.core.params import ParamInfo, RepParams, declaration_problems, param
-from repbench.core.registry import LoadError, Registry, load_registry
+from repbench.core.outputs import check_render, check_saved
+from repbench.core.params import RepParams, param
+from repbench.core.registry import Registry
 from repbench.core.representation import (
-    CAPABILITIES,
-    PROFILES,
     Distance,
     HasQueryReference,
     HasStats,
@@ -43,18 +47,12 @@ from repbench.core.representation import (
     RateDistortion,
     Renderable,
     Representation,
-    capabilities,
     check_points,
-    contract_problems,
-    distance_is_signed,
 )
 from repbench.core.resources import Resources
 
 __all__ = [
-    "CAPABILITIES",
-    "PROFILES",
     "Camera",
-    "CaptureError",
     "CaptureSet",
     "DepthPoints",
     "Distance",
@@ -66,10 +64,7 @@ __all__ = [
     "HasSurface",
     "Incremental",
     "InputError",
-    "LoadError",
     "ParamError",
-    "ParamInfo",
-    "PluginOutputError",
     "Profiles",
     "RateDistortion",
     "Registry",
@@ -77,23 +72,12 @@ __all__ = [
     "RepParams",
     "Representation",
     "Resources",
-    "analytic_captures",
-    "atomic_dir",
     "atomic_path",
-    "capabilities",
     "check_points",
     "check_render",
     "check_saved",
-    "contract_problems",
-    "declaration_problems",
-    "distance_is_signed",
-    "file_in_the_way",
-    "geometry",
     "hookimpl",
     "integrate_all",
-    "load_registry",
-    "look_at",
-    "metrics",
     "param",
     "progress",
     "ray_box",
@@ -103,7 +87,4 @@ __all__ = [
     "stream_header",
     "stream_order",
     "unproject_views",
-    "write_bytes",
-    "write_json",
-    "write_text",
 ]

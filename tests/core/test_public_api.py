@@ -37,6 +37,23 @@ def test_all_names_exist_and_are_the_modules_objects() -> None:
     assert api.atomic_path is atomic.atomic_path
 
 
+#: what a plugin author imports from `repbench.core`; the harness's own names live in their modules
+PLUGIN_SURFACE = {
+    *("Representation", "RepParams", "param", "Profiles", "RateDistortion", "Resources"),
+    *("Renderable", "HasSurface", "Distance", "HasStats", "HasQueryReference"),
+    *("Incremental", "Frame", "FrameGate", "integrate_all", "stream_frames", "stream_header", "stream_order"),
+    *("hookimpl", "Registry", "CaptureSet", "GroundTruth", "Camera", "InputError", "ParamError"),
+    *("check_points", "check_render", "check_saved", "atomic_path", "progress"),
+    *("DepthPoints", "ray_box", "sample_surface", "slab_intervals", "unproject_views"),
+}
+
+
+def test_all_is_the_plugin_authors_surface_and_no_harness_internal() -> None:
+    assert set(api.__all__) == PLUGIN_SURFACE
+    for internal in ("load_registry", "contract_problems", "LoadError", "analytic_captures", "write_json"):
+        assert not hasattr(api, internal), internal
+
+
 def test_star_import_gives_the_contract() -> None:
     namespace: dict[str, object] = {}
     exec("from repbench.core import *", namespace)

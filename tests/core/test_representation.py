@@ -14,7 +14,6 @@ import pytest
 from numpy.typing import NDArray
 
 from repbench.core import (
-    PROFILES,
     CaptureSet,
     HasQueryReference,
     HasStats,
@@ -25,13 +24,11 @@ from repbench.core import (
     Registry,
     RepParams,
     Representation,
-    capabilities,
-    contract_problems,
-    distance_is_signed,
-    load_registry,
     param,
 )
 from repbench.core.conformance import ConformanceSuite
+from repbench.core.registry import load_registry
+from repbench.core.representation import PROFILES, capabilities, contract_problems, distance_is_signed
 
 
 @dataclass(frozen=True)
