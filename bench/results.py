@@ -258,12 +258,13 @@ def upgrade_row(row: dict[str, Any]) -> dict[str, Any]:
     """A row of an older harness in today's fields (a current row comes back as it is).
 
     Rows written before the harness measured the per-view mean had "psnr" as the pooled PSNR
-    and neither "psnr_pooled" nor "psnr_std". Their "psnr" moves to "psnr_pooled"; the mean and
-    its sample standard deviation (ddof 1; None for one view) come from "psnr_views" when those
-    are all finite, else both are None, so an old run is never shown with a mean it did not
-    measure.
+    beside "psnr_views", and neither "psnr_pooled" nor "psnr_std". Their "psnr" moves to
+    "psnr_pooled"; the mean and its sample standard deviation (ddof 1; None for one view) come
+    from "psnr_views" when those are all finite, else both are None, so an old run is never
+    shown with a mean it did not measure.
     """
-    if "psnr" not in row or "psnr_pooled" in row or "psnr_std" in row:
+    old = "psnr" in row and "psnr_views" in row and "psnr_pooled" not in row and "psnr_std" not in row
+    if not old:
         return row
     views = row.get("psnr_views")
     vals = [float(v) for v in views if isinstance(v, int | float)] if isinstance(views, list) else []

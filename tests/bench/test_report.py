@@ -333,15 +333,15 @@ def _rich_row() -> dict[str, object]:
 
 def test_tables_show_mean_std_pooled_whole_geometry_memory_and_map_links() -> None:
     # an older row lacks the new fields; the reader upgrades it (`upgrade_row`)
-    rows = [_rich_row(), upgrade_row(_row("old_row", 1.0, 1.0, psnr=20.0))]
+    rows = [_rich_row(), upgrade_row(_row("old_row", 1.0, 1.0, psnr=20.0, psnr_views=[18.0, 20.0, 25.0]))]
     tables = {title: t for title, t, _ in report.result_tables(rows)}
     header, body = tables["Held-out views"]
     cells = dict(zip(header, body[0], strict=True))
     assert cells["PSNR dB (mean ± std)"] == "24.50 ± 1.25" and cells["PSNR pooled dB"] == "23.75"
     assert cells["PSNR obj pooled dB"] == "18.00"
     old = dict(zip(header, body[1], strict=True))
-    # an older run's psnr was pooled: shown as pooled, not as a mean it never measured
-    assert old["PSNR dB (mean ± std)"] == "-" and old["PSNR pooled dB"] == "20.00"
+    # an older run's psnr was pooled: shown as pooled, the mean and spread from its views
+    assert old["PSNR dB (mean ± std)"] == "21.00 ± 3.61" and old["PSNR pooled dB"] == "20.00"
     header, body = tables["Geometry"]
     cells = dict(zip(header, body[0], strict=True))
     assert (cells["surface"], cells["Chamfer mm"], cells["Chamfer whole mm"]) == ("visible", "4.00", "25.00")
@@ -371,6 +371,8 @@ def test_an_older_row_gets_its_mean_and_spread_from_psnr_views() -> None:
     assert upgrade_row(new) == new  # the harness's own fields win
     no_images = _row("points_only", 1.0, 1.0)
     assert upgrade_row(no_images) == no_images
+    no_views = _row("headline_only", 1.0, 1.0, psnr=20.0)  # not the old harness's: it wrote views
+    assert upgrade_row(no_views) == no_views
 
 
 def test_the_row_reader_upgrades_an_older_row_once(tmp_path: Path) -> None:
