@@ -1,7 +1,7 @@
 """The progress printer of `repbench run` and `repbench sweep`, on stderr.
 
 Both bench calls report through one `on_event(kind, data)` callback (`bench.run.Event`,
-`bench.sweeps.grid.Event`); this prints it. A plugin's stages are one live line on a terminal (and
+`bench.sweeps.loop.Event`); this prints it. A plugin's stages are one live line on a terminal (and
 nothing when stderr is not one); a finished plugin or run is a line of its own either way:
 "[2/5] point_cloud: ok, PSNR 22.64 (3.1 s)".
 """

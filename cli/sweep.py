@@ -24,7 +24,6 @@ from repbench.bench.report.sweep_report import table1, table2, write_rate_distor
 from repbench.bench.run import select_plugins
 from repbench.bench.sweep_folder import SweepFolder
 from repbench.bench.sweeps.grid import (
-    SweepInterrupted,
     SweepSpec,
     check_out_path,
     format_value,
@@ -34,6 +33,7 @@ from repbench.bench.sweeps.grid import (
     rate_distortion_grid,
     run_sweep,
 )
+from repbench.bench.sweeps.loop import SweepInterrupted
 from repbench.bench.sweeps.scaling import (
     PyBulletSource,
     ScalingPlan,
@@ -211,6 +211,37 @@ def sweep_cmd(
       --retry-failed to redo them.
     """
     settings = _settings(shared, paper)
+    kind = _kind(grids, paper, rate_distortion, noise, scaling, (scaling_views, scaling_sizes, scaling_base))
+    if kind == "noise":
+        _noise_sweep(plugins, noise, out, settings)
+        return
+    if kind == "scaling":
+        plan = scaling_plan(scaling_views, scaling_sizes, scaling_base)
+        _scaling(_registry.load_registry(), plugins, out, settings, plan)
+        return
+    registry = _registry.load_registry()
+    if kind == "rate-distortion":
+        _rate_distortion(registry, plugins, out, settings)
+        return
+    spec = _one_spec(registry, plugins, grids, paper, settings)
+    folder = _run(spec, opts.resolve_captures(settings.captures, settings.obj), out, settings, "")
+    _finish([folder], settings.as_json)
+
+
+def _kind(
+    grids: Sequence[str],
+    paper: bool,
+    rate_distortion: bool,
+    noise: Sequence[str],
+    scaling: bool,
+    scaling_options: Sequence[str | None],
+) -> str:
+    """Which sweep the options ask for: "noise", "scaling", "rate-distortion" or "grid".
+
+    Raises:
+        InputError: options of two kinds (--noise with --scaling or a grid, --scaling with a
+            grid, --scaling-* without --scaling, --rate-distortion with --grid or --paper).
+    """
     if noise and scaling:
         raise InputError("--noise and --scaling are two sweeps; give one of them")
     if noise:
@@ -218,27 +249,18 @@ def sweep_cmd(
             raise InputError(
                 "--noise sweeps the capture's noise; leave out --grid, --paper and --rate-distortion"
             )
-        _noise_sweep(plugins, noise, out, settings)
-        return
+        return "noise"
     if scaling:
         if grids or paper or rate_distortion:
             raise InputError(
                 "--scaling runs its own settings; leave out --grid, --paper and --rate-distortion"
             )
-        plan = scaling_plan(scaling_views, scaling_sizes, scaling_base)
-        _scaling(_registry.load_registry(), plugins, out, settings, plan)
-        return
-    if scaling_views or scaling_sizes or scaling_base:
+        return "scaling"
+    if any(scaling_options):
         raise InputError("--scaling-views, --scaling-sizes and --scaling-base need --scaling")
     if rate_distortion and (grids or paper):
         raise InputError("--rate-distortion runs preset grids; leave out --grid and --paper")
-    registry = _registry.load_registry()
-    if rate_distortion:
-        _rate_distortion(registry, plugins, out, settings)
-        return
-    spec = _one_spec(registry, plugins, grids, paper, settings)
-    folder = _run(spec, opts.resolve_captures(settings.captures, settings.obj), out, settings, "")
-    _finish([folder], settings.as_json)
+    return "rate-distortion" if rate_distortion else "grid"
 
 
 def _settings(shared: dict[str, Any], paper: bool) -> SweepSettings:

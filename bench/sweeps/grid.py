@@ -29,21 +29,20 @@ differs from the folder's is refused: a changed setting never silently reuses ol
 values to a factor keeps the key, so a grid can be extended in place.
 
 
-Executors (local threads, Ray) are in `executors`; the folder and run status in `sweep_folder`.
+The loop every sweep kind shares is `loop.run_levels` (the grid is one level); the executors
+(local threads, Ray) are in `executors`; the folder and run status in `sweep_folder`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
 import itertools
 import json
-import os
 import re
 import time
-from collections.abc import Callable, Generator, Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -55,13 +54,11 @@ from repbench.bench.sweep_folder import (
     SweepFolder,
     check_out_path,
     format_value,
-    run_status,
 )
-from repbench.bench.sweeps.executors import Executor, Task, executor_for
+from repbench.bench.sweeps.executors import Executor, executor_for
+from repbench.bench.sweeps.loop import FORMAT_VERSION, Event, Level, SweepResult, run_levels, runs_of
 from repbench.core.errors import InputError, ParamError
 from repbench.core.representation import Representation
-
-FORMAT_VERSION = 1
 
 
 # ----------------------------------------------------------------------------- grid
@@ -261,40 +258,6 @@ def default_out(spec: SweepSpec, key: str) -> Path:
 
 
 # ----------------------------------------------------------------------------- running
-class SweepInterrupted(Exception):
-    """The sweep stopped early (Ctrl-C); the finished runs are saved.
-
-    Attributes:
-        left: the run ids not finished.
-        folder: the sweep folder (run again to finish).
-    """
-
-    def __init__(self, left: list[str], folder: Path) -> None:
-        super().__init__(f"interrupted: {len(left)} run(s) left in {folder}")
-        self.left = left
-        self.folder = folder
-
-
-@dataclass
-class SweepResult:
-    """What one call of `run_sweep` did.
-
-    Attributes:
-        folder: the sweep folder.
-        rows: every finished row in the folder (this call's and earlier ones).
-        ran: run ids run by this call.
-        skipped: run ids already finished.
-    """
-
-    folder: Path
-    rows: list[dict[str, Any]]
-    ran: list[str] = field(default_factory=list)
-    skipped: list[str] = field(default_factory=list)
-
-
-Event = Callable[[str, dict[str, Any]], None]
-
-
 def run_sweep(
     spec: SweepSpec,
     captures_dir: Path,
@@ -308,7 +271,8 @@ def run_sweep(
     on_event: Event | None = None,
     memory_limit_bytes: int | None = None,
 ) -> SweepResult:
-    """Run every grid point not yet in the folder; write each row and the tables as runs finish.
+    """Run every grid point not yet in the folder (`grid_level` through `loop.run_levels`);
+    write each row and the tables as runs finish.
 
     Args:
         spec: the sweep (`make_spec`).
@@ -342,19 +306,29 @@ def run_sweep(
     folder = SweepFolder(out if out is not None else default_out(spec, key))
     check_out_path(folder.root)
     run = executor_for(executor, address)  # Ray missing fails before the folder is touched
-    # one sweep at a time per folder: a second identical sweep would redo every run
-    with folder.locked():
-        info = folder.open(
-            _sweep_info(spec, key, config, capture_baselines(captures), options, memory_limit_bytes)
-        )
-        tasks, skipped = _todo(spec, folder, retry_failed)
-        if on_event:
-            on_event("start", {"folder": folder.root, "todo": [t.run_id for t in tasks], "skipped": skipped})
-        n_workers = workers if workers else (os.cpu_count() or 1)
-        # no executor for nothing to do (a Ray executor would start and stop a cluster)
-        results = run(tasks, captures_dir, options, n_workers, memory_limit_bytes) if tasks else _nothing()
-        ran = _record(results, tasks, folder, info, on_event)
-        return SweepResult(folder.root, folder.read_rows(), ran, skipped)
+    baselines = capture_baselines(captures)
+    return run_levels(
+        folder,
+        lambda: _sweep_info(spec, key, config, baselines, options, memory_limit_bytes),
+        [grid_level(spec, captures_dir, baselines)],
+        options,
+        run,
+        refresh=lambda info: write_tables(folder.root, info),
+        workers=workers,
+        retry_failed=retry_failed,
+        on_event=on_event,
+        memory_limit_bytes=memory_limit_bytes,
+    )
+
+
+def grid_level(spec: SweepSpec, captures_dir: Path, baselines: Mapping[str, float]) -> Level:
+    """The grid as the loop's one level: a run per grid point, all on `captures_dir`."""
+    from repbench.bench.harness.job import PluginJob
+
+    runs = runs_of(
+        spec.points(), run_id, lambda point: PluginJob.from_class(spec.rep_cls, spec.params_for(point))
+    )
+    return Level(runs, lambda: captures_dir, lambda _dir: (baselines, {}))
 
 
 def _sweep_info(
@@ -379,103 +353,3 @@ def _sweep_info(
         "options": dataclasses.asdict(options),
         "memory_limit_bytes": memory_limit_bytes,
     }
-
-
-def _todo(spec: SweepSpec, folder: SweepFolder, retry_failed: bool) -> tuple[list[Task], list[str]]:
-    """The runs still to do (as tasks) and the ids of those already finished (skipped)."""
-    from repbench.bench.harness.job import PluginJob
-
-    return todo_tasks(
-        spec.points(),
-        folder,
-        retry_failed,
-        lambda point: PluginJob.from_class(spec.rep_cls, spec.params_for(point)),
-    )
-
-
-def todo_tasks(
-    points: Iterable[Mapping[str, Any]],
-    folder: SweepFolder,
-    retry_failed: bool,
-    job_of: Callable[[Mapping[str, Any]], Any],
-) -> tuple[list[Task], list[str]]:
-    """The tasks of the `points` (factor dicts) not finished in `folder`, and the ids of those
-    that are (a failed run counts as finished unless `retry_failed`); `job_of(point)` gives a
-    point's `PluginJob`. Every sweep kind resumes through this."""
-    done_ids = folder.finished_ids(include_failed=not retry_failed)
-    tasks: list[Task] = []
-    skipped: list[str] = []
-    for point in points:
-        rid = run_id(point)
-        if rid in done_ids:
-            skipped.append(rid)
-        else:
-            tasks.append(Task(rid, dict(point), job_of(point), folder.run_dir(rid)))
-    return tasks, skipped
-
-
-def _nothing() -> Generator[tuple[Task, dict[str, Any]], None, None]:
-    """An executor's result stream with no runs in it."""
-    yield from ()
-
-
-def _record(
-    results: Generator[tuple[Task, dict[str, Any]], None, None],
-    tasks: list[Task],
-    folder: SweepFolder,
-    info: dict[str, Any],
-    on_event: Event | None,
-) -> list[str]:
-    """Write each finished run's row and the tables; returns the run ids written."""
-    ran: list[str] = []
-    record_results(
-        results,
-        tasks,
-        folder,
-        info.get("baselines") or {},
-        ran=ran,
-        total=len(tasks),
-        refresh=lambda: write_tables(folder.root, info),
-        on_event=on_event,
-    )
-    write_tables(folder.root, info)
-    return ran
-
-
-def record_results(
-    results: Generator[tuple[Task, dict[str, Any]], None, None],
-    tasks: Sequence[Task],
-    folder: SweepFolder,
-    baselines: Mapping[str, float],
-    *,
-    ran: list[str],
-    total: int,
-    refresh: Callable[[], object],
-    on_event: Event | None,
-    extra: Mapping[str, Any] | None = None,
-) -> None:
-    """Write each finished run's row as it arrives, then `refresh()` the folder's tables.
-
-    Each row is the harness row plus `extra`, its run id, factors and `sweep_status` (judged
-    against the capture's constant `baselines`). `ran` grows with the run ids written;
-    `on_event("row", {"row", "done": len(ran), "total"})` follows each. Every sweep kind
-    (grid, noise, scaling) records through this.
-
-    Raises:
-        SweepInterrupted: on KeyboardInterrupt, after a last refresh, naming the `tasks` left
-            (the executor's stream is closed, which stops its runs).
-    """
-    try:
-        with contextlib.closing(results):
-            for task, row in results:
-                row = {**row, **(extra or {}), "run_id": task.run_id, "factors": task.factors}
-                row["sweep_status"] = run_status(row, baselines)
-                folder.write_row(row)
-                ran.append(task.run_id)
-                refresh()
-                if on_event:
-                    on_event("row", {"row": row, "done": len(ran), "total": total})
-    except KeyboardInterrupt:
-        refresh()
-        finished = set(ran)
-        raise SweepInterrupted([t.run_id for t in tasks if t.run_id not in finished], folder.root) from None

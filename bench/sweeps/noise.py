@@ -21,7 +21,6 @@ a folder later; a level or plugin whose settings changed under the same name is 
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -32,15 +31,9 @@ from repbench.bench.harness.job import result_options
 from repbench.bench.report.sweep_report import write_tables
 from repbench.bench.run import capture_baselines, plugin_params
 from repbench.bench.sweep_folder import SweepFolder, check_out_path
-from repbench.bench.sweeps.executors import Task, executor_for
-from repbench.bench.sweeps.grid import (
-    FORMAT_VERSION,
-    SweepResult,
-    captures_fingerprint,
-    config_key,
-    record_results,
-    todo_tasks,
-)
+from repbench.bench.sweeps.executors import executor_for
+from repbench.bench.sweeps.grid import captures_fingerprint, config_key, run_id
+from repbench.bench.sweeps.loop import FORMAT_VERSION, Event, Level, SweepResult, run_levels, runs_of
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
 from repbench.datasets.sensor_noise import SensorNoise, parse_noise
@@ -48,7 +41,6 @@ from repbench.datasets.sensor_noise import SensorNoise, parse_noise
 NOISE_FACTOR = "noise"
 PLUGIN_FACTOR = "plugin"
 KIND = "noise"
-Event = Callable[[str, dict[str, Any]], None]
 
 
 @dataclass(frozen=True)
@@ -267,7 +259,9 @@ def run_noise_sweep(
 ) -> SweepResult:
     """Render each level's capture (cached), then run every (level, plugin) not yet in the folder.
 
-    Args: as `sweep.run_sweep`, with `sweep` from `make_noise_sweep` and `captures_dir` the
+    Each noise level is one level of `loop.run_levels`: its capture and the plugins on it.
+
+    Args: as `grid.run_sweep`, with `sweep` from `make_noise_sweep` and `captures_dir` the
         noise-free base capture (a `repbench capture` folder).
 
     Returns:
@@ -288,41 +282,46 @@ def run_noise_sweep(
     check_out_path(folder.root)
     run = executor_for(executor, address)
     dirs = level_captures(captures_dir, sweep.levels)  # before the folder: a bad base writes nothing
+    baselines = capture_baselines(base)  # the held-out views are exact: one set for all levels
     extra = {
-        "baselines": capture_baselines(base),  # the held-out views are exact: one set for all levels
+        "baselines": baselines,
         "options": dataclasses.asdict(options),
         "memory_limit_bytes": memory_limit_bytes,
         "base_captures": str(captures_dir),
     }
-    with folder.locked():
-        info = folder.open(_sweep_info(sweep, folder, config, extra, dirs))
-        tasks, skipped = _todo(sweep, folder, retry_failed)
-        if on_event:
-            on_event("start", {"folder": folder.root, "todo": [t.run_id for t in tasks], "skipped": skipped})
-        n_workers = workers if workers else (os.cpu_count() or 1)
-        ran: list[str] = []
-        for level in sweep.levels:
-            batch = [t for t in tasks if t.factors[NOISE_FACTOR] == level.name]
-            if batch:
-                record_results(
-                    run(batch, dirs[level.name], options, n_workers, memory_limit_bytes),
-                    tasks,
-                    folder,
-                    info.get("baselines") or {},
-                    ran=ran,
-                    total=len(tasks),
-                    refresh=lambda: write_tables(folder.root, info),
-                    on_event=on_event,
-                )
-        return SweepResult(folder.root, folder.read_rows(), ran, skipped)
+    return run_levels(
+        folder,
+        lambda: _sweep_info(sweep, folder, config, extra, dirs),
+        levels(sweep, dirs, baselines),
+        options,
+        run,
+        refresh=lambda info: write_tables(folder.root, info),
+        workers=workers,
+        retry_failed=retry_failed,
+        on_event=on_event,
+        memory_limit_bytes=memory_limit_bytes,
+    )
 
 
-def _todo(sweep: NoiseSweep, folder: SweepFolder, retry_failed: bool) -> tuple[list[Task], list[str]]:
-    """The runs still to do (level by level) and the ids of those already finished."""
+def levels(sweep: NoiseSweep, dirs: Mapping[str, Path], baselines: Mapping[str, float]) -> list[Level]:
+    """One `Level` per noise level: its capture folder (`dirs`) and a run per plugin on it,
+    run id `noise=<level>__plugin=<name>`."""
     from repbench.bench.harness.job import PluginJob
 
     def job_of(point: Mapping[str, Any]) -> PluginJob:
         cls, params = sweep.plugins[point[PLUGIN_FACTOR]]
         return PluginJob.from_class(cls, params)
 
-    return todo_tasks(sweep.points(), folder, retry_failed, job_of)
+    def captures_of(level: NoiseLevel) -> Callable[[], Path]:
+        return lambda: dirs[level.name]
+
+    def facts(_dir: Path) -> tuple[Mapping[str, float], Mapping[str, Any]]:
+        return baselines, {}
+
+    points = sweep.points()
+    return [
+        Level(
+            runs_of([p for p in points if p[NOISE_FACTOR] == lv.name], run_id, job_of), captures_of(lv), facts
+        )
+        for lv in sweep.levels
+    ]

@@ -19,9 +19,10 @@ Neural plugins (any whose `Params` has an `iterations` field) train for a fixed 
 `NEURAL_ITERATIONS` steps unless `--set` says otherwise: their build time is bound by that
 budget, not by the capture, and the report says so.
 
-It reuses the sweep machinery: the folder, its lock and config key (`sweep_folder`), atomic
-rows, resume (a run with a row is skipped; failed ones again with `retry_failed`; a
-not-applicable run is done), and the executors. Folder layout::
+It runs through the sweep loop (`loop.run_levels`, one level per setting): the folder, its
+lock and config key (`sweep_folder`), atomic rows, resume (a run with a row is skipped; failed
+ones again with `retry_failed`; a not-applicable run is done), and the executors. Folder
+layout::
 
     OUT/
         sweep.json                    kind "scaling", the plan, plugins, config key
@@ -41,7 +42,7 @@ import json
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -50,13 +51,12 @@ import numpy as np
 from repbench.bench.harness.job import PluginJob, result_options
 from repbench.bench.run import capture_baselines, plugin_params
 from repbench.bench.sweep_folder import SweepFolder, check_out_path, run_status
-from repbench.bench.sweeps.executors import Executor, Task, executor_for
-from repbench.bench.sweeps.grid import record_results
+from repbench.bench.sweeps.executors import Executor, executor_for
+from repbench.bench.sweeps.loop import FORMAT_VERSION, Event, Level, Run, SweepResult, run_levels
 from repbench.core.errors import InputError
 from repbench.core.representation import Representation
 from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEWS
 
-FORMAT_VERSION = 1
 KIND = "scaling"
 DEFAULT_VIEWS = (25, 50, 100, 200, 400)
 DEFAULT_SIZES = (64, 128, 256, 512)
@@ -282,17 +282,8 @@ def capture_facts(captures_dir: Path) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- running
-@dataclass
-class ScalingResult:
-    """What one `run_scaling` call did: the folder, every row in it, the runs it ran and skipped."""
-
-    folder: Path
-    rows: list[dict[str, Any]]
-    ran: list[str] = field(default_factory=list)
-    skipped: list[str] = field(default_factory=list)
-
-
-Event = Callable[[str, dict[str, Any]], None]
+# what one `run_scaling` call did: the folder, every row in it, the runs it ran and skipped
+ScalingResult = SweepResult
 
 
 def run_id(plugin: str, setting: Setting) -> str:
@@ -382,87 +373,45 @@ def run_scaling(
     folder = SweepFolder(out)
     check_out_path(folder.root)
     run = executor_for(executor, address)
-    with folder.locked():
-        info = folder.open(_info(config, plan, params, budgeted, options))
-        done = folder.finished_ids(include_failed=not retry_failed)
-        todo = {s: [n for n in classes if run_id(n, s) not in done] for s in plan.settings()}
-        skipped = [run_id(n, s) for s in plan.settings() for n in classes if n not in todo[s]]
-        total = sum(len(v) for v in todo.values())
-        if on_event:
-            ids = [run_id(n, s) for s, names in todo.items() for n in names]
-            on_event("start", {"folder": folder.root, "todo": ids, "skipped": skipped})
-        ran: list[str] = []
-        for setting, names in todo.items():
-            if names:
-                _run_setting(
-                    setting,
-                    names,
-                    classes,
-                    params,
-                    source,
-                    folder,
-                    plan,
-                    options,
-                    run,
-                    workers,
-                    memory_limit_bytes,
-                    on_event,
-                    ran,
-                    total,
-                )
-        write_scaling_report(folder.root, info)
-        return ScalingResult(folder.root, folder.read_rows(), ran, skipped)
+    return run_levels(
+        folder,
+        lambda: _info(config, plan, params, budgeted, options),
+        [_level(s, classes, params, source, plan) for s in plan.settings()],
+        options,
+        run,
+        refresh=lambda info: write_scaling_report(folder.root, info),  # the report follows every row
+        workers=workers,
+        retry_failed=retry_failed,
+        on_event=on_event,
+        memory_limit_bytes=memory_limit_bytes,
+    )
 
 
-def _run_setting(
+def _level(
     setting: Setting,
-    names: Sequence[str],
     classes: Mapping[str, type[Representation]],
     params: Mapping[str, Any],
     source: CaptureSource,
-    folder: SweepFolder,
     plan: ScalingPlan,
-    options: Any,
-    run: Executor,
-    workers: int,
-    memory_limit_bytes: int | None,
-    on_event: Event | None,
-    ran: list[str],
-    total: int,
-) -> None:
-    """Make the setting's capture, run the plugins on it, write each row as it finishes."""
-    if on_event:
-        on_event("setting", {"setting": setting})
-    captures_dir = Path(source(setting)).resolve()
-    facts = capture_facts(captures_dir)
-    tasks = [
-        Task(
-            run_id(n, setting),
-            {"views": setting.views, "size": setting.size},
-            PluginJob.from_class(classes[n], params[n]),
-            folder.run_dir(run_id(n, setting)),
-        )
-        for n in names
-    ]
-    extra = {
-        "views": setting.views,
-        "size": setting.size,
-        "pixels": setting.pixels,
-        "series": plan.factors_of(setting),
-        "captures_dir": str(captures_dir),
-        **{k: v for k, v in facts.items() if k != "baselines"},
-    }
-    record_results(
-        run(tasks, captures_dir, options, workers, memory_limit_bytes),
-        tasks,
-        folder,
-        facts["baselines"],
-        ran=ran,
-        total=total,
-        refresh=lambda: write_scaling_report(folder.root),  # the report follows every row
-        on_event=on_event,
-        extra=extra,
-    )
+) -> Level:
+    """One setting as a `Level`: a run per plugin on the setting's capture, which `source`
+    makes only when one of them is due; each row carries the setting and the capture's facts."""
+    factors = {"views": setting.views, "size": setting.size}
+    runs = [Run(run_id(n, setting), factors, PluginJob.from_class(classes[n], params[n])) for n in classes]
+
+    def facts(captures_dir: Path) -> tuple[Mapping[str, float], Mapping[str, Any]]:
+        found = capture_facts(captures_dir)
+        extra = {
+            "views": setting.views,
+            "size": setting.size,
+            "pixels": setting.pixels,
+            "series": plan.factors_of(setting),
+            "captures_dir": str(captures_dir),
+            **{k: v for k, v in found.items() if k != "baselines"},
+        }
+        return found["baselines"], extra
+
+    return Level(runs, lambda: source(setting), facts, event=("setting", {"setting": setting}))
 
 
 # ----------------------------------------------------------------------------- tables

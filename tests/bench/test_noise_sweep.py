@@ -16,7 +16,7 @@ from repbench.bench.report import noise_figure as NF
 from repbench.bench.sweep_folder import SweepFolder
 from repbench.bench.sweeps import noise as NS
 from repbench.bench.sweeps.executors import Task
-from repbench.bench.sweeps.grid import SweepInterrupted
+from repbench.bench.sweeps.loop import SweepInterrupted
 from repbench.cli.main import main
 from repbench.core.errors import InputError
 from repbench.core.registry import load_registry

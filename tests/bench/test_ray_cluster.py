@@ -21,6 +21,7 @@ from _ray_plugins import Sleepy
 from repbench.bench.harness.job import MeasureOptions
 from repbench.bench.sweeps import grid as S
 from repbench.bench.sweeps import ray_executor as RE
+from repbench.bench.sweeps.loop import SweepInterrupted
 from repbench.bench.sweeps.ray_executor import make_ray_executor
 from repbench.core.errors import InputError
 from repbench.plugins.voxel_carving import VoxelCarving
@@ -187,7 +188,7 @@ def test_an_interrupt_cancels_the_outstanding_runs_and_names_them(
             _wait_for(Path(str(flag) + ".started").exists, 300, "the hanging build")
             raise KeyboardInterrupt
 
-    with pytest.raises(S.SweepInterrupted) as info:
+    with pytest.raises(SweepInterrupted) as info:
         S.run_sweep(
             spec, capture_dir, tmp_path / "sweep", OPTIONS, executor=make_ray_executor(), on_event=ctrl_c
         )

@@ -18,6 +18,7 @@ from repbench.bench.report import paper
 from repbench.bench.report import sweep_report as R
 from repbench.bench.sweeps import executors
 from repbench.bench.sweeps import grid as S
+from repbench.bench.sweeps.loop import SweepInterrupted
 from repbench.core.atomic import atomic_path
 from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
@@ -294,7 +295,7 @@ def test_interrupt_keeps_finished_runs_and_names_the_rest(
         if kind == "row":
             raise KeyboardInterrupt
 
-    with pytest.raises(S.SweepInterrupted) as err:
+    with pytest.raises(SweepInterrupted) as err:
         S.run_sweep(s, capture_dir, out, OPTIONS, workers=1, on_event=interrupt)
     assert err.value.left == ["b=2", "b=3"]
     assert F.SweepFolder(out).finished_ids() == {"b=1"}
