@@ -258,7 +258,6 @@ def measure(
     occupancy, renders, surface points, distance) is timed: "eval_s" (wall), "eval_cpu_s"
     (this process's CPU seconds, all threads) and "eval_stage_s" ({stage: wall seconds}).
     """
-    from repbench.core.representation import Distance, HasSurface, Renderable
     from repbench.datasets.formats import load_captures
 
     enter("load captures")
@@ -272,6 +271,21 @@ def measure(
         return
 
     enter("build")
+    rep = build(rep_cls, params, train, out)
+
+    enter("save")
+    saved = save_alone(rep, run_dir / "maps", f"{rep_cls.name}{rep_cls.suffix}")
+    out["map_file"] = str(saved.relative_to(run_dir))
+    out["file_bytes"] = saved.stat().st_size
+    out["size_bytes"] = int(rep.size())
+
+    evaluate(rep, captures, run_dir, rep_cls.name, options, out, _EvalClock(enter, out))
+
+
+def build(rep_cls: type[Representation], params: Any, train: Any, out: dict[str, Any]) -> Representation:
+    """`rep_cls(params)` built from `train`, with "build_s", "cpu_s" (this process, all
+    threads), the build's own peak RSS ("peak_rss_bytes", "baseline_rss_bytes", "rss_method")
+    and the plugin's "build_info" put in `out`."""
     rep = rep_cls(params)
     memory = BuildMemory()
     out["baseline_rss_bytes"] = memory.start()
@@ -283,26 +297,25 @@ def measure(
     out["peak_rss_bytes"] = memory.peak()
     out["rss_method"] = memory.method
     out["build_info"] = rep.build_info()
+    return rep
 
-    enter("save")
-    saved = save_alone(rep, run_dir / "maps", f"{rep_cls.name}{rep_cls.suffix}")
-    out["map_file"] = str(saved.relative_to(run_dir))
-    out["file_bytes"] = saved.stat().st_size
-    out["size_bytes"] = int(rep.size())
 
-    clock = _EvalClock(enter, out)
+def evaluate(
+    rep: Any,
+    captures: Any,
+    run_dir: Path,
+    name: str,
+    options: MeasureOptions,
+    out: dict[str, Any],
+    clock: _EvalClock,
+) -> None:
+    """The measurements of a built map, each stage timed by `clock`: the query rate, the
+    occupancy IoU (with a ground truth), the held-out and extrapolation views (a
+    `Renderable`), the surface (a `HasSurface`) and the distance (a `Distance`)."""
+    from repbench.core.representation import Distance, HasSurface, Renderable
+
     clock.enter("query")
-    rng = np.random.default_rng(options.seed)
-    lo, hi = captures.bounds
-    pts = rng.uniform(lo, hi, size=(options.query_points, 3))
-    t = time.perf_counter()
-    occ = np.asarray(rep.query(pts))
-    dt = time.perf_counter() - t
-    check_occupancy(occ, len(pts))
-    out["query_points"] = len(pts)
-    out["query_rate"] = len(pts) / dt if dt > 0 else math.inf
-    out["occupied_fraction"] = float((occ >= 0.5).mean()) if len(occ) else None
-
+    out.update(query_rate(rep, captures.bounds, options))
     gt = captures.ground_truth
     if gt is not None:
         clock.enter("occupancy")
@@ -310,13 +323,12 @@ def measure(
         pred = np.asarray(rep.query(centres))
         check_occupancy(pred, len(centres))
         out["iou"] = metrics.occupancy_iou(pred.reshape(gt.occupancy.shape) >= 0.5, gt.occupancy)
-
     if isinstance(rep, Renderable) and captures.test.size:
         clock.enter("render")
-        out.update(image_metrics(rep, captures, run_dir, rep_cls.name, options))
+        out.update(image_metrics(rep, captures, run_dir, name, options))
     if isinstance(rep, Renderable) and captures.extrapolation.size:
         clock.enter("render extrapolation")
-        out.update(extrapolation_metrics(rep, captures, run_dir, rep_cls.name, options))
+        out.update(extrapolation_metrics(rep, captures, run_dir, name, options))
     if isinstance(rep, HasSurface) and gt is not None:
         clock.enter("surface")
         out.update(geometry_metrics(rep, gt, options))
@@ -328,6 +340,24 @@ def measure(
         # seed + 2: the query points and the geometry subsets use seed and seed + 1
         out.update(score_distance(rep, captures, n, options.seed + 2))
     clock.finish()
+
+
+def query_rate(rep: Any, bounds: Any, options: MeasureOptions) -> dict[str, Any]:
+    """ "query_points", "query_rate" (points per second) and "occupied_fraction" (occupancy
+    >= 0.5) of `options.query_points` points uniform in `bounds` ((2, 3) min, max; seed
+    `options.seed`)."""
+    rng = np.random.default_rng(options.seed)
+    lo, hi = bounds
+    pts = rng.uniform(lo, hi, size=(options.query_points, 3))
+    t = time.perf_counter()
+    occ = np.asarray(rep.query(pts))
+    dt = time.perf_counter() - t
+    check_occupancy(occ, len(pts))
+    return {
+        "query_points": len(pts),
+        "query_rate": len(pts) / dt if dt > 0 else math.inf,
+        "occupied_fraction": float((occ >= 0.5).mean()) if len(occ) else None,
+    }
 
 
 class _EvalClock:

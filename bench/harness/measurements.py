@@ -80,18 +80,24 @@ def image_metrics(
         **psnr_summary(p, g, m),
         "ssim": metrics.ssim(p, g) if min(p.shape[1:3]) >= metrics.SSIM_WINDOW else None,
     }
-    status = metrics.lpips_status()
-    if status.available:
-        lp = metrics.LpipsMetric()
-        out["lpips"] = float(np.mean([lp(a, b) for a, b in zip(p, g, strict=True)]))
-        out["lpips_note"] = None
-    else:
-        out["lpips"] = None
-        out["lpips_note"] = f"unavailable: {status.reason}"
+    out.update(lpips_summary(p, g))
     baselines = metrics.constant_baselines(g, captures.background)
     # the baselines are pooled PSNRs of constant images, so the pooled PSNR is what compares
     out["collapsed"] = metrics.is_collapsed(out["psnr_pooled"], baselines)
     return out
+
+
+def lpips_summary(pred: NDArray[np.floating], target: NDArray[np.floating]) -> dict[str, Any]:
+    """ "lpips": the mean LPIPS of N views ((N, H, W, 3) in [0, 1]), and "lpips_note": None, or
+    why LPIPS is unavailable (then "lpips" is None)."""
+    status = metrics.lpips_status()
+    if not status.available:
+        return {"lpips": None, "lpips_note": f"unavailable: {status.reason}"}
+    lp = metrics.LpipsMetric()
+    return {
+        "lpips": float(np.mean([lp(a, b) for a, b in zip(pred, target, strict=True)])),
+        "lpips_note": None,
+    }
 
 
 def extrapolation_metrics(
