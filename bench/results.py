@@ -42,13 +42,111 @@ import os
 import statistics
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, cast
 
 from repbench.bench.run_schema import Row, RunInfo
 from repbench.core.atomic import file_in_the_way, write_json, write_text
 from repbench.core.errors import CaptureError, InputError
 from repbench.core.schema import validate
 from repbench.datasets.safe_read import read_json
+
+
+class ResultRow(TypedDict, total=False):
+    """One result row as the harness writes it and `read_row` gives it back (the module
+    docstring says what each field means; `run_schema.Row` bounds them when read).
+
+    A row holds the keys its plugin's capabilities measured and no others: every key is
+    optional. Units: bytes, seconds (wall unless "cpu"), dB, metres, points per second.
+    """
+
+    name: str
+    status: str  # STATUS_OK, STATUS_FAILED or STATUS_NOT_APPLICABLE
+    error: str | None
+    stage: str | None
+    reason: str | None
+    traceback: str | None
+    params: dict[str, Any]
+    infinite: list[str]
+    # the build and the files
+    size_bytes: int
+    file_bytes: int
+    map_file: str
+    build_s: float
+    cpu_s: float
+    peak_rss_bytes: int
+    baseline_rss_bytes: int
+    rss_method: str
+    build_info: dict[str, Any]
+    # the evaluation
+    eval_s: float
+    eval_cpu_s: float
+    eval_stage_s: dict[str, float]
+    query_points: int
+    query_rate: float
+    occupied_fraction: float | None
+    # the held-out views (a Renderable)
+    test_views: int
+    render_s: float
+    psnr: float | None
+    psnr_std: float | None
+    psnr_views: list[float]
+    psnr_pooled: float
+    psnr_object: float
+    psnr_object_pooled: float
+    ssim: float | None
+    lpips: float | None
+    lpips_note: str | None
+    collapsed: bool
+    # the same on the extrapolation views (off the camera path), where the capture has them
+    extrap_views: int
+    render_s_extrap: float
+    psnr_extrap: float | None
+    psnr_std_extrap: float | None
+    psnr_views_extrap: list[float]
+    psnr_pooled_extrap: float
+    psnr_object_extrap: float
+    psnr_object_pooled_extrap: float
+    ssim_extrap: float | None
+    lpips_extrap: float | None
+    lpips_note_extrap: str | None
+    # geometry (a HasSurface; iou with any ground truth)
+    chamfer_l1: float
+    fscore: float
+    precision: float
+    recall: float
+    chamfer_l1_whole: float
+    fscore_whole: float
+    precision_whole: float
+    recall_whole: float
+    geometry_reference: str
+    fscore_threshold: float
+    iou: float
+    # distance (a Distance)
+    distance_signed: bool
+    distance_mae: float | None
+    distance_p95: float | None
+    distance_mae_near: float | None
+    distance_unsafe_free: float | None
+    distance_rate: float
+    distance_prep_s: float
+    distance_points: int
+    distance_near_points: int
+    distance_collision_points: int
+    # the parent's view of the child and its limits
+    child_wall_s: float
+    child_peak_rss_bytes: int | None
+    child_cpu_s: float | None
+    exitcode: int | None
+    child_pid: int | None
+    memory_limit_bytes: int | None
+    limit_cpu_s: float | None
+    limit_threads: int | None
+    limit_wall_s: float | None
+    # a sweep's row adds its run
+    run_id: str
+    factors: dict[str, Any]
+    sweep_status: str
+
 
 # the columns of results.csv, in order; rows may hold more keys (results.json keeps them all)
 COLUMNS = (
@@ -186,7 +284,7 @@ class RunFolder:
     def write_environment(self, env: dict[str, Any]) -> None:
         write_json(self.root / "environment.json", env)
 
-    def write_result(self, row: dict[str, Any], order: list[str] | None = None) -> None:
+    def write_result(self, row: Mapping[str, Any], order: list[str] | None = None) -> None:
         """Write one plugin's row, then rewrite results.csv and results.json from all rows."""
         write_json(self.result_path(str(row["name"])), encode_row(row))
         rows = self.read_rows(order)
@@ -212,7 +310,7 @@ class RunFolder:
         """environment.json, or {} when absent."""
         return read_json_object(self.root / "environment.json", "an environment file", missing_ok=True)
 
-    def read_rows(self, order: list[str] | None = None) -> list[dict[str, Any]]:
+    def read_rows(self, order: list[str] | None = None) -> list[ResultRow]:
         """Every finished row, in `order` (default: the run's plugin order, then by name)."""
         if not self.results_dir.is_dir():
             return []
@@ -238,7 +336,7 @@ def check_can_create(folder: Path) -> None:
         raise InputError(f"{folder}: {p} is a file, not a folder; choose another --out")
 
 
-def encode_row(row: dict[str, Any]) -> dict[str, Any]:
+def encode_row(row: Mapping[str, Any]) -> dict[str, Any]:
     """A JSON-ready row: infinite floats become null and are listed under "infinite"."""
     out = dict(row)
     inf = sorted(k for k, v in row.items() if isinstance(v, float) and math.isinf(v) and v > 0)
@@ -275,7 +373,7 @@ def upgrade_row(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def rows_to_csv(rows: list[dict[str, Any]]) -> str:
+def rows_to_csv(rows: Sequence[Mapping[str, Any]]) -> str:
     """CSV text of `COLUMNS` (inf written as "inf", missing as empty, params as JSON)."""
     return records_csv(rows, COLUMNS)
 
@@ -304,7 +402,7 @@ def csv_cell(value: Any, text: Callable[[Any], str] = str) -> str:
     return text(value)
 
 
-def read_row(path: Path, what: str) -> dict[str, Any]:
+def read_row(path: Path, what: str) -> ResultRow:
     """One result row from `path`, checked against `run_schema.Row`, infinities restored and
     an older harness's fields upgraded (`upgrade_row`): every reader of rows goes through it.
 
@@ -313,7 +411,7 @@ def read_row(path: Path, what: str) -> dict[str, Any]:
     """
     row = read_json_object(path, what)
     validate(Row, row, path)
-    return upgrade_row(decode_row(row))
+    return cast(ResultRow, upgrade_row(decode_row(row)))
 
 
 def read_json_object(path: Path, what: str, *, missing_ok: bool = False) -> dict[str, Any]:

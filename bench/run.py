@@ -19,7 +19,7 @@ import numpy as np
 from repbench.bench.environment import collect_environment
 from repbench.bench.harness import parent
 from repbench.bench.harness.job import MeasureOptions, PluginJob
-from repbench.bench.results import RunFolder
+from repbench.bench.results import ResultRow, RunFolder
 from repbench.core.atomic import atomic_path
 from repbench.core.errors import InputError, ParamError
 from repbench.core.registry import Registry
@@ -111,7 +111,7 @@ def run_benchmark(
     profile: str = "quick",
     memory_limit_bytes: int | None = None,
     on_event: Event | None = None,
-) -> list[dict[str, Any]]:
+) -> list[ResultRow]:
     """Run the plugins one after another into `run_dir`; returns their rows.
 
     Args:
@@ -144,7 +144,7 @@ def run_benchmark(
         )
     )
     _save_ground_truth_views(captures, folder, options.saved_renders)
-    rows: list[dict[str, Any]] = []
+    rows: list[ResultRow] = []
     try:
         for index, job in enumerate(jobs, 1):
             rows.append(
@@ -168,7 +168,7 @@ def _run_one(
     options: MeasureOptions,
     memory_limit_bytes: int | None,
     on_event: Event | None,
-) -> dict[str, Any]:
+) -> ResultRow:
     """Build and measure one plugin, write its row; returns the row."""
     emit = on_event or (lambda kind, data: None)
     emit("plugin", {"name": job.name, "index": index, "total": len(jobs)})

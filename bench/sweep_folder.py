@@ -14,7 +14,7 @@ from collections.abc import Generator, Mapping
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.results import STATUS_NOT_APPLICABLE, encode_row, read_json_object, read_row
+from repbench.bench.results import STATUS_NOT_APPLICABLE, ResultRow, encode_row, read_json_object, read_row
 from repbench.core.atomic import file_in_the_way, write_json
 from repbench.core.errors import InputError
 
@@ -180,7 +180,7 @@ class SweepFolder:
                 "kept: free some space and run the same command again to resume"
             ) from None
 
-    def read_rows(self) -> list[dict[str, Any]]:
+    def read_rows(self) -> list[ResultRow]:
         """Every finished run's row, by run id.
 
         Raises:

@@ -14,12 +14,11 @@ import json
 import sys
 from datetime import datetime
 from pathlib import Path
-from typing import Any
 
 import click
 
 from repbench.bench.harness.job import MeasureOptions
-from repbench.bench.results import check_can_create, encode_row, is_failure
+from repbench.bench.results import ResultRow, check_can_create, encode_row, is_failure
 from repbench.bench.run import (
     check_cuda_devices,
     os_reason,
@@ -85,7 +84,7 @@ def run_cmd(
     _print_results(run_dir, rows, as_json)
 
 
-def _print_results(run_dir: Path, rows: list[dict[str, Any]], as_json: bool) -> None:
+def _print_results(run_dir: Path, rows: list[ResultRow], as_json: bool) -> None:
     """Write the report, print the rows (table or JSON); exit 1 when a plugin or the report failed."""
     report_error = write_report_or_reason(run_dir)
     if as_json:
@@ -104,7 +103,7 @@ def _print_results(run_dir: Path, rows: list[dict[str, Any]], as_json: bool) -> 
         sys.exit(EXIT_PLUGIN_FAILED)
 
 
-def results_json(run_dir: Path, rows: list[dict[str, Any]]) -> str:
+def results_json(run_dir: Path, rows: list[ResultRow]) -> str:
     """The rows as strict JSON (infinite values null and listed under "infinite")."""
     doc = {"run_dir": str(run_dir), "results": [encode_row(r) for r in rows]}
     return json.dumps(finite_or_none(doc), indent=2, default=str)

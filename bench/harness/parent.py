@@ -18,11 +18,11 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from repbench.bench.harness.child import child_main
 from repbench.bench.harness.job import MeasureOptions, PluginJob, TimeLimit, time_limit
-from repbench.bench.results import NOT_APPLICABLE_KEY, STATUS_NOT_APPLICABLE
+from repbench.bench.results import NOT_APPLICABLE_KEY, STATUS_NOT_APPLICABLE, ResultRow
 
 # how often the parent looks at the child: memory peaks shorter than this can be missed by the
 # parent's poll (and so overshoot the memory limit briefly), but the child's own VmHWM
@@ -72,7 +72,7 @@ def run_plugin(
     progress: Progress | None = None,
     *,
     memory_limit_bytes: int | None = None,
-) -> dict[str, Any]:
+) -> ResultRow:
     """Run one plugin in a fresh child process and return its row (never raises for plugin faults).
 
     Args:
@@ -116,18 +116,26 @@ def run_plugin(
         recv.close()
     row: dict[str, Any] = {"name": job.name, "params": job.params}
     row.update(_outcome_row(outcome, watch, proc.exitcode, limit, t0, memory_limit_bytes))
-    row.update(
-        child_wall_s=time.perf_counter() - t0,
-        child_peak_rss_bytes=watch.peak_rss or None,
-        child_cpu_s=watch.cpu_s or None,
-        exitcode=proc.exitcode,
-        child_pid=proc.pid,
-        memory_limit_bytes=memory_limit_bytes,
-        limit_cpu_s=limit.cpu_s if limit else None,
-        limit_threads=limit.threads if limit else None,
-        limit_wall_s=limit.wall_s if limit else None,
-    )
-    return row
+    row.update(_child_fields(proc, watch, limit, t0, memory_limit_bytes))
+    return cast(ResultRow, row)
+
+
+def _child_fields(
+    proc: Any, watch: _ChildWatch, limit: TimeLimit | None, t0: float, memory_limit: int | None
+) -> dict[str, Any]:
+    """What the parent saw of the ended child (its wall seconds since `t0`, peak RSS, CPU
+    seconds, exit code and pid) and the limits it ran under."""
+    return {
+        "child_wall_s": time.perf_counter() - t0,
+        "child_peak_rss_bytes": watch.peak_rss or None,
+        "child_cpu_s": watch.cpu_s or None,
+        "exitcode": proc.exitcode,
+        "child_pid": proc.pid,
+        "memory_limit_bytes": memory_limit,
+        "limit_cpu_s": limit.cpu_s if limit else None,
+        "limit_threads": limit.threads if limit else None,
+        "limit_wall_s": limit.wall_s if limit else None,
+    }
 
 
 def _start_child(

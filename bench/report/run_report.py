@@ -14,7 +14,7 @@ import base64
 import html
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,7 @@ from repbench.bench.report.tables import Cell, Link, markdown_table
 from repbench.bench.results import (
     STATUS_NOT_APPLICABLE,
     STATUS_OK,
+    ResultRow,
     RunFolder,
     is_failure,
     not_applicable_text,
@@ -47,10 +48,10 @@ from repbench.core.metrics import format_metric
 from repbench.datasets.formats import MAX_IMAGE_SIDE
 
 # (header, cell function) columns; a cell function gets the row and returns text or a Link
-Column = tuple[str, Callable[[dict[str, Any]], Cell]]
+Column = tuple[str, Callable[[Mapping[str, Any]], Cell]]
 
 
-def _num(row: dict[str, Any], key: str) -> float | None:
+def _num(row: Mapping[str, Any], key: str) -> float | None:
     """A numeric field of a row as float, None when missing or not a number."""
     v = row.get(key)
     if isinstance(v, bool) or not isinstance(v, int | float):
@@ -58,27 +59,27 @@ def _num(row: dict[str, Any], key: str) -> float | None:
     return float(v)
 
 
-def _metric(key: str, digits: int, scale: float = 1.0) -> Callable[[dict[str, Any]], Cell]:
-    def cell(row: dict[str, Any]) -> Cell:
+def _metric(key: str, digits: int, scale: float = 1.0) -> Callable[[Mapping[str, Any]], Cell]:
+    def cell(row: Mapping[str, Any]) -> Cell:
         v = _num(row, key)
         return format_metric(v / scale if v is not None else row.get(key), digits)
 
     return cell
 
 
-def _status(row: dict[str, Any]) -> Cell:
+def _status(row: Mapping[str, Any]) -> Cell:
     """ok, "not applicable: <reason>" (the plugin's own words) or FAILED."""
     if row.get("status") == STATUS_NOT_APPLICABLE:
         return not_applicable_text(row)
     return str(row.get("status")) if row.get("status") == STATUS_OK else "FAILED"
 
 
-def _status_short(row: dict[str, Any]) -> Cell:
+def _status_short(row: Mapping[str, Any]) -> Cell:
     """The terminal table's status: the reason of a not-applicable row is listed below it."""
     return "not applicable" if row.get("status") == STATUS_NOT_APPLICABLE else _status(row)
 
 
-def _psnr_headline(row: dict[str, Any]) -> Cell:
+def _psnr_headline(row: Mapping[str, Any]) -> Cell:
     """Mean of the per-view PSNR "± std" (the spread over test views), "(collapsed)" flagged.
 
     The row is in today's fields: an older run's rows were upgraded when read
@@ -90,18 +91,18 @@ def _psnr_headline(row: dict[str, Any]) -> Cell:
     return f"{text} (collapsed)" if row.get("collapsed") else text
 
 
-def _psnr_extrap(row: dict[str, Any]) -> Cell:
+def _psnr_extrap(row: Mapping[str, Any]) -> Cell:
     """Mean of the per-view PSNR on the extrapolation views "± std", as `_psnr_headline`."""
     text = format_metric(_num(row, "psnr_extrap"), 2)
     std = _num(row, "psnr_std_extrap")
     return f"{text} ± {format_metric(std, 2)}" if std is not None and text != "-" else text
 
 
-def _psnr_pooled(row: dict[str, Any]) -> Cell:
+def _psnr_pooled(row: Mapping[str, Any]) -> Cell:
     return format_metric(_num(row, "psnr_pooled"), 2)
 
 
-def _over_baseline(row: dict[str, Any]) -> Cell:
+def _over_baseline(row: Mapping[str, Any]) -> Cell:
     """peak_rss_bytes - baseline_rss_bytes in MB: what the build itself added."""
     peak, base = _num(row, "peak_rss_bytes"), _num(row, "baseline_rss_bytes")
     if peak is None or base is None:
@@ -109,7 +110,7 @@ def _over_baseline(row: dict[str, Any]) -> Cell:
     return format_metric((peak - base) / MB, 0)
 
 
-def map_link(row: dict[str, Any]) -> Cell:
+def map_link(row: Mapping[str, Any]) -> Cell:
     """The saved map as a link relative to the run folder; plain text when it lies outside."""
     name = row.get("map_file")
     if not isinstance(name, str) or not name:
@@ -160,7 +161,7 @@ GEOMETRY_COLUMNS: tuple[Column, ...] = (
 )
 
 
-def _signed(row: dict[str, Any]) -> Cell:
+def _signed(row: Mapping[str, Any]) -> Cell:
     """Whether a row's distance is signed; "-" for a map without distance."""
     if not isinstance(row.get("distance_signed"), bool):
         return "-"
@@ -221,7 +222,7 @@ def size_text(n: Any) -> str:
     return f"{n / 1e6:.2f} MB"
 
 
-def cells_of(rows: list[dict[str, Any]], columns: tuple[Column, ...]) -> tuple[list[str], list[list[Cell]]]:
+def cells_of(rows: Sequence[ResultRow], columns: tuple[Column, ...]) -> tuple[list[str], list[list[Cell]]]:
     """Header and cells of `columns` over `rows`.
 
     A not-applicable row has no measurement: in a table without a status column its first
@@ -240,12 +241,12 @@ def _text(cell: Cell) -> str:
     return cell.text if isinstance(cell, Link) else cell
 
 
-def has_extrapolation(rows: list[dict[str, Any]]) -> bool:
+def has_extrapolation(rows: Sequence[ResultRow]) -> bool:
     """Whether any row was scored on extrapolation views (a capture with views off its path)."""
     return any(isinstance(r.get("extrap_views"), int) and r["extrap_views"] > 0 for r in rows)
 
 
-def table_cells(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
+def table_cells(rows: Sequence[ResultRow]) -> tuple[list[str], list[list[str]]]:
     """Header and text cells of the terminal's results table ("inf" for infinite, "-" for missing);
     PSNR and SSIM on the extrapolation views follow the test views' where a row has them."""
     columns = TABLE_COLUMNS
@@ -256,7 +257,7 @@ def table_cells(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]
     return header, [[_text(c) for c in r] for r in body]
 
 
-def format_table(rows: list[dict[str, Any]]) -> str:
+def format_table(rows: Sequence[ResultRow]) -> str:
     """The results table as fixed-width text for a terminal, failures listed below it."""
     header, body = table_cells(rows)
     widths = [max(len(x) for x in col) for col in zip(header, *body, strict=True)]
@@ -286,7 +287,7 @@ def _html_table(header: list[str], body: Sequence[Sequence[Cell]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
 
 
-def result_tables(rows: list[dict[str, Any]]) -> list[tuple[str, tuple[list[str], list[list[Cell]]], str]]:
+def result_tables(rows: Sequence[ResultRow]) -> list[tuple[str, tuple[list[str], list[list[Cell]]], str]]:
     """The report's tables: (title, (header, cells), note below it) for cost, images, geometry."""
     cost = (*NAME_COLUMNS, *COST_COLUMNS, ("map", map_link))
     tables = [
@@ -315,7 +316,7 @@ EXTRAPOLATION_NOTE = (
 MAX_VIEW_COLUMNS = 16
 
 
-def per_view_psnr(rows: list[dict[str, Any]], views: list[int]) -> tuple[list[str], list[list[Cell]]] | None:
+def per_view_psnr(rows: Sequence[ResultRow], views: list[int]) -> tuple[list[str], list[list[Cell]]] | None:
     """Each plugin's PSNR on each held-out view (`psnr_views`), with min and max; None when no row has them.
 
     Args:
@@ -341,7 +342,7 @@ def per_view_psnr(rows: list[dict[str, Any]], views: list[int]) -> tuple[list[st
     return header, body
 
 
-def _ok(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def _ok(rows: Sequence[ResultRow]) -> dict[str, ResultRow]:
     return {r["name"]: r for r in rows if r.get("status") == STATUS_OK}
 
 
@@ -349,7 +350,7 @@ NOT_SELECTED = "not selected"
 NOT_MEASURED = "not measured (a plugin is missing or failed)"
 
 
-def selected_plugins(info: dict[str, Any], rows: list[dict[str, Any]]) -> set[str] | None:
+def selected_plugins(info: dict[str, Any], rows: Sequence[ResultRow]) -> set[str] | None:
     """The plugins the run set out to build: run_info's `plugins` and every plugin with a row.
 
     None when the run records no selection (an older run.json): then every plugin counts as selected.
@@ -367,7 +368,7 @@ def _absent(plugin: str, selected: set[str] | None) -> str:
 
 
 def paper_comparison(
-    rows: list[dict[str, Any]], selected: set[str] | None = None
+    rows: Sequence[ResultRow], selected: set[str] | None = None
 ) -> tuple[list[str], list[list[str]]]:
     """The paper's sizes and times beside ours, one line per paper row.
 
@@ -411,7 +412,7 @@ def paper_comparison(
     return header, body
 
 
-def paper_claims(rows: list[dict[str, Any]], selected: set[str] | None = None) -> list[dict[str, Any]]:
+def paper_claims(rows: Sequence[ResultRow], selected: set[str] | None = None) -> list[dict[str, Any]]:
     """The paper's two ratios and ours: [{"claim", "paper", "paper_alt", "ours", "missing", "text"}].
 
     "missing" is None when ours is measured, else why not (`NOT_SELECTED` naming the plugins
@@ -475,7 +476,7 @@ def caveat_text(caveats: list[str]) -> str:
     )
 
 
-def incomplete_text(info: dict[str, Any], rows: list[dict[str, Any]]) -> str | None:
+def incomplete_text(info: dict[str, Any], rows: Sequence[ResultRow]) -> str | None:
     """The warning at the top of an interrupted run's report; None for a run that finished."""
     if info.get("interrupted") is not True:
         return None
@@ -493,7 +494,7 @@ def incomplete_text(info: dict[str, Any], rows: list[dict[str, Any]]) -> str | N
 
 
 def figure_bars(
-    rows: list[dict[str, Any]],
+    rows: Sequence[Mapping[str, Any]],
     path: Path,
     key: str,
     label: str,
@@ -574,7 +575,7 @@ def _label_offset(
     return (dx, dy), ha, va
 
 
-def figure_pareto(rows: list[dict[str, Any]], path: Path) -> Path | None:
+def figure_pareto(rows: Sequence[ResultRow], path: Path) -> Path | None:
     """Size against quality: PSNR (renderers), Chamfer-L1 (surfaces) and distance error (maps
     with `distance`), Pareto front marked."""
     used = []
@@ -643,7 +644,7 @@ def _render_image(path: Path) -> Any:
         raise InputError(f"{path}: not a readable render ({type(exc).__name__}: {exc})") from None
 
 
-def figure_views(folder: RunFolder, rows: list[dict[str, Any]], views: list[int], path: Path) -> Path | None:
+def figure_views(folder: RunFolder, rows: Sequence[ResultRow], views: list[int], path: Path) -> Path | None:
     """Grid: one row per held-out view, ground truth first, then every plugin that rendered it."""
     names = [r["name"] for r in rows if folder.render_path(r["name"], views[0]).is_file()] if views else []
     if not views or not folder.render_path("ground_truth", views[0]).is_file():
@@ -669,7 +670,7 @@ def figure_views(folder: RunFolder, rows: list[dict[str, Any]], views: list[int]
     return save_figure(fig, path)
 
 
-def write_figures(folder: RunFolder, rows: list[dict[str, Any]]) -> dict[str, Path]:
+def write_figures(folder: RunFolder, rows: Sequence[ResultRow]) -> dict[str, Path]:
     """Draw the report's figures into figures/; returns {key: path} of those with data."""
     info = folder.read_run_info()
     fdir = folder.figures_dir
@@ -710,7 +711,7 @@ def _context(folder: RunFolder) -> dict[str, Any]:
     caps = info.get("captures", {})
     meta = caps.get("metadata", {}) or {}
     baselines = info.get("baselines", {}) or {}
-    notes = sorted({r["lpips_note"] for r in rows if r.get("lpips_note")})
+    notes = sorted({note for r in rows if (note := r.get("lpips_note"))})
     rss = sorted({str(r["rss_method"]) for r in rows if r.get("rss_method")})
     git = env.get("git", {}) or {}
     facts = [
@@ -764,7 +765,7 @@ def paper_left_out(selected: set[str] | None) -> str | None:
     )
 
 
-def _paper_markdown(rows: list[dict[str, Any]], ctx: dict[str, Any]) -> list[str]:
+def _paper_markdown(rows: Sequence[ResultRow], ctx: dict[str, Any]) -> list[str]:
     """report.md lines of the paper section: its table and ratios, or one line why it is left out."""
     why = paper_left_out(ctx["selected"])
     if why is not None:
@@ -777,7 +778,7 @@ def _paper_markdown(rows: list[dict[str, Any]], ctx: dict[str, Any]) -> list[str
     return out + [f"- {line}" for line in claims_lines(paper_claims(rows, ctx["selected"]))] + [""]
 
 
-def _paper_html(rows: list[dict[str, Any]], ctx: dict[str, Any]) -> list[str]:
+def _paper_html(rows: Sequence[ResultRow], ctx: dict[str, Any]) -> list[str]:
     """report.html parts of the paper section (see `_paper_markdown`)."""
     esc = html.escape
     why = paper_left_out(ctx["selected"])
@@ -893,7 +894,7 @@ def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
     return "\n".join(parts)
 
 
-def _not_applicable_html(rows: list[dict[str, Any]]) -> list[str]:
+def _not_applicable_html(rows: Sequence[ResultRow]) -> list[str]:
     """The list of not-applicable rows and their reasons (nothing when there are none)."""
     skipped = [r for r in rows if r.get("status") == STATUS_NOT_APPLICABLE]
     if not skipped:

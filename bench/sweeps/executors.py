@@ -69,7 +69,7 @@ def local_executor(
             for fut in done:
                 task = futures[fut]
                 try:
-                    row = fut.result()
+                    row: dict[str, Any] = dict(fut.result())
                 except Exception as exc:  # run_plugin never raises for plugin faults; this is ours
                     row = failed_row(task, f"sweep: {type(exc).__name__}: {exc}")
                 yield task, row

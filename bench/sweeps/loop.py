@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from repbench.bench.results import ResultRow
 from repbench.bench.sweep_folder import SweepFolder, run_status
 from repbench.bench.sweeps.tasks import Executor, Task
 
@@ -53,7 +54,7 @@ class SweepResult:
     """
 
     folder: Path
-    rows: list[dict[str, Any]]
+    rows: list[ResultRow]
     ran: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
 

@@ -8,12 +8,18 @@ import json
 from pathlib import Path
 from typing import Any
 
+import _harness_plugins as hp
 import pytest
 from click.testing import CliRunner
 
-from repbench.bench.results import RunFolder
+from repbench.bench.harness.child import measure
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.results import COLUMNS, ResultRow, RunFolder
+from repbench.bench.run_schema import Row
 from repbench.cli.main import main
+from repbench.core.analytic import analytic_captures
 from repbench.core.errors import InputError
+from repbench.datasets.formats import save_captures
 
 GOOD_ROW = {"name": "point_cloud", "status": "ok", "size_bytes": 1000, "psnr": 25.0, "infinite": []}
 
@@ -114,3 +120,16 @@ def test_a_render_whose_header_claims_60000_pixels_is_refused_by_name(tmp_path: 
     path.write_bytes(b"not a png")
     with pytest.raises(InputError, match=r"view_0\.png: not a readable render"):
         _render_image(path)
+
+
+def test_the_typed_row_names_every_field_the_schema_the_csv_and_a_run_know(tmp_path: Path) -> None:
+    typed = set(ResultRow.__annotations__)
+    assert set(Row.model_fields) <= typed
+    assert set(COLUMNS) <= typed
+    # what the harness writes for a map that renders and has a surface
+    caps = tmp_path / "caps"
+    save_captures(analytic_captures("sphere", size=0.5, views=6, width=10, height=8, grid=8), caps)
+    options = MeasureOptions(query_points=200, surface_points=100, gt_points=100, saved_renders=0)
+    out: dict[str, Any] = {}
+    measure(hp.BallMap, hp.BallMap.Params(), caps, tmp_path / "run", options, out, lambda stage: None)
+    assert {"psnr", "fscore", "iou"} <= set(out) <= typed, sorted(set(out) - typed)
