@@ -142,6 +142,8 @@ class ResultRow(TypedDict, total=False):
     limit_cpu_s: float | None
     limit_threads: int | None
     limit_wall_s: float | None
+    # a run with --online: {clock: its stream's summary, "series_file", "batch", "delta"}
+    online: dict[str, Any]
     # a sweep's row adds its run
     run_id: str
     factors: dict[str, Any]

@@ -6,6 +6,7 @@ traceback). Machine-readable output (`--json`) goes to stdout, progress to stder
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from collections.abc import Callable
@@ -148,6 +149,15 @@ _PATH_OPTIONS = (
     help="Sensor model on the train views: none, kinect, structured_light, realsense, stereo, "
     "lidar, low, high; NAME:field=value,... (e.g. kinect:scale=2); or a JSON file.",
 )
+@click.option(
+    "--format",
+    "fmt",
+    type=click.Choice(["repbench", "tum", "replica", "scannet"]),
+    default="repbench",
+    show_default=True,
+    help="Layout of OUT: repbench's transforms.json, or the TUM RGB-D, Replica (NICE-SLAM) or "
+    "ScanNet export layout (no masks or ground truth kept; the split in repbench_split.json).",
+)
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @input_errors_exit_2
@@ -163,6 +173,7 @@ def capture_cmd(
     test_fraction: float,
     seed: int,
     noise: str,
+    fmt: str,
     force: bool,
     as_json: bool,
     **path_options: Any,
@@ -174,19 +185,17 @@ def capture_cmd(
     path order with timestamps, every k-th frame is held out (interpolation) and the views off
     the path (extrapolation) are held out beside them. At most 10000 views, 4096 pixels a side
     and 2^27 pixels in all (about 1.1 GB in memory); a progress bar on stderr when it is a
-    terminal.
+    terminal. With `--format tum|replica|scannet` OUT is in that layout instead, as a recorded
+    sequence would be (what `repbench run --captures OUT` reads back: a known answer for a
+    pipeline that reads those layouts).
     """
-    from repbench.datasets.formats import check_output_folder, output_lock
-    from repbench.datasets.pybullet_capture import CaptureOptions
-    from repbench.datasets.sensor_noise import parse_noise
+    from repbench.datasets.formats import check_output_folder
 
     check_output_folder(out)
-    model = parse_noise(noise)  # a bad model exits 2 before anything is rendered
-    if obj is not None and scene is not None:
-        raise InputError(f"--scene {scene!r} and --object {obj!r}: give one of them, not both")
-    opts = CaptureOptions(
-        object=obj or CaptureOptions.object,
-        scene=scene,
+    opts = _capture_options(
+        obj,
+        scene,
+        noise,
         views=views,
         width=size[0],
         height=size[1],
@@ -196,26 +205,49 @@ def capture_cmd(
         test_fraction=test_fraction,
         seed=seed,
         **path_options,
-        noise=model,
     )
+    _write_locked(out, force, lambda: _capture(out, opts, fmt, as_json))
+
+
+def _capture_options(obj: str | None, scene: str | None, noise: str, **fields: Any) -> Any:
+    """The `CaptureOptions` of `repbench capture`'s options (`fields`: the rest, each named as
+    its field), after the noise model and the object/scene choice are checked.
+
+    Raises:
+        InputError: a bad noise model, or both --object and --scene.
+    """
+    from repbench.datasets.pybullet_capture import CaptureOptions
+    from repbench.datasets.sensor_noise import parse_noise
+
+    model = parse_noise(noise)  # a bad model exits 2 before anything is rendered
+    if obj is not None and scene is not None:
+        raise InputError(f"--scene {scene!r} and --object {obj!r}: give one of them, not both")
+    return CaptureOptions(object=obj or CaptureOptions.object, scene=scene, noise=model, **fields)
+
+
+def _write_locked(out: Path, force: bool, write: Callable[[], None]) -> None:
+    """Call `write` holding the lock of the capture folder `out`: a second capture into OUT
+    stops at once (exit 2), an existing OUT needs `force`, and an interrupt exits 130 with
+    nothing half-written (the writers are atomic)."""
+    from repbench.datasets.formats import output_lock
+
     try:
-        # one writer per folder: a second capture into OUT stops here (exit 2)
         with output_lock(out):
             if out.exists() and not force:
                 raise InputError(f"{out} exists; pass --force to replace it")
-            _capture(out, opts, as_json)
+            write()
     except KeyboardInterrupt:
         # the same rule as run and sweep: exit 130, and nothing half-written (atomic_dir)
         click.echo(f"\ninterrupted: nothing was written to {out}", err=True)
         sys.exit(EXIT_INTERRUPTED)
 
 
-def _capture(out: Path, opts: Any, as_json: bool) -> None:
-    """Render `opts` (`CaptureOptions`) and save the capture in `out` (`capture_cmd` holds the
-    folder's lock around it)."""
+def _capture(out: Path, opts: Any, fmt: str, as_json: bool) -> None:
+    """Render `opts` (`CaptureOptions`) and save the capture in `out` in the layout `fmt`
+    (`capture_cmd` holds the folder's lock around it)."""
     from tqdm import tqdm
 
-    from repbench.datasets.formats import save_captures
+    from repbench.datasets.formats import WRITERS, save_captures
     from repbench.datasets.pybullet_capture import generate_captures
     from repbench.datasets.summary import capture_summary, format_summary
 
@@ -230,12 +262,17 @@ def _capture(out: Path, opts: Any, as_json: bool) -> None:
 
         captures = generate_captures(opts, progress=step)
     try:
-        save_captures(captures, out)  # atomic: on any error the temporary folder is removed
+        # atomic: on any error the temporary folder is removed
+        WRITERS.get(fmt, save_captures)(captures, out)
     except OSError as exc:  # disk full, a read-only mount, quota
         raise InputError(
             f"{out}: cannot write the capture ({exc.strerror or exc}); nothing was written"
         ) from None
+    if fmt != "repbench":  # the summary of what OUT holds
+        captures = dataclasses.replace(captures, ground_truth=None)
     summary = capture_summary(captures, out)
+    if fmt != "repbench":
+        summary["format"] = f"{fmt} (no masks or ground truth in this layout)"
     if model is not None:
         summary["noise"] = f"{model.name} (train views; parameters in metadata.noise)"
     click.echo(json.dumps(summary, indent=2) if as_json else format_summary(summary))
