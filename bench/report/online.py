@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +26,7 @@ CURVES: tuple[tuple[str, str, float], ...] = (
 )
 
 
-def online_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def online_rows(rows: Sequence[Mapping[str, Any]]) -> list[Mapping[str, Any]]:
     """The rows that were measured online (they carry an "online" entry)."""
     return [r for r in rows if isinstance(r.get("online"), dict)]
 
@@ -39,7 +40,7 @@ def _num(value: Any, digits: int, scale: float = 1.0) -> str:
     return f"{value * scale:.{digits}f}" if ok else "-"
 
 
-def latency_table(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
+def latency_table(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[list[str]]]:
     """Per plugin and clock: frames kept, latency median/p95/max (wall ms), CPU median (ms),
     the slope of latency against frames integrated (ms per 100 frames), memory growth (MB)."""
     header = [
@@ -80,7 +81,7 @@ def latency_table(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]
     return header, body
 
 
-def batch_table(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]:
+def batch_table(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[list[str]]]:
     """Per plugin: the final online map against its batch map (PSNR dB, F-score, distance MAE mm)."""
     header = [
         "plugin",
@@ -110,7 +111,7 @@ def batch_table(rows: list[dict[str, Any]]) -> tuple[list[str], list[list[str]]]
     return header, body
 
 
-def read_series(run_dir: Path, row: dict[str, Any]) -> dict[str, Any] | None:
+def read_series(run_dir: Path, row: Mapping[str, Any]) -> dict[str, Any] | None:
     """The per-frame series of an online row (`online/<plugin>.json`), None when unreadable."""
     name = row["online"].get("series_file")
     if not isinstance(name, str):
@@ -127,7 +128,7 @@ def read_series(run_dir: Path, row: dict[str, Any]) -> dict[str, Any] | None:
     return doc if isinstance(doc, dict) else None
 
 
-def figure_curves(run_dir: Path, rows: list[dict[str, Any]], path: Path) -> Path | None:
+def figure_curves(run_dir: Path, rows: Sequence[Mapping[str, Any]], path: Path) -> Path | None:
     """Anytime quality against frames integrated and against mapper seconds, and resident
     memory and map size against frames; one line per plugin (the last clock each streamed)."""
     series = []
@@ -180,7 +181,7 @@ def figure_curves(run_dir: Path, rows: list[dict[str, Any]], path: Path) -> Path
     return save_figure(fig, path)
 
 
-def markdown_section(rows: list[dict[str, Any]], figure: str | None) -> list[str]:
+def markdown_section(rows: Sequence[Mapping[str, Any]], figure: str | None) -> list[str]:
     """The report's "Online mapping" section in Markdown, or [] for a batch run."""
     if not online_rows(rows):
         return []
@@ -201,7 +202,7 @@ def markdown_section(rows: list[dict[str, Any]], figure: str | None) -> list[str
     return lines
 
 
-def html_section(rows: list[dict[str, Any]], figure: str | None) -> list[str]:
+def html_section(rows: Sequence[Mapping[str, Any]], figure: str | None) -> list[str]:
     """The same section as HTML."""
     import html
 
