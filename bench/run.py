@@ -131,7 +131,7 @@ def run_benchmark(
     """
     from repbench.datasets.formats import load_captures
 
-    captures = load_captures(captures_dir)
+    captures = load_captures(captures_dir, options.capture_format, options.capture_split)
     folder = RunFolder(run_dir)
     folder.create()
     jobs = [PluginJob.from_class(classes[n], params[n]) for n in classes]

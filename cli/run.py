@@ -34,10 +34,25 @@ from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
 from repbench.core.atomic import finite_or_none
 from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
+from repbench.datasets.formats import FORMATS
 
 
 @click.command("run")
 @opts.capture_options
+@click.option(
+    "--format",
+    "capture_format",
+    type=click.Choice(FORMATS),
+    default=None,
+    help="Layout of --captures (default: recognised from its files).",
+)
+@click.option(
+    "--split",
+    "capture_split",
+    type=click.Path(path_type=Path, dir_okay=False, exists=True),
+    default=None,
+    help="Split file of a TUM, Replica or ScanNet sequence (default: its repbench_split.json, else every k-th frame held out).",
+)
 @click.option(
     "--plugin", "plugins", multiple=True, help="Plugin to run (repeatable); default: all registered."
 )
@@ -51,6 +66,8 @@ from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
 def run_cmd(
     captures: Path | None,
     obj: str | None,
+    capture_format: str | None,
+    capture_split: Path | None,
     plugins: tuple[str, ...],
     sets: tuple[str, ...],
     profile: str,
@@ -75,7 +92,10 @@ def run_cmd(
     params = {n: plugin_params(cls, profile, overrides[n]) for n, cls in classes.items()}
     check_cuda_devices(params)
     streaming = online_from_options(online, clock, fps, checkpoint_every, batch_baseline)
-    options = MeasureOptions.for_profile(profile, timeout, online=streaming)
+    split = None if capture_split is None else str(capture_split.resolve())
+    options = MeasureOptions.for_profile(
+        profile, timeout, online=streaming, capture_format=capture_format, capture_split=split
+    )
     run_dir = out if out is not None else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
     check_can_create(run_dir)
     try:

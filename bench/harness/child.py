@@ -263,7 +263,7 @@ def measure(
     from repbench.datasets.formats import load_captures
 
     enter("load captures")
-    captures = load_captures(captures_dir)
+    captures = load_captures(captures_dir, options.capture_format, options.capture_split)
     train = captures.train_set()
 
     enter("applicability")

@@ -137,6 +137,9 @@ class MeasureOptions:
             many as `query_points`.
         online: stream each plugin's train frames instead of a batch build
             (`bench.harness.online`); None: a batch run.
+        capture_format: the capture's layout (`datasets.formats.FORMATS`); None: recognised.
+        capture_split: a sequence's split file (absolute path); None: the folder's own or
+            every k-th frame (`datasets.formats.load_captures`).
     """
 
     timeout_s: float | None = DEFAULT_TIMEOUT_S["quick"]
@@ -150,6 +153,8 @@ class MeasureOptions:
     seed: int = 0
     distance_points: int | None = None
     online: OnlineOptions | None = None
+    capture_format: str | None = None
+    capture_split: str | None = None
 
     @classmethod
     def for_profile(cls, profile: str, timeout_s: float | None = None, **fields: Any) -> MeasureOptions:

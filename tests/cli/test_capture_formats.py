@@ -41,3 +41,50 @@ def test_run_on_a_bad_sequence_exits_2_naming_the_line_and_writes_nothing(tmp_pa
     assert res.exit_code == 2, res.output
     assert f"{gt}:4: quaternion" in res.output and "not a unit quaternion" in res.output
     assert not run_dir.exists()
+
+
+def test_run_takes_a_forced_format_and_a_split_file_to_every_child(tmp_path: Path) -> None:
+    import json
+
+    cap = WRITERS["replica"](analytic_captures("box", views=6, width=32, height=24), tmp_path / "replica")
+    res = CliRunner().invoke(
+        main,
+        [
+            "run",
+            "--captures",
+            str(cap),
+            "--format",
+            "tum",
+            "--plugin",
+            "point_cloud",
+            "--out",
+            str(tmp_path / "r1"),
+        ],
+    )
+    assert res.exit_code == 2 and "rgb.txt: missing" in res.output and not (tmp_path / "r1").exists()
+    split = tmp_path / "split.json"
+    (cap / "repbench_split.json").unlink()  # without it every k-th frame: 1 of 6 held out
+    names = ["results/frame000001.jpg", "results/frame000002.jpg", "results/frame000004.jpg"]
+    split.write_text(json.dumps({"test": names}))
+    run_dir = tmp_path / "r2"
+    res = CliRunner().invoke(
+        main,
+        [
+            "run",
+            "--captures",
+            str(cap),
+            "--split",
+            str(split),
+            "--plugin",
+            "point_cloud",
+            "--out",
+            str(run_dir),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    info = json.loads((run_dir / "run.json").read_text())
+    assert info["captures"]["test"] == [1, 2, 4] and info["captures"]["metadata"]["split"]["file"] == str(
+        split
+    )
+    row = json.loads(next((run_dir / "results").glob("point_cloud*.json")).read_text())
+    assert row["test_views"] == 3  # the child read the same split
