@@ -76,6 +76,11 @@ class Row(Document):
     query_points: Count | None = None
     distance_points: Count | None = None
     test_views: Count | None = None
+    depth_views: Count | None = None
+    depth_abs_rel: Annotated[float, finite(ge=0.0, le=1e9)] | None = None
+    depth_rmse: Metres | None = None
+    depth_delta_1_25: Fraction | None = None
+    depth_coverage: Fraction | None = None
     psnr: Decibels | None = None
     psnr_std: Annotated[float, finite(ge=0.0, le=1e3)] | None = None
     psnr_pooled: Decibels | None = None

@@ -35,7 +35,8 @@ def image_metrics(
     options: MeasureOptions,
     views: NDArray[np.int64] | None = None,
 ) -> dict[str, Any]:
-    """PSNR (whole and object pixels), SSIM and LPIPS on the held-out views of a `Renderable`.
+    """PSNR (whole and object pixels), SSIM, LPIPS and depth error on the held-out views of a
+    `Renderable`.
 
     Keys (dB for PSNR): "psnr" is the mean over test views of each view's PSNR (the headline,
     as nerfstudio and NerfBaselines report it), "psnr_std" its spread over views (sample
@@ -43,7 +44,8 @@ def image_metrics(
     "psnr_pooled" the PSNR of the MSE pooled over all views. "psnr_object" and
     "psnr_object_pooled" are the same on object pixels only (views without object pixels left
     out of the mean). "collapsed" compares the pooled PSNR with the pooled constant baselines
-    (like with like). SSIM and LPIPS are means over views. The first `options.saved_renders`
+    (like with like). SSIM and LPIPS are means over views; the depth keys are `depth_summary`'s
+    (rendered depth against the capture's on the pixels both have). The first `options.saved_renders`
     renders are saved as `run_dir/renders/<name>/view_<index>.png`. `views` are the view
     indices scored (default: the test views).
 
@@ -55,15 +57,17 @@ def image_metrics(
 
     from repbench.core.outputs import check_render
 
-    preds, targets, masks, seconds = [], [], [], []
-    for k, i in enumerate((captures.test if views is None else views).tolist()):
+    preds, targets, masks, seconds, depths = [], [], [], [], []
+    indices = (captures.test if views is None else views).tolist()
+    for k, i in enumerate(indices):
         t = time.perf_counter()
         rgb, depth = rep.render(captures.cameras[i])
         seconds.append(time.perf_counter() - t)
         # the conformance suite's check: 0-255 colours or float64 fail the row with what came
         # instead of being cast or clipped into a wrong score
-        rgb, _depth = check_render(rgb, depth, captures.cameras[i])
+        rgb, depth = check_render(rgb, depth, captures.cameras[i])
         preds.append(rgb)
+        depths.append(depth)
         targets.append(captures.target_rgb(i))
         masks.append(captures.mask[i])
         if k < options.saved_renders:
@@ -79,6 +83,9 @@ def image_metrics(
         "render_s": float(np.mean(seconds)),
         **psnr_summary(p, g, m),
         "ssim": metrics.ssim(p, g) if min(p.shape[1:3]) >= metrics.SSIM_WINDOW else None,
+        **depth_summary(
+            depths, [captures.depth[i] for i in (captures.test if views is None else views).tolist()]
+        ),
     }
     status = metrics.lpips_status()
     if status.available:
@@ -91,6 +98,25 @@ def image_metrics(
     baselines = metrics.constant_baselines(g, captures.background)
     # the baselines are pooled PSNRs of constant images, so the pooled PSNR is what compares
     out["collapsed"] = metrics.is_collapsed(out["psnr_pooled"], baselines)
+    return out
+
+
+def depth_summary(preds: list[NDArray[np.float32]], sensor: list[NDArray[np.float32]]) -> dict[str, Any]:
+    """The rendered depth of the held-out views against the capture's (the sensor's) depth.
+
+    Keys: "depth_abs_rel", "depth_rmse" (metres), "depth_delta_1_25" (`metrics.depth_errors`)
+    and "depth_coverage", each the mean over the views with sensor depth of the per-view value
+    (a view the map renders no depth on has coverage 0 and no errors); "depth_views" how many
+    views had sensor depth. None where no view has one (a capture without depth).
+    """
+    per: list[dict[str, Any]] = [
+        dict(metrics.depth_errors(p, t)) for p, t in zip(preds, sensor, strict=True) if np.isfinite(t).any()
+    ]
+    out: dict[str, Any] = {"depth_views": len(per)}
+    for key in ("abs_rel", "rmse", "delta_1_25", "coverage"):
+        # the errors of the views the map rendered some depth on; the coverage of every view
+        values = [float(e[key]) for e in per if e["pixels"] > 0 or key == "coverage"]
+        out[f"depth_{key}"] = float(np.mean(values)) if values else None
     return out
 
 
