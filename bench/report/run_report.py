@@ -147,6 +147,12 @@ EXTRAPOLATION_COLUMNS: tuple[Column, ...] = (
     ("SSIM extrap", _metric("ssim_extrap", 4)),
     ("LPIPS extrap", _metric("lpips_extrap", 4)),
 )
+DEPTH_COLUMNS: tuple[Column, ...] = (
+    ("depth abs rel", _metric("depth_abs_rel", 4)),
+    ("depth RMSE mm", _metric("depth_rmse", 1, 1e-3)),
+    ("depth δ<1.25", _metric("depth_delta_1_25", 3)),
+    ("depth coverage", _metric("depth_coverage", 3)),
+)
 GEOMETRY_COLUMNS: tuple[Column, ...] = (
     ("surface", lambda r: str(r.get("geometry_reference") or "-")),
     ("Chamfer mm", _metric("chamfer_l1", 2, 1e-3)),
@@ -195,6 +201,16 @@ GEOMETRY_NOTE = (
     "Chamfer-L1, F-score, precision and recall (surface: visible) compare with the ground-truth "
     "surface seen by at least one camera of the capture; the 'whole' columns compare with the "
     "whole simulator mesh, surfaces no camera saw included. IoU is on the ground-truth occupancy grid."
+)
+DEPTH_NOTE = (
+    "The rendered depth of the held-out views against the capture's depth (the sensor's, or the "
+    "simulator's), on the pixels both have: abs rel = mean |d - d*| / d*, RMSE, and the share "
+    "with max(d / d*, d* / d) < 1.25; the mean over the views with depth. coverage: the share of "
+    "the capture's depth pixels the map renders a depth on."
+)
+NO_GROUND_TRUTH = (
+    "Not available: the capture carries no ground-truth geometry (a recorded sequence or image "
+    "set, not a simulator's); the held-out depth above is what measures its geometry."
 )
 DISTANCE_NOTE = (
     "Distance to the nearest surface against the exact distance to the simulator's mesh, at "
@@ -287,14 +303,19 @@ def _html_table(header: list[str], body: Sequence[Sequence[Cell]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
 
 
-def result_tables(rows: list[dict[str, Any]]) -> list[tuple[str, tuple[list[str], list[list[Cell]]], str]]:
-    """The report's tables: (title, (header, cells), note below it) for cost, images, geometry."""
+def result_tables(
+    rows: list[dict[str, Any]], ground_truth: bool = True
+) -> list[tuple[str, tuple[list[str], list[list[Cell]]], str]]:
+    """The report's tables: (title, (header, cells), note below it) for cost, images, depth,
+    geometry; `ground_truth` False (a recorded capture): geometry and distance say "not available"."""
     cost = (*NAME_COLUMNS, *COST_COLUMNS, ("map", map_link))
+    geometry_note, distance_note = (GEOMETRY_NOTE, DISTANCE_NOTE) if ground_truth else (NO_GROUND_TRUTH,) * 2
     tables = [
         ("Cost", cells_of(rows, cost), MEMORY_NOTE),
         ("Held-out views", cells_of(rows, (NAME_COLUMNS[0], *IMAGE_COLUMNS)), PSNR_NOTE),
-        ("Geometry", cells_of(rows, (NAME_COLUMNS[0], *GEOMETRY_COLUMNS)), GEOMETRY_NOTE),
-        ("Distance", cells_of(rows, (NAME_COLUMNS[0], *DISTANCE_COLUMNS)), DISTANCE_NOTE),
+        ("Held-out depth", cells_of(rows, (NAME_COLUMNS[0], *DEPTH_COLUMNS)), DEPTH_NOTE),
+        ("Geometry", cells_of(rows, (NAME_COLUMNS[0], *GEOMETRY_COLUMNS)), geometry_note),
+        ("Distance", cells_of(rows, (NAME_COLUMNS[0], *DISTANCE_COLUMNS)), distance_note),
     ]
     if has_extrapolation(rows):
         both = (NAME_COLUMNS[0], IMAGE_COLUMNS[0], IMAGE_COLUMNS[4], *EXTRAPOLATION_COLUMNS)
@@ -734,6 +755,9 @@ def _context(folder: RunFolder) -> dict[str, Any]:
             ", ".join(f"{k} colour {format_metric(v, 2)} dB" for k, v in baselines.items()) or "-",
         ),
     ]
+    ground_truth = caps.get("ground_truth") is not False  # older run.json files: True
+    if not ground_truth:
+        facts.append(("geometry", "not available: the capture carries no ground truth"))
     if rss:
         facts.append(("memory", "; ".join(rss)))
     if notes:
@@ -744,6 +768,7 @@ def _context(folder: RunFolder) -> dict[str, Any]:
         "env": env,
         "rows": rows,
         "facts": facts,
+        "ground_truth": ground_truth,
         "selected": selected,
         "caveats": paper_caveats(info),
         "incomplete": incomplete_text(info, rows),
@@ -815,7 +840,7 @@ def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
         out += [f"> **{ctx['incomplete']}**", ""]
     out += [f"- **{k}**: {v}" for k, v in ctx["facts"]]
     out += ["", "## Results", ""]
-    for title, table, note in result_tables(rows):
+    for title, table, note in result_tables(rows, ctx["ground_truth"]):
         out += [f"### {title}", "", markdown_table(*table), "", note, ""]
     if ctx["per_view"] is not None:
         out += ["### PSNR per held-out view (dB)", "", markdown_table(*ctx["per_view"]), ""]
@@ -870,7 +895,7 @@ def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
     parts.append("<dl>")
     parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in ctx["facts"]]
     parts += ["</dl>", "<h2>Results</h2>"]
-    for title, table, note in result_tables(rows):
+    for title, table, note in result_tables(rows, ctx["ground_truth"]):
         parts += [f"<h3>{esc(title)}</h3>", _html_table(*table), f"<p>{esc(note)}</p>"]
     if ctx["per_view"] is not None:
         parts += ["<h3>PSNR per held-out view (dB)</h3>", _html_table(*ctx["per_view"])]

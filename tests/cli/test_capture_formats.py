@@ -88,3 +88,8 @@ def test_run_takes_a_forced_format_and_a_split_file_to_every_child(tmp_path: Pat
     )
     row = json.loads(next((run_dir / "results").glob("point_cloud*.json")).read_text())
     assert row["test_views"] == 3  # the child read the same split
+    # the held-out depth is scored; the geometry, without ground truth, says it is not available
+    assert row["depth_views"] == 3 and 0 < row["depth_coverage"] <= 1 and row["depth_abs_rel"] >= 0
+    report = (run_dir / "report.md").read_text()
+    assert "**geometry**: not available" in report and "### Held-out depth" in report
+    assert report.count("Not available: the capture carries no ground-truth geometry") == 2
