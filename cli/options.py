@@ -219,7 +219,7 @@ def capture_options(func: F) -> F:
             "captures",
             type=click.Path(path_type=Path),
             default=None,
-            help="A capture folder (transforms.json, Blender layout) or tiny_nerf_data.npz.",
+            help="A capture folder (transforms.json, Blender, TUM RGB-D, Replica, ScanNet export) or tiny_nerf_data.npz.",
         ),
         click.option(
             "--object",
