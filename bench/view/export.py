@@ -7,8 +7,9 @@ layer is named `/maps/<plugin>/own` in its scene tree, with a 3D label stating w
 and how many of the file's elements. The error-coloured copies are left out of the page.
 
 Size cap: the page must stay under `max_bytes` (default `DEFAULT_MAX_BYTES`). When the first
-page is larger, every map is decimated by the same fraction (and, as a last step, the camera
-images are dropped) until it fits; the labels say how many elements each map shows.
+page is larger, every map is decimated by the same fraction until it fits (the camera images
+are dropped first when even the page without maps is over the cap); the labels say how many
+elements each map shows.
 """
 
 from __future__ import annotations
@@ -63,26 +64,30 @@ def export_page(
         InputError: even the smallest decimation (and no camera images) does not fit.
     """
     out = Path(out)
-    shown, images = source, True
-    html = page_html(shown, images=images)
-    fraction = 1.0
+    html = page_html(source)
+    if len(html.encode()) <= max_bytes:
+        write_text(out, html)
+        return out, source
+    images = True
+    # what decimating the maps cannot shrink: viser's client, the ground truth, the cameras
+    fixed = len(page_html(dataclasses.replace(source, maps=[]), images=images).encode())
+    if fixed > max_bytes:
+        images = False
+        fixed = len(page_html(dataclasses.replace(source, maps=[]), images=images).encode())
+    if fixed > max_bytes:
+        raise InputError(
+            f"{out}: the cap of {max_bytes:,} bytes is below the page without any map "
+            f"({fixed:,} bytes: viser's client, the ground truth and the cameras)"
+        )
+    fraction, shown = 1.0, source
     for _ in range(MAX_ROUNDS):
         size = len(html.encode())
         if size <= max_bytes:
             break
-        client = len(page_html(ViewSource(title=source.title)).encode())
-        if max_bytes <= client:
-            raise InputError(
-                f"the page cap {max_bytes:,} bytes is below viser's client alone ({client:,} bytes)"
-            )
-        # the scene's share of the page scales about linearly with the elements kept
-        fraction *= 0.9 * (max_bytes - client) / max(size - client, 1)
-        if fraction < 1e-4 and images:
-            images, fraction = False, 1.0
+        # the maps' share of the page scales about linearly with the elements they keep
+        fraction *= 0.9 * (max_bytes - fixed) / max(size - fixed, 1)
         shown = _shrunk(source, fraction)
         html = page_html(shown, images=images)
-    else:
-        raise InputError(f"{out}: the 3D page stays above its cap of {max_bytes:,} bytes after decimation")
     if len(html.encode()) > max_bytes:
         raise InputError(f"{out}: the 3D page stays above its cap of {max_bytes:,} bytes after decimation")
     write_text(out, html)

@@ -1,0 +1,108 @@
+"""The offline page: self-contained, within its cap, and rendered by a headless chromium."""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import functools
+import http.server
+import io
+import re
+import shutil
+import threading
+from pathlib import Path
+
+import _chromium
+import msgspec
+import numpy as np
+import pytest
+import zstandard
+from PIL import Image
+
+from repbench.bench.view import export, sources
+from repbench.core.errors import InputError
+
+READY = (
+    "window.__viserSceneTree !== undefined && "
+    "Object.keys(window.__viserSceneTree.getState()).some(k => k.startsWith('/maps/'))"
+)
+NAMES = "Object.keys(window.__viserSceneTree.getState())"
+# viser 1.1.1's own splat geometry: a 2-component "position" attribute (a screen quad,
+# client/src/Splatting/GaussianSplatsHelpers.ts), whose bounding sphere three.js computes as NaN;
+# logged whenever any splat layer is drawn, whatever the data
+VISER_SPLAT_WARNING = "THREE.BufferGeometry.computeBoundingSphere(): Computed radius is NaN."
+
+
+def embedded_names(html: str) -> set[str]:
+    """Scene node names in a page's embedded scene (viser's serialised recording)."""
+    data = re.search(r'window.__VISER_EMBED_DATA__="([^"]+)"', html)
+    assert data is not None, "no embedded scene"
+    raw = base64.b64decode(data.group(1))
+    size = int.from_bytes(raw[:8], "little")
+    inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=size)
+    head = int.from_bytes(inner[:8], "little")
+    doc = msgspec.msgpack.decode(inner[8 : 8 + head])
+    return {m["name"] for _, m in doc["messages"] if isinstance(m.get("name"), str)}
+
+
+@pytest.fixture(scope="module")
+def source(run_dir: Path) -> sources.ViewSource:
+    return sources.open_run(run_dir)
+
+
+def test_the_page_stays_under_its_cap_by_decimating(source: sources.ViewSource, tmp_path: Path) -> None:
+    full = export.page_html(source)
+    fixed = len(export.page_html(dataclasses.replace(source, maps=[])).encode())
+    # a cap between the page without maps (client, ground truth, cameras) and the full page
+    cap = fixed + (len(full.encode()) - fixed) // 2
+    page, shown = export.export_page(source, tmp_path / "small.html", cap)
+    assert page.stat().st_size <= cap
+    assert any("shown (decimated" in m.layer.label for m in shown.maps)
+    html = page.read_text()
+    assert {f"/maps/{m.name}" for m in source.maps} <= embedded_names(html)
+    # self-contained: nothing fetched from a network
+    assert not re.search(r"""(src|href)=["']?https?://""", html)
+    with pytest.raises(InputError, match="below the page without any map"):
+        export.export_page(source, tmp_path / "tiny.html", 1000)
+    assert not (tmp_path / "tiny.html").exists()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(
+    shutil.which("chromium") is None, reason="chromium is not installed (apt-get install chromium)"
+)
+def test_the_page_renders_every_map_in_a_headless_browser(source: sources.ViewSource, tmp_path: Path) -> None:
+    page, _ = export.export_page(source, tmp_path / "www" / "view.html")
+    # viser's client refuses to start its splat-sorting worker from a file:// page (chromium: "Refused to
+    # cross-origin redirects of the top-level worker script"), so the page is served by a plain static
+    # file server, as a report folder would be; the page itself fetches nothing
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(page.parent))
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        url = f"http://127.0.0.1:{httpd.server_address[1]}/{page.name}"
+        got = _chromium.open_page(url, tmp_path / "profile", READY, NAMES, timeout_s=240, size=(640, 480))
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+    names = set(got.value)
+    for m in source.maps:
+        assert f"/maps/{m.name}" in names
+        if len(m.layer.positions):
+            assert f"/maps/{m.name}/own" in names
+    assert {"/ground_truth", "/bounds"} <= names
+    splats = any(m.layer.kind == "splats" for m in source.maps)
+    assert [e for e in got.errors if not (splats and e.startswith(VISER_SPLAT_WARNING))] == []
+    with Image.open(io.BytesIO(got.png)) as im:
+        arr = np.asarray(im.convert("RGB"), np.float64)
+    h, w = arr.shape[:2]
+    # the middle of the view, away from viser's notices and buttons: the maps, not the white background
+    middle = arr[int(h * 0.3) : int(h * 0.7), int(w * 0.3) : int(w * 0.7)]
+    assert middle.std() > 10.0 and len(np.unique(middle.reshape(-1, 3), axis=0)) > 200
+
+
+def test_a_map_shown_empty_is_drawn_as_its_frame_alone(source: sources.ViewSource) -> None:
+    empty = dataclasses.replace(source.maps[0].layer, positions=np.zeros((0, 3), np.float32))
+    view = dataclasses.replace(source.maps[0], layer=empty, error=None)
+    names = embedded_names(export.page_html(dataclasses.replace(source, maps=[view], captures=None)))
+    assert f"/maps/{view.name}" in names and f"/maps/{view.name}/own" not in names
