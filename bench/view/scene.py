@@ -7,6 +7,7 @@ Scene tree (the names tests and the exported page check):
     /maps/<plugin>/error        the same geometry coloured by distance to the ground truth
                                 (hidden until chosen in the map's panel)
     /maps/<plugin>/free         an octree's free leaves (with `free_space` only; hidden)
+    /maps/<plugin>/slice        the map's distance on a horizontal plane (live, on request)
     /ground_truth               the ground-truth mesh (semi-transparent)
     /bounds                     the scene bounds (wireframe box)
     /cameras/<split>/<view>     frustums with their images: train blue, test orange,
@@ -250,13 +251,13 @@ def add_gui(server: Any, source: ViewSource, drawn: Drawn) -> None:
                 handle.visible = gt_box.value
 
     for view in source.maps:
-        _map_panel(gui, view, source, drawn.maps[view.name])
+        _map_panel(gui, server.scene, view, source, drawn.maps[view.name])
     if source.notes:
         with gui.add_folder("notes"):
             gui.add_markdown("  \n".join(source.notes))
 
 
-def _map_panel(gui: Any, view: MapView, source: ViewSource, handles: dict[str, Any]) -> None:
+def _map_panel(gui: Any, scene: Any, view: MapView, source: ViewSource, handles: dict[str, Any]) -> None:
     with gui.add_folder(view.name):
         text = [f"*{view.layer.label}*", *view.layer.notes, panel_text(view.row)]
         if "error" in handles and source.threshold is not None:
@@ -279,9 +280,83 @@ def _map_panel(gui: Any, view: MapView, source: ViewSource, handles: dict[str, A
 
         shown.on_update(refresh)
         mode.on_update(refresh)
+        if callable(getattr(view.rep, "distance", None)) and source.captures is not None:
+            _slice_controls(gui, scene, view, source)
         if "free" in handles:
             free = gui.add_checkbox("free space", initial_value=False)
 
             @free.on_update
             def _(_: Any) -> None:
                 handles["free"].visible = free.value
+
+
+#: cells along each side of the distance slice
+SLICE_CELLS = 96
+
+
+def distance_slice(
+    rep: Any, bounds: NDArray[np.floating], height: float, cells: int = SLICE_CELLS
+) -> tuple[NDArray[np.float32], NDArray[np.float32], float]:
+    """The map's `distance` on a horizontal plane z = `height` across the bounds.
+
+    Returns:
+        points: (cells^2, 3) float32 cell centres on the plane, metres.
+        distance: (cells^2,) float32 the map's answers, metres (signed where the map is).
+        cell: the cells' edge in metres (the larger of the two sides' steps).
+    """
+    lo, hi = np.asarray(bounds, np.float64)
+    step = (hi[:2] - lo[:2]) / cells
+    ij = np.stack(np.meshgrid(np.arange(cells), np.arange(cells), indexing="ij"), -1).reshape(-1, 2)
+    xy = lo[:2] + (ij + 0.5) * step
+    pts = np.column_stack([xy, np.full(len(xy), height)])
+    return pts.astype(np.float32), np.asarray(rep.distance(pts), np.float32), float(step.max())
+
+
+def slice_colours(distance: NDArray[np.floating], span: float, signed: bool) -> NDArray[np.uint8]:
+    """Colours of distances: unsigned turbo over [0, span]; signed coolwarm over [-span, span]
+    (blue inside, red outside, white on the surface)."""
+    from matplotlib import colormaps
+
+    d = np.asarray(distance, np.float64)
+    if signed:
+        t, cmap = np.clip(0.5 + d / (2 * span), 0.0, 1.0), colormaps["coolwarm"]
+    else:
+        t, cmap = np.clip(d / span, 0.0, 1.0), colormaps["turbo"]
+    return (cmap(t)[:, :3] * 255.0 + 0.5).astype(np.uint8)
+
+
+def _slice_controls(gui: Any, scene: Any, view: MapView, source: ViewSource) -> None:
+    """A checkbox and a height slider: the map's distance field on a horizontal plane."""
+    assert source.captures is not None
+    bounds = source.captures.bounds
+    lo, hi = float(bounds[0, 2]), float(bounds[1, 2])
+    span = 0.25 * float(np.linalg.norm(bounds[1] - bounds[0]))
+    signed = bool(getattr(view.rep, "distance_signed", False))
+    on = gui.add_checkbox("distance slice", initial_value=False)
+    height = gui.add_slider(
+        "slice height (m)", min=lo, max=hi, step=(hi - lo) / 100, initial_value=(lo + hi) / 2
+    )
+    gui.add_markdown(
+        f"{'signed' if signed else 'unsigned'} distance of the map on a {SLICE_CELLS}x{SLICE_CELLS} plane: "
+        + ("blue inside, red outside" if signed else f"turbo from 0 to {span * 100:.3g} cm")
+    )
+    name = f"/maps/{view.name}/slice"
+
+    def redraw(_: Any) -> None:
+        if not on.value:
+            handle = scene.get_handle_by_name(name)
+            if handle is not None:
+                handle.remove()
+            return
+        pts, dist, cell = distance_slice(view.rep, bounds, float(height.value))
+        scene.add_point_cloud(
+            name,
+            pts,
+            slice_colours(dist, span, signed),
+            point_size=cell,
+            point_shape="square",
+            point_shading="flat",
+        )
+
+    on.on_update(redraw)
+    height.on_update(redraw)

@@ -53,6 +53,7 @@ class MapView:
         error: (N,) float32 metres from each shown point, vertex, box centre or splat centre
             to the nearest ground-truth surface sample (the F-score's precision distances),
             or None without ground truth.
+        rep: the loaded map (its `query`, and `distance` where it has one, for the slice).
     """
 
     name: str
@@ -60,6 +61,7 @@ class MapView:
     layer: Layer
     row: dict[str, Any] | None = None
     error: NDArray[np.float32] | None = None
+    rep: Any = None
 
 
 @dataclass
@@ -158,8 +160,8 @@ def open_map_file(
     if captures is not None:
         source.captures = _load_captures(captures, source.notes, "--captures")
     bounds = source.captures.bounds if source.captures is not None else None
-    _, layer = load_map(path, plugin, registry, bounds, free_space=free_space)
-    source.maps.append(MapView(plugin, path, layer))
+    rep, layer = load_map(path, plugin, registry, bounds, free_space=free_space)
+    source.maps.append(MapView(plugin, path, layer, rep=rep))
     return _finish(source, [])
 
 
@@ -220,10 +222,15 @@ def open_run(
             continue
         if progress is not None:
             progress(f"loading {path.relative_to(folder.root) if path.is_relative_to(folder.root) else path}")
-        _, layer = load_map(path, name, registry, bounds, free_space=free_space)
+        rep, layer = load_map(path, name, registry, bounds, free_space=free_space)
         if row is not None and is_failure(row):
             source.notes.append(f"{name}: the run's row failed ({row.get('error')}); its saved map is shown")
-        source.maps.append(MapView(name, path, layer, row))
+        source.maps.append(MapView(name, path, layer, row, rep=rep))
+    if any(isinstance(r.get("online"), dict) for r in rows):
+        source.notes.append(
+            "this run also streamed frames online: the view shows each plugin's final saved map; "
+            "replaying the map growing frame by frame is not supported yet"
+        )
     if not source.maps:
         raise InputError(
             f"{run_dir}: no saved map to show (maps/ is empty or missing): run `repbench run` "

@@ -128,3 +128,23 @@ def test_an_unknown_format_without_bounds_asks_for_the_captures(tmp_path: Path) 
     path.write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}      ")
     with pytest.raises(InputError, match="pass --captures"):
         layers.map_layer(path, _Ellipsoid(), None)
+
+
+class _Ball:
+    distance_signed = True
+
+    def distance(self, points: Any) -> Any:
+        return (np.linalg.norm(np.asarray(points), axis=1) - 0.5).astype(np.float32)
+
+
+def test_the_distance_slice_is_the_maps_distance_on_a_horizontal_plane() -> None:
+    from repbench.bench.view import scene
+
+    bounds = np.array([[-1.0, -0.5, -0.6], [1.0, 0.5, 0.6]])
+    pts, dist, cell = scene.distance_slice(_Ball(), bounds, 0.2, cells=20)
+    assert pts.shape == (400, 3) and np.all(pts[:, 2] == np.float32(0.2))
+    assert pts[:, 0].min() == pytest.approx(-0.95) and pts[:, 1].max() == pytest.approx(0.475)
+    assert cell == pytest.approx(0.1)
+    np.testing.assert_allclose(dist, np.linalg.norm(pts, axis=1) - 0.5, atol=1e-6)
+    colours = scene.slice_colours(np.array([-1.0, 0.0, 1.0]), 0.5, signed=True)
+    assert colours[0, 2] > colours[0, 0] and colours[2, 0] > colours[2, 2]  # blue inside, red outside
