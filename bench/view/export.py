@@ -92,3 +92,20 @@ def export_page(
         raise InputError(f"{out}: the 3D page stays above its cap of {max_bytes:,} bytes after decimation")
     write_text(out, html)
     return out, shown
+
+
+#: the page's name in a run folder, beside report.html
+RUN_PAGE = "view.html"
+
+
+def export_run_page(run_dir: str | os.PathLike[str], max_bytes: int = DEFAULT_MAX_BYTES) -> Path:
+    """Write RUN_DIR/view.html, the run's maps as one offline 3D page (the report links it).
+
+    Raises:
+        InputError: the run has no saved map, a map cannot be loaded, or the page cannot fit.
+    """
+    from repbench.bench.view.sources import open_run
+
+    run_dir = Path(run_dir)
+    page, _ = export_page(open_run(run_dir), run_dir / RUN_PAGE, max_bytes)
+    return page

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import base64
+import re
 import time
 
 import msgspec
@@ -39,3 +41,15 @@ def scene_names(url: str, timeout_s: float = 60.0) -> set[str]:
                 if isinstance(name, str) and name.startswith("/"):
                     names.add(name)
     raise TimeoutError(f"{url}: no end of the scene replay within {timeout_s} s")
+
+
+def embedded_names(html: str) -> set[str]:
+    """Scene node names in a page's embedded scene (viser's serialised recording)."""
+    data = re.search(r'window.__VISER_EMBED_DATA__="([^"]+)"', html)
+    assert data is not None, "no embedded scene"
+    raw = base64.b64decode(data.group(1))
+    size = int.from_bytes(raw[:8], "little")
+    inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=size)
+    head = int.from_bytes(inner[:8], "little")
+    doc = msgspec.msgpack.decode(inner[8 : 8 + head])
+    return {m["name"] for _, m in doc["messages"] if isinstance(m.get("name"), str)}

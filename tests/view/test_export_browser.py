@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import base64
 import dataclasses
 import functools
 import http.server
@@ -13,10 +12,9 @@ import threading
 from pathlib import Path
 
 import _chromium
-import msgspec
 import numpy as np
 import pytest
-import zstandard
+from _client import embedded_names
 from PIL import Image
 
 from repbench.bench.view import export, sources
@@ -31,18 +29,6 @@ NAMES = "Object.keys(window.__viserSceneTree.getState())"
 # client/src/Splatting/GaussianSplatsHelpers.ts), whose bounding sphere three.js computes as NaN;
 # logged whenever any splat layer is drawn, whatever the data
 VISER_SPLAT_WARNING = "THREE.BufferGeometry.computeBoundingSphere(): Computed radius is NaN."
-
-
-def embedded_names(html: str) -> set[str]:
-    """Scene node names in a page's embedded scene (viser's serialised recording)."""
-    data = re.search(r'window.__VISER_EMBED_DATA__="([^"]+)"', html)
-    assert data is not None, "no embedded scene"
-    raw = base64.b64decode(data.group(1))
-    size = int.from_bytes(raw[:8], "little")
-    inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=size)
-    head = int.from_bytes(inner[:8], "little")
-    doc = msgspec.msgpack.decode(inner[8 : 8 + head])
-    return {m["name"] for _, m in doc["messages"] if isinstance(m.get("name"), str)}
 
 
 @pytest.fixture(scope="module")

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import _client
 import pytest
+from _client import embedded_names
 from click.testing import CliRunner
 
 from repbench.bench.results import RunFolder
@@ -151,3 +152,13 @@ def test_one_map_file_with_its_plugin_and_captures_exports(run_dir: Path, tmp_pa
     assert page.stat().st_size < 16e6 and "voxels:" in res.stderr
     _refused(_view(str(run_dir), "--export", str(tmp_path)), "a folder; give the page's file name")
     _refused(_view(str(run_dir), "--export", str(page), "--max-mb", "0"), "--max-mb 0")
+
+
+@pytest.mark.slow
+def test_a_capture_folder_alone_shows_its_cameras(run_dir: Path, tmp_path: Path) -> None:
+    page = tmp_path / "captures.html"
+    res = _view(str(run_dir.parent / "captures"), "--export", str(page))
+    assert res.exit_code == 0, res.output
+    names = embedded_names(page.read_text())
+    assert {"/ground_truth", "/bounds"} <= names and any(n.startswith("/cameras/train/") for n in names)
+    assert not any(n.startswith("/maps/") for n in names)
