@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import io
 import socket
-import sys
 import threading
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -46,19 +46,25 @@ def free_port(host: str, port: int) -> int:
     raise InputError(f"--port {port}: it and the {PORT_TRIES - 1} ports after it are all in use")
 
 
+def _new_server(host: str, port: int) -> Any:
+    import viser
+
+    # viser prints a banner with its own URL even when not verbose: the command prints its own
+    # line (and an export's private server has no URL worth printing)
+    with contextlib.redirect_stdout(io.StringIO()):
+        return viser.ViserServer(host=host, port=port, verbose=False)
+
+
 def _quiet_stop(server: Any) -> None:
     # viser prints "Server stopped" on stdout: keep stdout for the command's own output
-    with contextlib.redirect_stdout(sys.stderr):
+    with contextlib.redirect_stdout(io.StringIO()):
         server.stop()
 
 
 @contextlib.contextmanager
 def local_server(host: str = "127.0.0.1", port: int = 0) -> Iterator[Any]:
     """A viser server (port 0: one the OS picks), stopped on leaving the block."""
-    import viser
-
-    with contextlib.redirect_stdout(sys.stderr):
-        server = viser.ViserServer(host=host, port=port, verbose=False)
+    server = _new_server(host, port)
     try:
         yield server
     finally:
@@ -88,11 +94,8 @@ def start(source: ViewSource, host: str = "127.0.0.1", port: int = 8080) -> Serv
     Raises:
         InputError: a bad host or port, or no free port near it.
     """
-    import viser
-
     chosen = free_port(host, port)
-    with contextlib.redirect_stdout(sys.stderr):
-        server = viser.ViserServer(host=host, port=chosen, verbose=False)
+    server = _new_server(host, chosen)
     try:
         drawn = draw(server, source)
         add_gui(server, source, drawn)
