@@ -425,7 +425,8 @@ def map_layer(path: Path, rep: Any, bounds: NDArray[np.float64] | None, *, free_
             has no bounds to query over.
     """
     suffix = path.suffix.lower()
-    head = path.read_bytes()[:64]
+    with path.open("rb") as f:
+        head = f.read(64)
     if head.startswith(b"ply"):
         return ply_layer(path)
     if head.startswith(b"# Octomap OcTree"):

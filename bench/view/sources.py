@@ -188,9 +188,10 @@ def open_run(
     A map without a row is loaded by the plugin its file stem names. A failed row's map, if
     any, is still shown (it says so in the notes); a row without a map file is noted.
 
+    A map whose plugin is not registered (uninstalled since the run) is left out with a note.
+
     Raises:
-        InputError: the folder holds no saved map, a map's plugin is unknown, or a map
-            cannot be loaded (names the file).
+        InputError: the folder holds no map to show, or a map cannot be loaded (names the file).
     """
     folder = RunFolder(run_dir)
     info = folder.read_run_info()
@@ -220,6 +221,10 @@ def open_run(
             if row is not None and row.get("status") == "ok":
                 source.notes.append(f"{name}: no saved map in {folder.maps_dir}")
             continue
+        if name not in registry.representations:
+            # a plugin uninstalled since the run: the other maps still show
+            source.notes.append(f"{name}: {path.name} not shown: no plugin {name!r} is registered to load it")
+            continue
         if progress is not None:
             progress(f"loading {path.relative_to(folder.root) if path.is_relative_to(folder.root) else path}")
         rep, layer = load_map(path, name, registry, bounds, free_space=free_space)
@@ -232,9 +237,10 @@ def open_run(
             "replaying the map growing frame by frame is not supported yet"
         )
     if not source.maps:
+        why = "; ".join(n for n in source.notes if "not shown" in n) or "maps/ is empty or missing"
         raise InputError(
-            f"{run_dir}: no saved map to show (maps/ is empty or missing): run `repbench run` "
-            "into it, or pass a map file with --plugin"
+            f"{run_dir}: no saved map to show ({why}): run `repbench run` into it, or pass a "
+            "map file with --plugin"
         )
     return _finish(source, rows)
 

@@ -140,6 +140,16 @@ def test_a_map_of_another_kind_or_corrupt_is_bad_input(run_dir: Path, tmp_path: 
     before = sorted(p.name for p in run2.rglob("*"))
     _refused(_view(str(run2)), "octree.ot", "the octree plugin cannot load it")
     assert sorted(p.name for p in run2.rglob("*")) == before
+    # a map of a plugin no longer installed is left out with a note; alone, nothing is left to show
+    run3 = tmp_path / "run3"
+    shutil.copytree(run_dir, run3)
+    for p in run3.joinpath("maps").iterdir():
+        p.unlink()
+    shutil.copy(maps / "octree.ot", run3 / "maps" / "gone_plugin.ot")
+    _refused(_view(str(run3)), "no saved map to show")
+    shutil.copy(maps / "octree.ot", run3 / "maps" / "octree.ot")
+    res = _view(str(run3), "--export", str(tmp_path / "run3.html"))
+    assert res.exit_code == 0 and "gone_plugin.ot not shown: no plugin 'gone_plugin'" in res.stderr
 
 
 @pytest.mark.slow
