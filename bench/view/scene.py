@@ -50,10 +50,12 @@ _CUBE_F = np.array(
 
 @dataclass
 class Drawn:
-    """What `draw` put into a scene: node names and each map's handles, for the GUI."""
+    """What `draw` put into a scene: node names and each map's handles; and the GUI controls
+    `add_gui` made, by name ("layout", "ground truth", "<plugin>/colour", ...)."""
 
     nodes: list[str] = field(default_factory=list)
     maps: dict[str, dict[str, Any]] = field(default_factory=dict)
+    controls: dict[str, Any] = field(default_factory=dict)
 
 
 def error_colours(error: NDArray[np.floating], threshold: float) -> NDArray[np.uint8]:
@@ -234,6 +236,7 @@ def add_gui(server: Any, source: ViewSource, drawn: Drawn) -> None:
     lo, hi = _extent(source)
     step = float((hi - lo)[0]) * 1.3
     layout = gui.add_dropdown("layout", ("overlaid", "side by side"), initial_value="overlaid")
+    drawn.controls["layout"] = layout
 
     @layout.on_update
     def _(_: Any) -> None:
@@ -243,6 +246,7 @@ def add_gui(server: Any, source: ViewSource, drawn: Drawn) -> None:
 
     if "/ground_truth" in drawn.nodes:
         gt_box = gui.add_checkbox("ground truth", initial_value=True)
+        drawn.controls["ground truth"] = gt_box
 
         @gt_box.on_update
         def _(_: Any) -> None:
@@ -251,13 +255,14 @@ def add_gui(server: Any, source: ViewSource, drawn: Drawn) -> None:
                 handle.visible = gt_box.value
 
     for view in source.maps:
-        _map_panel(gui, server.scene, view, source, drawn.maps[view.name])
+        _map_panel(gui, server.scene, view, source, drawn)
     if source.notes:
         with gui.add_folder("notes"):
             gui.add_markdown("  \n".join(source.notes))
 
 
-def _map_panel(gui: Any, scene: Any, view: MapView, source: ViewSource, handles: dict[str, Any]) -> None:
+def _map_panel(gui: Any, scene: Any, view: MapView, source: ViewSource, drawn: Drawn) -> None:
+    handles = drawn.maps[view.name]
     with gui.add_folder(view.name):
         text = [f"*{view.layer.label}*", *view.layer.notes, panel_text(view.row)]
         if "error" in handles and source.threshold is not None:
@@ -271,6 +276,7 @@ def _map_panel(gui: Any, scene: Any, view: MapView, source: ViewSource, handles:
         shown = gui.add_checkbox("visible", initial_value=True)
         modes = (OWN, ERROR) if "error" in handles else (OWN,)
         mode = gui.add_dropdown("colour", modes, initial_value=OWN)
+        drawn.controls[f"{view.name}/visible"], drawn.controls[f"{view.name}/colour"] = shown, mode
 
         def refresh(_: Any) -> None:
             if "own" in handles:
@@ -281,9 +287,10 @@ def _map_panel(gui: Any, scene: Any, view: MapView, source: ViewSource, handles:
         shown.on_update(refresh)
         mode.on_update(refresh)
         if callable(getattr(view.rep, "distance", None)) and source.captures is not None:
-            _slice_controls(gui, scene, view, source)
+            _slice_controls(gui, scene, view, source, drawn)
         if "free" in handles:
             free = gui.add_checkbox("free space", initial_value=False)
+            drawn.controls[f"{view.name}/free space"] = free
 
             @free.on_update
             def _(_: Any) -> None:
@@ -325,7 +332,7 @@ def slice_colours(distance: NDArray[np.floating], span: float, signed: bool) -> 
     return (cmap(t)[:, :3] * 255.0 + 0.5).astype(np.uint8)
 
 
-def _slice_controls(gui: Any, scene: Any, view: MapView, source: ViewSource) -> None:
+def _slice_controls(gui: Any, scene: Any, view: MapView, source: ViewSource, drawn: Drawn) -> None:
     """A checkbox and a height slider: the map's distance field on a horizontal plane."""
     assert source.captures is not None
     bounds = source.captures.bounds
@@ -336,6 +343,7 @@ def _slice_controls(gui: Any, scene: Any, view: MapView, source: ViewSource) -> 
     height = gui.add_slider(
         "slice height (m)", min=lo, max=hi, step=(hi - lo) / 100, initial_value=(lo + hi) / 2
     )
+    drawn.controls[f"{view.name}/slice"], drawn.controls[f"{view.name}/slice height"] = on, height
     gui.add_markdown(
         f"{'signed' if signed else 'unsigned'} distance of the map on a {SLICE_CELLS}x{SLICE_CELLS} plane: "
         + ("blue inside, red outside" if signed else f"turbo from 0 to {span * 100:.3g} cm")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import queue
 import shutil
@@ -172,3 +173,35 @@ def test_a_capture_folder_alone_shows_its_cameras(run_dir: Path, tmp_path: Path)
     names = embedded_names(page.read_text())
     assert {"/ground_truth", "/bounds"} <= names and any(n.startswith("/cameras/train/") for n in names)
     assert not any(n.startswith("/maps/") for n in names)
+
+
+@pytest.mark.slow
+def test_the_panels_switch_colours_layout_and_the_distance_slice(run_dir: Path) -> None:
+    from repbench.bench.view import sources
+
+    source = sources.open_run(run_dir)
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    served = serve.start(source, "127.0.0.1", port)
+    try:
+        c, maps, scene = served.drawn.controls, served.drawn.maps, served.server.scene
+        c["point_cloud/colour"].value = "distance to ground truth"
+        assert not maps["point_cloud"]["own"].visible and maps["point_cloud"]["error"].visible
+        c["point_cloud/visible"].value = False
+        assert not maps["point_cloud"]["own"].visible and not maps["point_cloud"]["error"].visible
+        c["layout"].value = "side by side"
+        xs = [maps[m.name]["frame"].position[0] for m in source.maps]
+        assert xs[0] == 0.0 and all(b > a for a, b in itertools.pairwise(xs))
+        c["ground truth"].value = False
+        handle = scene.get_handle_by_name("/ground_truth")
+        assert handle is not None and not handle.visible
+        # voxel carving answers distance (signed): its slice appears, follows the height, goes
+        assert "tiny_nerf/slice" not in c
+        c["voxel_carving/slice"].value = True
+        assert scene.get_handle_by_name("/maps/voxel_carving/slice") is not None
+        c["voxel_carving/slice height"].value = 0.0
+        c["voxel_carving/slice"].value = False
+        assert scene.get_handle_by_name("/maps/voxel_carving/slice") is None
+    finally:
+        served.stop()
