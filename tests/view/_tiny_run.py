@@ -6,6 +6,8 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from repbench.bench.results import RunFolder
 from repbench.core.analytic import analytic_captures
 from repbench.core.registry import load_registry
@@ -54,3 +56,16 @@ def make_run(root: Path, plugins: dict[str, dict[str, Any]] | None = None) -> Pa
             }
         )
     return folder.root
+
+
+_BUILT: dict[Path, Path] = {}
+
+
+def shared_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny run, built once per test session however many modules ask for it (each
+    module's `run_dir` fixture calls this; a conftest.py here would shadow tests/conftest.py,
+    which tests import by name)."""
+    base = tmp_path_factory.getbasetemp()
+    if base not in _BUILT:
+        _BUILT[base] = make_run(tmp_path_factory.mktemp("view"))
+    return _BUILT[base]

@@ -12,6 +12,7 @@ import threading
 from pathlib import Path
 
 import _chromium
+import _tiny_run
 import numpy as np
 import pytest
 from _client import embedded_names
@@ -29,6 +30,11 @@ NAMES = "Object.keys(window.__viserSceneTree.getState())"
 # client/src/Splatting/GaussianSplatsHelpers.ts), whose bounding sphere three.js computes as NaN;
 # logged whenever any splat layer is drawn, whatever the data
 VISER_SPLAT_WARNING = "THREE.BufferGeometry.computeBoundingSphere(): Computed radius is NaN."
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _tiny_run.shared_run(tmp_path_factory)
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+import _tiny_run
 import numpy as np
 import plyfile
 import pytest
@@ -12,6 +13,11 @@ from scipy.spatial.transform import Rotation
 
 from repbench.bench.view import layers, sources
 from repbench.core.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _tiny_run.shared_run(tmp_path_factory)
 
 
 def _tree(root: Path) -> dict[str, tuple[int, int]]:

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import _client
+import _tiny_run
 import pytest
 from _client import embedded_names
 from click.testing import CliRunner
@@ -25,6 +26,11 @@ from repbench.cli.main import main
 from repbench.core.errors import EXIT_BAD_INPUT, InputError
 
 MAPS = ("point_cloud", "poisson_mesh", "voxel_carving", "octree", "tsdf", "gaussian_splats", "tiny_nerf")
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return _tiny_run.shared_run(tmp_path_factory)
 
 
 def _view(*args: str) -> object:
