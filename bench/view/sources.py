@@ -203,6 +203,11 @@ def open_run(
         recorded = (info.get("captures") or {}).get("path")
         if isinstance(recorded, str) and recorded:
             cap_path = Path(recorded)
+            # a relative path was relative to where the run was started: try beside the run too
+            if not cap_path.is_absolute() and not cap_path.exists():
+                cap_path = next(
+                    (p for p in (run_dir / cap_path, run_dir.parent / cap_path) if p.exists()), cap_path
+                )
     if cap_path is not None:
         source.captures = _load_captures(cap_path, source.notes, "the run's capture folder")
     else:
