@@ -13,8 +13,8 @@ from typing import Any, TypeVar, cast
 
 import click
 
-from repbench.bench.online_run import OnlineOptions
-from repbench.bench.streaming import CLOCKS, Clock
+from repbench.bench.harness.online import OnlineOptions
+from repbench.bench.harness.streaming import CLOCKS, Clock
 from repbench.core.errors import InputError
 
 F = TypeVar("F", bound=Callable[..., Any])

@@ -1,5 +1,5 @@
 """`repbench sweep`: a parameter grid over one plugin, the rate-distortion presets of all, or
-(`--scaling`, `bench.scaling`) every plugin on captures that grow one factor at a time.
+(`--scaling`, `bench.sweeps.scaling`) every plugin on captures that grow one factor at a time.
 
 Exit codes: 0 every run finished (collapsed and diverged runs are results), 1 a run failed
 (its row says why), 2 bad input (a non-finite or non-positive --timeout, an unreadable
@@ -19,17 +19,11 @@ from typing import Any
 
 import click
 
-from repbench.bench.harness import MeasureOptions
+from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.report.sweep_report import table1, table2, write_rate_distortion, write_sweep_report
 from repbench.bench.run import select_plugins
-from repbench.bench.scaling import (
-    PyBulletSource,
-    ScalingPlan,
-    run_scaling,
-    scaling_config,
-    scaling_params,
-    scaling_plan,
-)
-from repbench.bench.sweep import (
+from repbench.bench.sweep_folder import SweepFolder
+from repbench.bench.sweeps.grid import (
     SweepInterrupted,
     SweepSpec,
     check_out_path,
@@ -40,12 +34,18 @@ from repbench.bench.sweep import (
     rate_distortion_grid,
     run_sweep,
 )
-from repbench.bench.sweep_folder import SweepFolder
-from repbench.bench.sweep_report import table1, table2, write_rate_distortion, write_sweep_report
+from repbench.bench.sweeps.scaling import (
+    PyBulletSource,
+    ScalingPlan,
+    run_scaling,
+    scaling_config,
+    scaling_params,
+    scaling_plan,
+)
 from repbench.cli import options as opts
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
-from repbench.core.atomic import _finite
+from repbench.core.atomic import finite_or_none
 from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError, ParamError
 from repbench.core.registry import Registry
 
@@ -335,7 +335,7 @@ def _finish(folders: list[Path], as_json: bool) -> None:
             click.echo(f"all runs: {root / 'table1.md'}; report: {root / 'report.md'}\n")
     if as_json:
         doc: Any = docs[0] if len(docs) == 1 else {"sweeps": docs}
-        click.echo(json.dumps(_finite(doc), indent=2, default=str))
+        click.echo(json.dumps(finite_or_none(doc), indent=2, default=str))
     if failed:
         sys.exit(EXIT_PLUGIN_FAILED)
 
@@ -358,7 +358,7 @@ def _rate_distortion(
 def _scaling(
     registry: Registry, plugins: Sequence[str], out: Path | None, settings: SweepSettings, plan: ScalingPlan
 ) -> None:
-    """Run the scaling sweep (`bench.scaling`) into OUT; print the exponents; exit 1 on a failed run."""
+    """Run the scaling sweep (`bench.sweeps.scaling`) into OUT; print the exponents; exit 1 on a failed run."""
     if settings.captures is not None:
         raise InputError("--scaling makes its own captures (one per setting); use --object, not --captures")
     classes = select_plugins(registry, plugins)
@@ -429,10 +429,10 @@ def _rate_distortion_specs(
 def _noise_sweep(
     plugins: Sequence[str], noise: Sequence[str], out: Path | None, settings: SweepSettings
 ) -> None:
-    """The quality-against-noise sweep (`bench.noise_sweep`): report, figure, exit 1 on a failure."""
-    from repbench.bench.noise_figure import noise_markdown, noise_records, write_noise_report
-    from repbench.bench.noise_sweep import make_noise_sweep, parse_levels, run_noise_sweep
+    """The quality-against-noise sweep (`bench.sweeps.noise`): report, figure, exit 1 on a failure."""
+    from repbench.bench.report.noise_figure import noise_markdown, noise_records, write_noise_report
     from repbench.bench.run import select_plugins
+    from repbench.bench.sweeps.noise import make_noise_sweep, parse_levels, run_noise_sweep
 
     levels = parse_levels(noise)
     registry = _registry.load_registry()
@@ -462,7 +462,7 @@ def _noise_sweep(
     records = noise_records(result.rows, SweepFolder(result.folder).read_info())
     if settings.as_json:
         doc = {"folder": str(result.folder), "noise": records, "paths": {k: str(v) for k, v in paths.items()}}
-        click.echo(json.dumps(_finite(doc), indent=2, default=str))
+        click.echo(json.dumps(finite_or_none(doc), indent=2, default=str))
     else:
         click.echo(noise_markdown(records))
         click.echo(

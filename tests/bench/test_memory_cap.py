@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from repbench.bench.memory_cap import memory_capped
+from repbench.bench.harness.memory_cap import memory_capped
 from repbench.core.analytic import analytic_captures
 from repbench.core.errors import InputError
 from repbench.datasets.formats import load_captures, save_captures

@@ -31,9 +31,11 @@ def _folder(
 
 
 def test_a_good_folder_reads(tmp_path: Path) -> None:
-    folder = RunFolder(_folder(tmp_path, row={**GOOD_ROW, "psnr": None, "infinite": ["psnr"]}))
+    perfect = {**GOOD_ROW, "psnr": None, "psnr_pooled": None, "infinite": ["psnr", "psnr_pooled"]}
+    folder = RunFolder(_folder(tmp_path, row=perfect))
     assert folder.read_run_info()["profile"] == "smoke"
-    assert folder.read_rows()[0]["psnr"] == float("inf")  # the encoded infinity comes back
+    row = folder.read_rows()[0]
+    assert row["psnr"] == row["psnr_pooled"] == float("inf")  # the encoded infinities come back
 
 
 @pytest.mark.parametrize(
@@ -94,7 +96,7 @@ def test_a_render_whose_header_claims_60000_pixels_is_refused_by_name(tmp_path: 
     import struct
     import zlib
 
-    from repbench.bench.report import _render_image
+    from repbench.bench.report.run_report import _render_image
 
     def chunk(kind: bytes, data: bytes) -> bytes:
         return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))

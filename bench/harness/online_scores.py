@@ -141,7 +141,7 @@ class CheckpointScorer:
         return out
 
     def _distance_mae(self, rep: Any) -> float | None:
-        from repbench.bench.distance import distance_errors, distance_query_points, true_distance
+        from repbench.bench.harness.distance import distance_errors, distance_query_points, true_distance
 
         gt = self.captures.ground_truth
         assert gt is not None

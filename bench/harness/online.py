@@ -18,8 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.online_scores import CheckpointOptions, CheckpointScorer
-from repbench.bench.streaming import CLOCKS, Clock, StreamOptions, feed
+from repbench.bench.harness.online_scores import CheckpointOptions, CheckpointScorer
+from repbench.bench.harness.streaming import CLOCKS, Clock, StreamOptions, feed
 from repbench.core.atomic import write_json
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
