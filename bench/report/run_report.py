@@ -803,8 +803,11 @@ def _claims_intro(caveats: list[str]) -> str:
     return f"The paper's conclusion, recomputed from our numbers{tail}:"
 
 
-def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
-    """report.md text; figures and saved maps are linked relative to the run folder."""
+def render_markdown(
+    folder: RunFolder, figures: dict[str, Path], view: tuple[Path | None, str | None] = (None, None)
+) -> str:
+    """report.md text; figures, saved maps and the 3D page (`view`, from `write_view_page`) are
+    linked relative to the run folder."""
     ctx = _context(folder)
     rows = ctx["rows"]
     out = ["# repbench run report", ""]
@@ -812,6 +815,10 @@ def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
         out += [f"> **{ctx['incomplete']}**", ""]
     out += [f"- **{k}**: {v}" for k, v in ctx["facts"]]
     out += ["", "## Results", ""]
+    if view[0] is not None:
+        out += [f"3D view of every saved map (offline, viser): [{view[0].name}]({view[0].name})", ""]
+    elif view[1]:
+        out += [f"No 3D view: {view[1]}", ""]
     for title, table, note in result_tables(rows):
         out += [f"### {title}", "", markdown_table(*table), "", note, ""]
     if ctx["per_view"] is not None:
@@ -845,10 +852,12 @@ dt{font-weight:bold;float:left;clear:left;width:11em} dd{margin-left:12em}
 """
 
 
-def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
+def render_html(
+    folder: RunFolder, figures: dict[str, Path], view: tuple[Path | None, str | None] = (None, None)
+) -> str:
     """report.html text: one file, figures embedded as base64 PNG data URIs.
 
-    The only links are to the saved maps, relative to the run folder (the page still shows
+    The only links are to the saved maps and the 3D page (`view`), relative to the run folder (the page still shows
     everything on its own; the maps open where the folder is).
     """
     ctx = _context(folder)
@@ -866,6 +875,13 @@ def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
     parts.append("<dl>")
     parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in ctx["facts"]]
     parts += ["</dl>", "<h2>Results</h2>"]
+    if view[0] is not None:
+        name = esc(view[0].name)
+        parts.append(
+            f'<p id="view">3D view of every saved map (offline, viser): <a href="{name}">{name}</a></p>'
+        )
+    elif view[1]:
+        parts.append(f'<p id="view">No 3D view: {esc(view[1])}</p>')
     for title, table, note in result_tables(rows):
         parts += [f"<h3>{esc(title)}</h3>", _html_table(*table), f"<p>{esc(note)}</p>"]
     if ctx["per_view"] is not None:
@@ -906,15 +922,35 @@ def _not_applicable_html(rows: list[dict[str, Any]]) -> list[str]:
     return ["<p>Not applicable (not built):</p>", f"<ul>{items}</ul>"]
 
 
+def write_view_page(folder: RunFolder) -> tuple[Path | None, str | None]:
+    """RUN_DIR/view.html, the saved maps as one offline 3D page (`bench.view.export`), and
+    why not when it could not be written; (None, None) for a run without saved maps."""
+    if not folder.maps_dir.is_dir() or not any(p.is_file() for p in folder.maps_dir.iterdir()):
+        return None, None
+    from repbench.bench.view.export import RUN_PAGE, export_run_page
+
+    try:
+        return export_run_page(folder.root), None
+    except Exception as exc:  # the page is an extra: a viewer failure never costs the report
+        why = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
+    # an older page would show maps that are no longer what the folder holds
+    (folder.root / RUN_PAGE).unlink(missing_ok=True)
+    return None, why
+
+
 def write_report(run_dir: str | os.PathLike[str]) -> dict[str, Path]:
     """Draw the figures and write report.md and report.html into `run_dir`.
 
+    Also RUN_DIR/view.html, the maps' offline 3D page, linked from both (`write_view_page`).
+
     Returns:
-        {"markdown": path, "html": path, and one entry per figure drawn}.
+        {"markdown": path, "html": path, "view": path when written, and one entry per figure}.
     """
     folder = RunFolder(run_dir)
     rows = folder.read_rows()
     figures = write_figures(folder, rows)
-    md = write_text(folder.root / "report.md", render_markdown(folder, figures))
-    page = write_text(folder.root / "report.html", render_html(folder, figures))
-    return {"markdown": md, "html": page, **{f"figure_{k}": v for k, v in figures.items()}}
+    view = write_view_page(folder)
+    md = write_text(folder.root / "report.md", render_markdown(folder, figures, view))
+    page = write_text(folder.root / "report.html", render_html(folder, figures, view))
+    pages = {"markdown": md, "html": page} | ({"view": view[0]} if view[0] is not None else {})
+    return {**pages, **{f"figure_{k}": v for k, v in figures.items()}}

@@ -98,3 +98,24 @@ def test_a_map_shown_empty_is_drawn_as_its_frame_alone(source: sources.ViewSourc
     view = dataclasses.replace(source.maps[0], layer=empty, error=None)
     names = embedded_names(export.page_html(dataclasses.replace(source, maps=[view], captures=None)))
     assert f"/maps/{view.name}" in names and f"/maps/{view.name}/own" not in names
+
+
+@pytest.mark.slow
+def test_the_report_writes_and_links_the_page(run_dir: Path, tmp_path: Path) -> None:
+    from repbench.bench.report import run_report
+
+    run = tmp_path / "run"
+    shutil.copytree(run_dir, run)
+    paths = run_report.write_report(run)
+    assert paths["view"] == run / "view.html"
+    names = embedded_names(paths["view"].read_text())
+    assert {f"/maps/{m}" for m in _tiny_run.PLUGINS} <= names
+    page = paths["html"].read_text()
+    assert '<a href="view.html">view.html</a>' in page
+    assert not re.search(r'href="(?!maps/|view\.html")', page)
+    assert "[view.html](view.html)" in paths["markdown"].read_text()
+    # a map the viewer cannot load costs the page, never the report
+    (run / "maps" / "octree.ot").write_bytes(b"not an octree")
+    paths = run_report.write_report(run)
+    assert "view" not in paths and "No 3D view: " in paths["html"].read_text()
+    assert not (run / "view.html").exists()
