@@ -12,6 +12,7 @@ import re
 import shutil
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,6 +73,7 @@ def open_page(
     result_js: str,
     timeout_s: float = 90.0,
     size: tuple[int, int] = (1000, 700),
+    accept: Callable[[bytes], bool] | None = None,
 ) -> PageResult:
     """Load `url` in a fresh headless chromium; wait for `ready_js`; return `result_js`'s value,
     the console errors and a screenshot. Raises TimeoutError when the page never gets ready."""
@@ -127,11 +129,15 @@ def open_page(
                         f"{url}: not ready within {timeout_s} s ({ready_js}); errors: {s.errors}"
                     )
                 time.sleep(0.5)
-            time.sleep(3.0)  # a few frames after the scene arrived, for the screenshot
             value = s.evaluate(result_js)
-            png = base64.b64decode(
-                s.call("Page.captureScreenshot", timeout_s=timeout_s, format="png")["data"]
-            )
+            # a software renderer on a loaded machine takes a while to draw the scene it received:
+            # shoot until `accept` likes the picture or the time is up (the last shot is returned)
+            while True:
+                time.sleep(2.0)
+                shot = s.call("Page.captureScreenshot", timeout_s=timeout_s, format="png")
+                png = base64.b64decode(shot["data"])
+                if accept is None or accept(png) or time.monotonic() > deadline:
+                    break
             s.evaluate("1")  # drain events that arrived meanwhile
             return PageResult(value, list(s.errors), png)
     finally:

@@ -73,7 +73,9 @@ def test_the_page_renders_every_map_in_a_headless_browser(source: sources.ViewSo
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
     try:
         url = f"http://127.0.0.1:{httpd.server_address[1]}/{page.name}"
-        got = _chromium.open_page(url, tmp_path / "profile", READY, NAMES, timeout_s=240, size=(640, 480))
+        got = _chromium.open_page(
+            url, tmp_path / "profile", READY, NAMES, timeout_s=240, size=(640, 480), accept=_not_blank
+        )
     finally:
         httpd.shutdown()
         httpd.server_close()
@@ -85,12 +87,17 @@ def test_the_page_renders_every_map_in_a_headless_browser(source: sources.ViewSo
     assert {"/ground_truth", "/bounds"} <= names
     splats = any(m.layer.kind == "splats" for m in source.maps)
     assert [e for e in got.errors if not (splats and e.startswith(VISER_SPLAT_WARNING))] == []
-    with Image.open(io.BytesIO(got.png)) as im:
+    assert _not_blank(got.png)
+
+
+def _not_blank(png: bytes) -> bool:
+    """The middle of the view (away from viser's notices and buttons) shows the maps: its pixels
+    vary well above the white background's (none) and hold hundreds of colours."""
+    with Image.open(io.BytesIO(png)) as im:
         arr = np.asarray(im.convert("RGB"), np.float64)
     h, w = arr.shape[:2]
-    # the middle of the view, away from viser's notices and buttons: the maps, not the white background
     middle = arr[int(h * 0.3) : int(h * 0.7), int(w * 0.3) : int(w * 0.7)]
-    assert middle.std() > 10.0 and len(np.unique(middle.reshape(-1, 3), axis=0)) > 200
+    return bool(middle.std() > 10.0 and len(np.unique(middle.reshape(-1, 3), axis=0)) > 200)
 
 
 def test_a_map_shown_empty_is_drawn_as_its_frame_alone(source: sources.ViewSource) -> None:
