@@ -12,8 +12,9 @@ of the rays is the same rule for a ray-batch trainer).
 The learning rate is the batch schedule's (`train.lr_factor`: warm-up, then an exponential
 decay reaching `lr_final` at `iterations` steps), held at `lr_final` past `iterations`: an
 online mapper does not know how many steps it will get. The occupancy grid is refreshed on
-the batch trainer's step rule, except that cells no frame has looked at stay occupied
-(`OccupancyGrid.unknown`), so a later frame can still put matter there.
+the batch trainer's step rule, except that the updates visit every cell only during the
+first `OCC_WARMUP` steps (at most `occ_warmup`), and that cells no frame has looked at stay
+occupied (`OccupancyGrid.unknown`), so a later frame can still put matter there.
 """
 
 from __future__ import annotations
@@ -31,6 +32,12 @@ from repbench.plugins import _neural as N
 from repbench.plugins.hash_nerf import train as T
 from repbench.plugins.hash_nerf.field import HashField
 from repbench.plugins.hash_nerf.render import Scene, ray_box, render_rays
+
+#: steps during which a grid update visits every cell (the batch default is 64): a full update
+#: costs about 0.35 CPU s on 48^3 cells, a quarter one 0.09, and a mapper on a per-frame budget
+#: spends those seconds on steps instead (on the mobile path at 10 Hz: 140 steps by the last
+#: frame and 25.9 dB against about 100 and 23.4-26.8 dB with 64; benchmarks/neural_online.py)
+OCC_WARMUP = 16
 
 
 @dataclass(frozen=True)
@@ -159,7 +166,8 @@ class OnlineTrainer:
             self.steps += 1
             i = self.steps
             if i % cfg.occ_every == 0:
-                self.scene.grid.update(self.field, self.gen, 1.0 if i <= cfg.occ_warmup else 0.25)
+                full = i <= min(cfg.occ_warmup, OCC_WARMUP)
+                self.scene.grid.update(self.field, self.gen, 1.0 if full else 0.25)
             factor = T.lr_factor(min(i, cfg.iterations), cfg)
             for g in self.opt.param_groups:
                 g["lr"] = cfg.lr * factor
