@@ -11,7 +11,7 @@ Layout (every file written atomically, so an interrupted run keeps what finished
         maps/<plugin><suffix> the saved representations (the files `size_bytes` measures)
         renders/<plugin>/view_<k>.png     the first held-out views each renderer drew
         renders/ground_truth/view_<k>.png the same views' targets
-        figures/*.png, report.md, report.html   written by bench.report
+        figures/*.png, report.md, report.html   written by bench.report.run_report
 
 run.json holds "interrupted": False from the start; an interrupted run (Ctrl-C) rewrites it
 with True (`RunFolder.mark_interrupted`), so the report can say the run is incomplete.
@@ -21,7 +21,7 @@ Rows are flat dicts (see `COLUMNS`); "status" is "ok", "failed" (with "error" an
 (spread "psnr_std"), "psnr_pooled" the PSNR of the pooled MSE. Geometry: the headline keys
 compare with the surface the cameras saw ("geometry_reference": "visible") or the whole
 surface ("whole") when the capture does not say what was seen; the "*_whole" keys always
-compare with the whole surface. Distance (`bench.distance`, maps with `distance` only):
+compare with the whole surface. Distance (`bench.harness.distance`, maps with `distance` only):
 "distance_mae", "distance_p95", "distance_mae_near" (metres), "distance_unsafe_free" (a
 fraction), "distance_rate" (points/s). "peak_rss_bytes" is the build's own high-water mark, measured
 as "rss_method" says, beside "baseline_rss_bytes" (RSS just before the build). "build_s" and
@@ -39,6 +39,7 @@ import io
 import json
 import math
 import os
+import statistics
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,26 @@ def decode_row(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def upgrade_row(row: dict[str, Any]) -> dict[str, Any]:
+    """A row of an older harness in today's fields (a current row comes back as it is).
+
+    Rows written before the harness measured the per-view mean had "psnr" as the pooled PSNR
+    and neither "psnr_pooled" nor "psnr_std". Their "psnr" moves to "psnr_pooled"; the mean and
+    its sample standard deviation (ddof 1; None for one view) come from "psnr_views" when those
+    are all finite, else both are None, so an old run is never shown with a mean it did not
+    measure.
+    """
+    if "psnr" not in row or "psnr_pooled" in row or "psnr_std" in row:
+        return row
+    views = row.get("psnr_views")
+    vals = [float(v) for v in views if isinstance(v, int | float)] if isinstance(views, list) else []
+    out = {**row, "psnr_pooled": row["psnr"], "psnr": None, "psnr_std": None}
+    if vals and all(math.isfinite(v) for v in vals):
+        out["psnr"] = statistics.fmean(vals)
+        out["psnr_std"] = statistics.stdev(vals) if len(vals) >= 2 else None
+    return out
+
+
 def rows_to_csv(rows: list[dict[str, Any]]) -> str:
     """CSV text of `COLUMNS` (inf written as "inf", missing as empty, params as JSON)."""
     return records_csv(rows, COLUMNS)
@@ -283,14 +304,15 @@ def csv_cell(value: Any, text: Callable[[Any], str] = str) -> str:
 
 
 def read_row(path: Path, what: str) -> dict[str, Any]:
-    """One result row from `path`, checked against `run_schema.Row`, infinities restored.
+    """One result row from `path`, checked against `run_schema.Row`, infinities restored and
+    an older harness's fields upgraded (`upgrade_row`): every reader of rows goes through it.
 
     Raises:
         InputError: not JSON, not an object, or a field of the wrong type or range.
     """
     row = read_json_object(path, what)
     validate(Row, row, path)
-    return decode_row(row)
+    return upgrade_row(decode_row(row))
 
 
 def read_json_object(path: Path, what: str, *, missing_ok: bool = False) -> dict[str, Any]:

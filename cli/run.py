@@ -18,7 +18,7 @@ from typing import Any
 
 import click
 
-from repbench.bench.harness import MeasureOptions
+from repbench.bench.harness.job import MeasureOptions
 from repbench.bench.results import check_can_create, encode_row, is_failure
 from repbench.bench.run import (
     check_cuda_devices,
@@ -29,9 +29,10 @@ from repbench.bench.run import (
     write_report_or_reason,
 )
 from repbench.cli import options as opts
+from repbench.cli.online import online_from_options, online_options
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
-from repbench.core.atomic import _finite
+from repbench.core.atomic import finite_or_none
 from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
 
 
@@ -43,6 +44,7 @@ from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
 @opts.set_option
 @opts.profile_option("quick", "quick: the whole run in minutes on a 2-core CPU; paper: the paper's protocol.")
 @opts.limit_options("plugin")
+@online_options
 @opts.out_option("Run folder (default: runs/<timestamp>).")
 @opts.json_option("Print the results as JSON on stdout.")
 @opts.input_errors_exit_2
@@ -54,16 +56,26 @@ def run_cmd(
     profile: str,
     timeout: float | None,
     memory_limit: int | None,
+    online: bool,
+    clock: str | None,
+    fps: float | None,
+    checkpoint_every: int | None,
+    batch_baseline: bool | None,
     out: Path | None,
     as_json: bool,
 ) -> None:
-    """Build and measure every registered representation on one capture set."""
+    """Build and measure every registered representation on one capture set.
+
+    With --online each map is built frame by frame along the capture's path instead (the
+    plugins without an online mode are `not applicable`).
+    """
     registry = _registry.load_registry()
     classes = select_plugins(registry, plugins)
     overrides = opts.group_sets(sets, list(classes), registry, "run")
     params = {n: plugin_params(cls, profile, overrides[n]) for n, cls in classes.items()}
     check_cuda_devices(params)
-    options = MeasureOptions.for_profile(profile, timeout)
+    streaming = online_from_options(online, clock, fps, checkpoint_every, batch_baseline)
+    options = MeasureOptions.for_profile(profile, timeout, online=streaming)
     run_dir = out if out is not None else Path("runs") / datetime.now().strftime("%Y%m%d-%H%M%S")
     check_can_create(run_dir)
     try:
@@ -91,7 +103,7 @@ def _print_results(run_dir: Path, rows: list[dict[str, Any]], as_json: bool) -> 
     if as_json:
         click.echo(results_json(run_dir, rows))
     else:
-        from repbench.bench.report import format_table
+        from repbench.bench.report.run_report import format_table
 
         click.echo(format_table(rows))
         click.echo(f"\nrun folder: {run_dir}")
@@ -107,7 +119,7 @@ def _print_results(run_dir: Path, rows: list[dict[str, Any]], as_json: bool) -> 
 def results_json(run_dir: Path, rows: list[dict[str, Any]]) -> str:
     """The rows as strict JSON (infinite values null and listed under "infinite")."""
     doc = {"run_dir": str(run_dir), "results": [encode_row(r) for r in rows]}
-    return json.dumps(_finite(doc), indent=2, default=str)
+    return json.dumps(finite_or_none(doc), indent=2, default=str)
 
 
 @click.command("report")
@@ -116,7 +128,7 @@ def results_json(run_dir: Path, rows: list[dict[str, Any]]) -> str:
 @opts.input_errors_exit_2
 def report_cmd(run_dir: Path, as_json: bool) -> None:
     """Write report.md and a self-contained report.html for RUN_DIR."""
-    from repbench.bench.report import write_report
+    from repbench.bench.report.run_report import write_report
 
     if not (run_dir / "run.json").is_file():
         raise InputError(f"{run_dir}: not a run folder (no run.json)")

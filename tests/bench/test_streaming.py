@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from repbench.bench.online_scores import CheckpointOptions, CheckpointScorer
-from repbench.bench.streaming import StreamOptions, arrival_times, feed, latency_summary
+from repbench.bench.harness.online_scores import CheckpointOptions, CheckpointScorer
+from repbench.bench.harness.streaming import StreamOptions, arrival_times, feed, latency_summary
 from repbench.core.analytic import analytic_captures
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
@@ -133,7 +133,7 @@ def test_options_are_checked(field: str, value: Any) -> None:
 
 
 def test_latency_slope_is_the_growth_per_frame() -> None:
-    from repbench.bench.streaming import FrameRecord
+    from repbench.bench.harness.streaming import FrameRecord
 
     frames = [FrameRecord(k, 0.1 * k, 0.0, 0.01 + 0.002 * k, 0.01, 1000 + 10 * k, None) for k in range(20)]
     got = latency_summary(frames)

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from repbench.bench.online_scores import CheckpointOptions, CheckpointScorer
-from repbench.bench.streaming import CLOCKS, Clock, StreamOptions, feed
+from repbench.bench.harness.online_scores import CheckpointOptions, CheckpointScorer
+from repbench.bench.harness.streaming import CLOCKS, Clock, StreamOptions, feed
 from repbench.core.atomic import write_json
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
@@ -87,12 +87,15 @@ def measure_online(
     out: dict[str, Any],
     enter: Callable[[str], None],
     seed: int = 0,
+    streamed: Callable[[], None] | None = None,
 ) -> Representation[Any]:
     """Stream the train frames into a new `rep_cls(params)` per clock; fill `out`; return the last map.
 
     Fills "online" ({clock: summary, "series_file", "batch", "delta"}), "build_s" (the last
     clock's mapper seconds: the integration time, checkpoints excluded) and "cpu_s" (its
-    integration CPU seconds). The caller measures the returned map as it measures a batch one.
+    integration CPU seconds). `streamed` is called when the streams are done, before the
+    batch baseline (the caller reads its memory high-water mark there). The caller measures
+    the returned map as it measures a batch one.
     """
     scorer = CheckpointScorer(captures, CheckpointOptions(test_views=options.checkpoint_views, seed=seed))
     online: dict[str, Any] = {}
@@ -102,7 +105,9 @@ def measure_online(
     for clock in options.clocks:
         enter(f"stream {clock}")
         rep = rep_cls(params)
-        stream = StreamOptions(clock=clock, fps=options.fps, checkpoint_frames=options.checkpoint_frames)
+        # the size is read where the quality is: `size()` may save the whole map (seconds)
+        every = options.checkpoint_frames
+        stream = StreamOptions(clock=clock, fps=options.fps, checkpoint_frames=every, size_every=every)
         result = feed(rep, captures, stream, scorer, size=rep.size)
         series[clock] = result.to_json()
         online[clock] = result.summary()
@@ -112,6 +117,8 @@ def measure_online(
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, series)
     online["series_file"] = str(path.relative_to(run_dir))
+    if streamed is not None:
+        streamed()
     if options.batch_baseline:
         enter("batch baseline")
         final = CheckpointScorer(
