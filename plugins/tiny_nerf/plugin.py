@@ -128,10 +128,9 @@ class TinyNeRFMap(Representation[TinyNeRFParams]):
     Params = TinyNeRFParams
     #: why there is no online mode (`begin` / `integrate`); the harness's `not_applicable` reason
     online_not_applicable: ClassVar[str] = (
-        "its fast mode samples inside the visual hull of all the train masks, which does not "
-        "exist until the last frame, and its 8-layer 256-wide MLP "
-        "costs about 0.3 CPU s a 512-ray step on the 2-core CPU, under one step per frame of a "
-        "10 Hz stream (hash_nerf's online mapper takes about 0.08 s a step)"
+        "its fast mode samples inside the visual hull of all the train masks, known only after "
+        "the last frame, and a step of its 8-layer MLP costs about 0.3 CPU s on 2 cores, under "
+        "one step per frame of a 10 Hz stream"
     )
     #: smoke: 30 steps of 64 rays x 16 samples on a 24^3 hull (about 1.5 s on a 32x32 capture).
     #: quick: 750 fast steps, sized to a third of the quick run's limit (900 CPU seconds per
