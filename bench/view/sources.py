@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from repbench.bench.results import RunFolder, is_failure
+from repbench.bench.results import ResultRow, RunFolder, is_failure
 from repbench.bench.view.layers import Layer, map_layer
 from repbench.core import registry as core_registry
 from repbench.core.captures import CaptureSet
@@ -59,7 +59,7 @@ class MapView:
     name: str
     path: Path
     layer: Layer
-    row: dict[str, Any] | None = None
+    row: ResultRow | None = None
     error: NDArray[np.float32] | None = None
     rep: Any = None
 
@@ -129,7 +129,7 @@ def _load_captures(path: Path, notes: list[str], why: str) -> CaptureSet | None:
         return None
 
 
-def _finish(source: ViewSource, rows: list[dict[str, Any]]) -> ViewSource:
+def _finish(source: ViewSource, rows: list[ResultRow]) -> ViewSource:
     thresholds = [r.get("fscore_threshold") for r in rows]
     known = [float(t) for t in thresholds if isinstance(t, int | float) and math.isfinite(t) and t > 0]
     gt = source.captures.ground_truth if source.captures is not None else None
@@ -165,7 +165,7 @@ def open_map_file(
     return _finish(source, [])
 
 
-def _map_file(folder: RunFolder, row: dict[str, Any] | None, name: str) -> Path | None:
+def _map_file(folder: RunFolder, row: ResultRow | None, name: str) -> Path | None:
     rel = row.get("map_file") if row else None
     if isinstance(rel, str) and rel:
         candidate = (folder.root / rel).resolve()
@@ -294,7 +294,7 @@ def open_target(
         ) from None
 
 
-def panel_text(row: dict[str, Any] | None) -> str:
+def panel_text(row: ResultRow | None) -> str:
     """The result row's headline numbers as Markdown lines (size, PSNR, F-score, distance MAE)."""
     if row is None:
         return "no result row (a map file opened on its own)"

@@ -59,7 +59,16 @@ def test_an_online_run_streams_each_plugin_and_reports_it(path_dir: Path, tmp_pa
 def test_online_options_without_online_or_out_of_range_are_bad_input(
     path_dir: Path, tmp_path: Path, extra: list[str], message: str
 ) -> None:
-    args = ["run", "--captures", str(path_dir), "--plugin", "point_cloud", "--out", str(tmp_path / "r"), *extra]
+    args = [
+        "run",
+        "--captures",
+        str(path_dir),
+        "--plugin",
+        "point_cloud",
+        "--out",
+        str(tmp_path / "r"),
+        *extra,
+    ]
     res = CliRunner().invoke(main, args)
     assert res.exit_code == EXIT_BAD_INPUT and message in res.output
     assert not (tmp_path / "r").exists()
