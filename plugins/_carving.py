@@ -46,12 +46,16 @@ def silhouette_problem(captures: CaptureSet) -> str | None:
 
     - every camera centre must lie outside the scene bounds (a camera inside them carves away
       everything behind it, and sees walls, not an object's outline);
+    - the capture must have masks (`metadata["has_masks"]` is not False);
     - the masks must cover less than `FULL_MASK_FRACTION` of all the train pixels, and at
       least one pixel.
 
     Args:
         captures: the train split (cameras, masks (V, H, W) bool, bounds (2, 3) metres).
     """
+    if captures.metadata.get("has_masks") is False:
+        # a recorded sequence (TUM, Replica, ScanNet) stores all-True masks in their place
+        return "the capture has no object masks (a recorded scene): no silhouette to carve"
     lo, hi = np.asarray(captures.bounds, np.float64)
     centres = np.array([c.origin for c in captures.cameras]).reshape(-1, 3)
     inside = int(((centres > lo) & (centres < hi)).all(1).sum())
