@@ -244,6 +244,36 @@ def noise_table(doc: Doc) -> str:
     return table(header, out)
 
 
+def online_table(doc: Doc) -> str:
+    """Per plugin of a `repbench run --online`: frames kept in real time, per-frame latency
+    (median, p95, max: wall ms; CPU median ms), its growth with the map, memory growth, and the
+    final online map against the batch map (PSNR dB, F-score)."""
+    header = ["plugin", "kept in real time", "latency median ms", "p95 ms", "max ms", "CPU median ms"]
+    header += ["slope ms/100 frames", "RSS growth MB", "PSNR online / batch", "F-score online / batch"]
+    out = []
+    for r in by_name(doc):
+        cells = status_row(r, len(header))
+        if cells is None:
+            online = r.get("online") or {}
+            fast, live = online.get("fast") or {}, online.get("realtime") or {}
+            final, batch = online.get("final") or {}, online.get("batch") or {}
+            kept = live.get("kept_fraction")
+            cells = [
+                str(r["name"]),
+                "-" if kept is None else f"{100 * kept:.0f} % at {num(live.get('fps'), '.3g')} Hz",
+                num(fast.get("latency_median_s"), ".1f", 1e3),
+                num(fast.get("latency_p95_s"), ".1f", 1e3),
+                num(fast.get("latency_max_s"), ".1f", 1e3),
+                num(fast.get("cpu_median_s"), ".1f", 1e3),
+                num(fast.get("latency_slope_s_per_frame"), ".2f", 1e5),
+                num(fast.get("rss_growth_bytes"), ".1f", 1e-6),
+                f"{num(final.get('psnr'), '.2f')} / {num(batch.get('psnr'), '.2f')}",
+                f"{num(final.get('fscore'), '.3f')} / {num(batch.get('fscore'), '.3f')}",
+            ]
+        out.append(cells)
+    return table(header, out)
+
+
 KINDS: dict[str, Callable[[Doc], str]] = {
     "run": run_table,
     "distance": distance_table,
@@ -251,6 +281,7 @@ KINDS: dict[str, Callable[[Doc], str]] = {
     "neural-training": neural_training_table,
     "scaling": scaling_table,
     "noise": noise_table,
+    "online": online_table,
 }
 
 
