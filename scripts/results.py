@@ -246,10 +246,11 @@ def noise_table(doc: Doc) -> str:
 
 def online_table(doc: Doc) -> str:
     """Per plugin of a `repbench run --online`: frames kept in real time, per-frame latency
-    (median, p95, max: wall ms; CPU median ms), its growth with the map, memory growth, and the
-    final online map against the batch map (PSNR dB, F-score)."""
+    (median, p95, max: wall ms; CPU median ms), its growth with the map, the first query after
+    new frames (the work a map deferred, median wall ms), and the final online map against the
+    batch map (PSNR dB, F-score)."""
     header = ["plugin", "kept in real time", "latency median ms", "p95 ms", "max ms", "CPU median ms"]
-    header += ["slope ms/100 frames", "RSS growth MB", "PSNR online / batch", "F-score online / batch"]
+    header += ["slope ms/100 frames", "first query ms", "PSNR online / batch", "F-score online / batch"]
     out = []
     for r in by_name(doc):
         cells = status_row(r, len(header))
@@ -266,7 +267,7 @@ def online_table(doc: Doc) -> str:
                 num(fast.get("latency_max_s"), ".1f", 1e3),
                 num(fast.get("cpu_median_s"), ".1f", 1e3),
                 num(fast.get("latency_slope_s_per_frame"), ".2f", 1e5),
-                num(fast.get("rss_growth_bytes"), ".1f", 1e-6),
+                num(fast.get("ready_median_s"), ".1f", 1e3),
                 f"{num(final.get('psnr'), '.2f')} / {num(batch.get('psnr'), '.2f')}",
                 f"{num(final.get('fscore'), '.3f')} / {num(batch.get('fscore'), '.3f')}",
             ]

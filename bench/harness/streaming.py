@@ -12,6 +12,9 @@ camera. Two clocks:
 
 At checkpoints (every `checkpoint_frames` integrated frames, and after the last) a callback
 scores the map; that evaluation is off the mapper's clock, as are the memory and size readings.
+What a map deferred to its next question (a Poisson solve, a mesh extraction) is timed at each
+checkpoint as "ready_s", the wall seconds of the first query after the frames since the last
+one: the latency a planner asking the map would see.
 """
 
 from __future__ import annotations
@@ -104,7 +107,10 @@ class StreamResult:
     def summary(self) -> dict[str, Any]:
         """JSON-ready aggregates for a result row (see `latency_summary`)."""
         kept = len(self.frames)
+        ready = [c["ready_s"] for c in self.checkpoints if isinstance(c.get("ready_s"), float)]
         return {
+            "ready_median_s": float(np.median(ready)) if ready else None,
+            "ready_max_s": max(ready) if ready else None,
             "clock": self.clock,
             "fps": self.fps,
             "frames_total": self.frames_total,
@@ -201,6 +207,7 @@ def feed(
     stamps = captures.timestamps
     result = StreamResult(clock=options.clock, fps=rate, frames_total=len(order))
     rep.begin(stream_header(captures))
+    probe = captures.bounds.mean(axis=0, keepdims=True)  # (1, 3): one point in the scene
     integrated: list[int] = []
     mapper = 0.0
     k = 0
@@ -221,6 +228,11 @@ def feed(
         mapper = start + latency
         integrated.append(view)
         n = len(integrated)
+        last = k == len(order) - 1
+        at_checkpoint = checkpoint is not None and (n % options.checkpoint_frames == 0 or last)
+        # a map may defer work to its next question (a Poisson solve, a mesh extraction): the
+        # first query after the frames since the last checkpoint pays it, and is timed first
+        ready_s = _first_query_s(rep, probe, timer) if at_checkpoint else None
         read_size = size is not None and (n % options.size_every == 0 or k == len(order) - 1)
         result.frames.append(
             FrameRecord(
@@ -234,17 +246,33 @@ def feed(
             )
         )
         k += 1
-        last = k == len(order)
-        if checkpoint is not None and (n % options.checkpoint_frames == 0 or last):
+        if at_checkpoint:
+            assert checkpoint is not None
             scores = checkpoint(rep, list(integrated))
             result.checkpoints.append(
-                {"frames": n, "mapper_s": mapper, "arrival_s": float(arrival[k - 1]), **scores}
+                {
+                    "frames": n,
+                    "mapper_s": mapper,
+                    "arrival_s": float(arrival[k - 1]),
+                    "ready_s": ready_s,
+                    **scores,
+                }
             )
         if progress is not None:
             progress(k, len(order))
     if checkpoint is not None and not integrated:
         result.checkpoints.append({"frames": 0, "mapper_s": 0.0, "arrival_s": 0.0, **checkpoint(rep, [])})
     return result
+
+
+def _first_query_s(rep: Any, probe: NDArray[np.float64], timer: Callable[[], float]) -> float | None:
+    """Wall seconds of one `query` of `probe` (None for a map without `query`)."""
+    query = getattr(rep, "query", None)
+    if query is None:
+        return None
+    t = timer()
+    query(probe)
+    return timer() - t
 
 
 def _cpu_s() -> float:

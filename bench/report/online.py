@@ -42,7 +42,8 @@ def _num(value: Any, digits: int, scale: float = 1.0) -> str:
 
 def latency_table(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[list[str]]]:
     """Per plugin and clock: frames kept, latency median/p95/max (wall ms), CPU median (ms),
-    the slope of latency against frames integrated (ms per 100 frames), memory growth (MB)."""
+    the slope of latency against frames integrated (ms per 100 frames), memory growth (MB),
+    the median wall ms of the first query at a checkpoint (the work a map deferred), size."""
     header = [
         "plugin",
         "clock",
@@ -53,6 +54,7 @@ def latency_table(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[li
         "CPU median ms",
         "slope ms/100 frames",
         "RSS growth MB",
+        "first query after frames ms",
         "final size MB",
     ]
     body = []
@@ -75,6 +77,7 @@ def latency_table(rows: Sequence[Mapping[str, Any]]) -> tuple[list[str], list[li
                     _ms(s.get("cpu_median_s")),
                     _num(s.get("latency_slope_s_per_frame"), 2, 1e5),
                     _num(s.get("rss_growth_bytes"), 1, 1e-6),
+                    _ms(s.get("ready_median_s")),
                     _num(s.get("final_size_bytes"), 2, 1e-6),
                 ]
             )

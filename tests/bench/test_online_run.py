@@ -53,6 +53,9 @@ def test_tsdf_streamed_under_both_clocks_matches_its_batch_map(
         : len(series["fast"]["checkpoints"])
     ]
     assert len(series["realtime"]["frames"]) == n and series["realtime"]["dropped"] == []
+    # the first query after new frames is timed at every checkpoint (tsdf derives its blocks then)
+    assert all(c["ready_s"] > 0 for c in series["fast"]["checkpoints"])
+    assert online["fast"]["ready_median_s"] > 0
     assert rep.query(path_captures.bounds.mean(0, keepdims=True)).shape == (1,)
     row = {"name": "tsdf", **out}
     assert latency_table([row])[1][0][:3] == ["tsdf", "fast", f"{n}/{n}"]
