@@ -19,6 +19,7 @@ import numpy as np
 from repbench.bench.environment import collect_environment
 from repbench.bench.harness import parent
 from repbench.bench.harness.job import MeasureOptions, PluginJob
+from repbench.bench.harness.memory_cap import memory_capped
 from repbench.bench.results import ResultRow, RunFolder
 from repbench.core.atomic import atomic_path
 from repbench.core.errors import InputError, ParamError
@@ -131,7 +132,8 @@ def run_benchmark(
     """
     from repbench.datasets.formats import load_captures
 
-    captures = load_captures(captures_dir, options.capture_format, options.capture_split)
+    with memory_capped(memory_limit_bytes, str(captures_dir)):  # the parent under the children's limit
+        captures = load_captures(captures_dir, options.capture_format, options.capture_split)
     folder = RunFolder(run_dir)
     folder.create()
     jobs = [PluginJob.from_class(classes[n], params[n]) for n in classes]

@@ -18,6 +18,9 @@ from pathlib import Path
 
 from repbench.core.errors import InputError
 
+#: the least a capped read is allowed, whatever the limit (see `memory_capped`)
+MIN_CAP_BYTES = 512 * 2**20
+
 
 def _data_bytes() -> int | None:
     """This process's data segment now (VmData of /proc/self/status), or None off Linux."""
@@ -35,18 +38,26 @@ def memory_capped(limit_bytes: int | None, what: str) -> Iterator[None]:
     """Run the block with at most `limit_bytes` more data memory; MemoryError becomes InputError.
 
     Args:
-        limit_bytes: the extra bytes allowed (the run's `--memory-limit`); None: no cap.
+        limit_bytes: the extra bytes allowed (the run's `--memory-limit`), at least
+            `MIN_CAP_BYTES`; None: no cap.
         what: what is being read, for the message (e.g. the capture folder).
 
     Raises:
         InputError: the block ran out of the allowed memory; names `what` and the limit.
     """
-    current = _data_bytes()
+    current = _data_bytes() if limit_bytes is not None else None
     if limit_bytes is None or current is None:
         yield
         return
+    # OpenBLAS allocates its thread buffers on the first product and exits the process when
+    # that fails: have them allocated before the cap
+    import numpy as np
+
+    _ = np.ones((512, 512)) @ np.ones((512, 512))  # large enough to start every BLAS thread
     soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
-    cap = current + int(limit_bytes)
+    # a floor: imports inside the block map their libraries' data segments, and a limit so
+    # small that they fail would fail every child anyway (the rows say so)
+    cap = current + max(int(limit_bytes), MIN_CAP_BYTES)
     if soft != resource.RLIM_INFINITY:
         cap = min(cap, soft)
     if hard != resource.RLIM_INFINITY:

@@ -47,6 +47,7 @@ from pathlib import Path
 from typing import Any
 
 from repbench.bench.harness.job import result_options
+from repbench.bench.harness.memory_cap import memory_capped
 from repbench.bench.report.paper import PAPER_GRID
 from repbench.bench.report.sweep_report import write_tables
 from repbench.bench.run import capture_baselines, plugin_params
@@ -300,7 +301,8 @@ def run_sweep(
     from repbench.datasets.formats import load_captures
 
     captures_dir = Path(captures_dir).resolve()
-    captures = load_captures(captures_dir)  # validate before making the folder
+    with memory_capped(memory_limit_bytes, str(captures_dir)):  # the parent under the runs' limit
+        captures = load_captures(captures_dir)  # validate before making the folder
     config = config_of(spec, captures_dir, options)
     key = config_key(config)
     folder = SweepFolder(out if out is not None else default_out(spec, key))

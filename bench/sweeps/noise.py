@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from repbench.bench.harness.job import result_options
+from repbench.bench.harness.memory_cap import memory_capped
 from repbench.bench.report.sweep_report import write_tables
 from repbench.bench.run import capture_baselines, plugin_params
 from repbench.bench.sweep_folder import SweepFolder, check_out_path
@@ -276,7 +277,8 @@ def run_noise_sweep(
     from repbench.datasets.formats import load_captures
 
     captures_dir = Path(captures_dir).resolve()
-    base = load_captures(captures_dir)
+    with memory_capped(memory_limit_bytes, str(captures_dir)):  # the parent under the runs' limit
+        base = load_captures(captures_dir)
     config = noise_config(sweep, captures_dir, options)
     folder = SweepFolder(out if out is not None else default_noise_out(config_key(config)))
     check_out_path(folder.root)
