@@ -20,6 +20,7 @@ from typing import Any
 import click
 
 from repbench.bench.harness.job import MeasureOptions
+from repbench.bench.harness.online import OnlineOptions
 from repbench.bench.report.sweep_report import table1, table2, write_rate_distortion, write_sweep_report
 from repbench.bench.run import select_plugins
 from repbench.bench.sweep_folder import SweepFolder
@@ -43,6 +44,7 @@ from repbench.bench.sweeps.scaling import (
     scaling_plan,
 )
 from repbench.cli import options as opts
+from repbench.cli.online import online_from_options, online_options
 from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
 from repbench.core.atomic import finite_or_none
@@ -67,6 +69,7 @@ class SweepSettings:
         memory_limit_bytes: each run's memory limit (the harness default when not given).
         executor, workers, address, retry_failed: as `run_sweep` takes them.
         as_json: print JSON instead of the tables.
+        online: every run streams its frames (`--online`); None: batch builds.
     """
 
     captures: Path | None
@@ -80,9 +83,12 @@ class SweepSettings:
     address: str | None
     retry_failed: bool
     as_json: bool
+    online: OnlineOptions | None = None
 
     def measure_options(self) -> MeasureOptions:
-        return MeasureOptions.for_profile(self.profile, self.timeout, query_points=SWEEP_QUERY_POINTS)
+        return MeasureOptions.for_profile(
+            self.profile, self.timeout, query_points=SWEEP_QUERY_POINTS, online=self.online
+        )
 
     def run_args(self, label: str, workers: int | None = None) -> dict[str, Any]:
         """The keyword arguments every sweep runner (grid, noise, scaling) takes from these
@@ -149,6 +155,7 @@ class SweepSettings:
 @opts.profile_option(None, "Base params of every run (default quick; paper with --paper).")
 @opts.set_option
 @opts.limit_options("run")
+@online_options
 @opts.out_option("Sweep folder (default sweeps/<plugin>-<settings hash>); the same folder resumes.")
 @click.option(
     "--executor",
@@ -196,6 +203,7 @@ def sweep_cmd(
       repbench sweep --rate-distortion --out sweeps/rd
       repbench sweep point_cloud tsdf --noise none,low,high --captures captures/small
       repbench sweep --scaling point_cloud tsdf --scaling-views 25,50,100
+      repbench sweep --scaling tsdf octree --scaling-views 25,50,100 --online
       repbench sweep tiny_nerf --paper --executor ray --address auto
 
     \b
@@ -286,6 +294,13 @@ def _settings(shared: dict[str, Any], paper: bool) -> SweepSettings:
         address=shared["address"],
         retry_failed=shared["retry_failed"],
         as_json=shared["as_json"],
+        online=online_from_options(
+            shared["online"],
+            shared["clock"],
+            shared["fps"],
+            shared["checkpoint_every"],
+            shared["batch_baseline"],
+        ),
     )
 
 

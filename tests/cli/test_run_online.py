@@ -32,7 +32,7 @@ def test_an_online_run_streams_each_plugin_and_reports_it(path_dir: Path, tmp_pa
     args += ["--plugin", "point_cloud", "--plugin", "tiny_nerf", "--checkpoint-every", "5", "--json"]
     res = CliRunner().invoke(main, args, catch_exceptions=False)
     assert res.exit_code == 0, res.output
-    rows = {r["name"]: r for r in json.loads(res.stdout)["rows"]}
+    rows = {r["name"]: r for r in json.loads(res.stdout)["results"]}
     cloud, nerf = rows["point_cloud"], rows["tiny_nerf"]
     assert nerf["status"] == "not_applicable" and nerf["reason"].startswith("no online mode")
     online = cloud["online"]
@@ -72,3 +72,15 @@ def test_online_options_without_online_or_out_of_range_are_bad_input(
     res = CliRunner().invoke(main, args)
     assert res.exit_code == EXIT_BAD_INPUT and message in res.output
     assert not (tmp_path / "r").exists()
+
+
+def test_a_sweep_streams_each_run_with_online(path_dir: Path, tmp_path: Path) -> None:
+    out = tmp_path / "sweep"
+    args = ["sweep", "point_cloud", "--grid", "voxel_fraction=0.02", "--online", "--clock", "fast"]
+    args += ["--no-batch-baseline", "--captures", str(path_dir), "--profile", "smoke", "--out", str(out)]
+    res = CliRunner().invoke(main, args, catch_exceptions=False)
+    assert res.exit_code == 0, res.output
+    (run,) = (out / "runs").glob("*.json")
+    row = json.loads(run.read_text())
+    row = row.get("row", row)
+    assert set(row["online"]) >= {"fast", "series_file"} and "realtime" not in row["online"]
