@@ -148,6 +148,12 @@ EXTRAPOLATION_COLUMNS: tuple[Column, ...] = (
     ("SSIM extrap", _metric("ssim_extrap", 4)),
     ("LPIPS extrap", _metric("lpips_extrap", 4)),
 )
+DEPTH_COLUMNS: tuple[Column, ...] = (
+    ("depth abs rel", _metric("depth_abs_rel", 4)),
+    ("depth RMSE mm", _metric("depth_rmse", 1, 1e-3)),
+    ("depth δ<1.25", _metric("depth_delta_1_25", 3)),
+    ("depth coverage", _metric("depth_coverage", 3)),
+)
 GEOMETRY_COLUMNS: tuple[Column, ...] = (
     ("surface", lambda r: str(r.get("geometry_reference") or "-")),
     ("Chamfer mm", _metric("chamfer_l1", 2, 1e-3)),
@@ -196,6 +202,16 @@ GEOMETRY_NOTE = (
     "Chamfer-L1, F-score, precision and recall (surface: visible) compare with the ground-truth "
     "surface seen by at least one camera of the capture; the 'whole' columns compare with the "
     "whole simulator mesh, surfaces no camera saw included. IoU is on the ground-truth occupancy grid."
+)
+DEPTH_NOTE = (
+    "The rendered depth of the held-out views against the capture's depth (the sensor's, or the "
+    "simulator's), on the pixels both have: abs rel = mean |d - d*| / d*, RMSE, and the share "
+    "with max(d / d*, d* / d) < 1.25; the mean over the views with depth. coverage: the share of "
+    "the capture's depth pixels the map renders a depth on."
+)
+NO_GROUND_TRUTH = (
+    "Not available: the capture carries no ground-truth geometry (a recorded sequence or image "
+    "set, not a simulator's); the held-out depth above is what measures its geometry."
 )
 DISTANCE_NOTE = (
     "Distance to the nearest surface against the exact distance to the simulator's mesh, at "
@@ -288,14 +304,19 @@ def _html_table(header: list[str], body: Sequence[Sequence[Cell]]) -> str:
     return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
 
 
-def result_tables(rows: Sequence[ResultRow]) -> list[tuple[str, tuple[list[str], list[list[Cell]]], str]]:
-    """The report's tables: (title, (header, cells), note below it) for cost, images, geometry."""
+def result_tables(
+    rows: Sequence[ResultRow], ground_truth: bool = True
+) -> list[tuple[str, tuple[list[str], list[list[Cell]]], str]]:
+    """The report's tables: (title, (header, cells), note below it) for cost, images, depth,
+    geometry; `ground_truth` False (a recorded capture): geometry and distance say "not available"."""
     cost = (*NAME_COLUMNS, *COST_COLUMNS, ("map", map_link))
+    geometry_note, distance_note = (GEOMETRY_NOTE, DISTANCE_NOTE) if ground_truth else (NO_GROUND_TRUTH,) * 2
     tables = [
         ("Cost", cells_of(rows, cost), MEMORY_NOTE),
         ("Held-out views", cells_of(rows, (NAME_COLUMNS[0], *IMAGE_COLUMNS)), PSNR_NOTE),
-        ("Geometry", cells_of(rows, (NAME_COLUMNS[0], *GEOMETRY_COLUMNS)), GEOMETRY_NOTE),
-        ("Distance", cells_of(rows, (NAME_COLUMNS[0], *DISTANCE_COLUMNS)), DISTANCE_NOTE),
+        ("Held-out depth", cells_of(rows, (NAME_COLUMNS[0], *DEPTH_COLUMNS)), DEPTH_NOTE),
+        ("Geometry", cells_of(rows, (NAME_COLUMNS[0], *GEOMETRY_COLUMNS)), geometry_note),
+        ("Distance", cells_of(rows, (NAME_COLUMNS[0], *DISTANCE_COLUMNS)), distance_note),
     ]
     if has_extrapolation(rows):
         both = (NAME_COLUMNS[0], IMAGE_COLUMNS[0], IMAGE_COLUMNS[4], *EXTRAPOLATION_COLUMNS)
@@ -735,6 +756,9 @@ def _context(folder: RunFolder) -> dict[str, Any]:
             ", ".join(f"{k} colour {format_metric(v, 2)} dB" for k, v in baselines.items()) or "-",
         ),
     ]
+    ground_truth = caps.get("ground_truth") is not False  # older run.json files: True
+    if not ground_truth:
+        facts.append(("geometry", "not available: the capture carries no ground truth"))
     if rss:
         facts.append(("memory", "; ".join(rss)))
     if notes:
@@ -745,6 +769,7 @@ def _context(folder: RunFolder) -> dict[str, Any]:
         "env": env,
         "rows": rows,
         "facts": facts,
+        "ground_truth": ground_truth,
         "selected": selected,
         "caveats": paper_caveats(info),
         "incomplete": incomplete_text(info, rows),
@@ -807,8 +832,11 @@ def _claims_intro(caveats: list[str]) -> str:
     return f"The paper's conclusion, recomputed from our numbers{tail}:"
 
 
-def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
-    """report.md text; figures and saved maps are linked relative to the run folder."""
+def render_markdown(
+    folder: RunFolder, figures: dict[str, Path], view: tuple[Path | None, str | None] = (None, None)
+) -> str:
+    """report.md text; figures, saved maps and the 3D page (`view`, from `write_view_page`) are
+    linked relative to the run folder."""
     ctx = _context(folder)
     rows = ctx["rows"]
     out = ["# repbench run report", ""]
@@ -816,7 +844,11 @@ def render_markdown(folder: RunFolder, figures: dict[str, Path]) -> str:
         out += [f"> **{ctx['incomplete']}**", ""]
     out += [f"- **{k}**: {v}" for k, v in ctx["facts"]]
     out += ["", "## Results", ""]
-    for title, table, note in result_tables(rows):
+    if view[0] is not None:
+        out += [f"3D view of every saved map (offline, viser): [{view[0].name}]({view[0].name})", ""]
+    elif view[1]:
+        out += [f"No 3D view: {view[1]}", ""]
+    for title, table, note in result_tables(rows, ctx["ground_truth"]):
         out += [f"### {title}", "", markdown_table(*table), "", note, ""]
     if ctx["per_view"] is not None:
         out += ["### PSNR per held-out view (dB)", "", markdown_table(*ctx["per_view"]), ""]
@@ -850,10 +882,12 @@ dt{font-weight:bold;float:left;clear:left;width:11em} dd{margin-left:12em}
 """
 
 
-def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
+def render_html(
+    folder: RunFolder, figures: dict[str, Path], view: tuple[Path | None, str | None] = (None, None)
+) -> str:
     """report.html text: one file, figures embedded as base64 PNG data URIs.
 
-    The only links are to the saved maps, relative to the run folder (the page still shows
+    The only links are to the saved maps and the 3D page (`view`), relative to the run folder (the page still shows
     everything on its own; the maps open where the folder is).
     """
     ctx = _context(folder)
@@ -871,7 +905,14 @@ def render_html(folder: RunFolder, figures: dict[str, Path]) -> str:
     parts.append("<dl>")
     parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in ctx["facts"]]
     parts += ["</dl>", "<h2>Results</h2>"]
-    for title, table, note in result_tables(rows):
+    if view[0] is not None:
+        name = esc(view[0].name)
+        parts.append(
+            f'<p id="view">3D view of every saved map (offline, viser): <a href="{name}">{name}</a></p>'
+        )
+    elif view[1]:
+        parts.append(f'<p id="view">No 3D view: {esc(view[1])}</p>')
+    for title, table, note in result_tables(rows, ctx["ground_truth"]):
         parts += [f"<h3>{esc(title)}</h3>", _html_table(*table), f"<p>{esc(note)}</p>"]
     if ctx["per_view"] is not None:
         parts += ["<h3>PSNR per held-out view (dB)</h3>", _html_table(*ctx["per_view"])]
@@ -912,15 +953,35 @@ def _not_applicable_html(rows: Sequence[ResultRow]) -> list[str]:
     return ["<p>Not applicable (not built):</p>", f"<ul>{items}</ul>"]
 
 
+def write_view_page(folder: RunFolder) -> tuple[Path | None, str | None]:
+    """RUN_DIR/view.html, the saved maps as one offline 3D page (`bench.view.export`), and
+    why not when it could not be written; (None, None) for a run without saved maps."""
+    if not folder.maps_dir.is_dir() or not any(p.is_file() for p in folder.maps_dir.iterdir()):
+        return None, None
+    from repbench.bench.view.export import RUN_PAGE, export_run_page
+
+    try:
+        return export_run_page(folder.root), None
+    except Exception as exc:  # the page is an extra: a viewer failure never costs the report
+        why = str(exc) if isinstance(exc, InputError) else f"{type(exc).__name__}: {exc}"
+    # an older page would show maps that are no longer what the folder holds
+    (folder.root / RUN_PAGE).unlink(missing_ok=True)
+    return None, why
+
+
 def write_report(run_dir: str | os.PathLike[str]) -> dict[str, Path]:
     """Draw the figures and write report.md and report.html into `run_dir`.
 
+    Also RUN_DIR/view.html, the maps' offline 3D page, linked from both (`write_view_page`).
+
     Returns:
-        {"markdown": path, "html": path, and one entry per figure drawn}.
+        {"markdown": path, "html": path, "view": path when written, and one entry per figure}.
     """
     folder = RunFolder(run_dir)
     rows = folder.read_rows()
     figures = write_figures(folder, rows)
-    md = write_text(folder.root / "report.md", render_markdown(folder, figures))
-    page = write_text(folder.root / "report.html", render_html(folder, figures))
-    return {"markdown": md, "html": page, **{f"figure_{k}": v for k, v in figures.items()}}
+    view = write_view_page(folder)
+    md = write_text(folder.root / "report.md", render_markdown(folder, figures, view))
+    page = write_text(folder.root / "report.html", render_html(folder, figures, view))
+    pages = {"markdown": md, "html": page} | ({"view": view[0]} if view[0] is not None else {})
+    return {**pages, **{f"figure_{k}": v for k, v in figures.items()}}
