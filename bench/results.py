@@ -97,6 +97,12 @@ class ResultRow(TypedDict, total=False):
     lpips: float | None
     lpips_note: str | None
     collapsed: bool
+    # rendered depth against the capture's sensor depth (None where no view has any)
+    depth_views: int
+    depth_abs_rel: float | None
+    depth_rmse: float | None
+    depth_delta_1_25: float | None
+    depth_coverage: float | None
     # the same on the extrapolation views (off the camera path), where the capture has them
     extrap_views: int
     render_s_extrap: float
@@ -109,6 +115,11 @@ class ResultRow(TypedDict, total=False):
     ssim_extrap: float | None
     lpips_extrap: float | None
     lpips_note_extrap: str | None
+    depth_views_extrap: int
+    depth_abs_rel_extrap: float | None
+    depth_rmse_extrap: float | None
+    depth_delta_1_25_extrap: float | None
+    depth_coverage_extrap: float | None
     # geometry (a HasSurface; iou with any ground truth)
     chamfer_l1: float
     fscore: float
