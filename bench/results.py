@@ -97,7 +97,7 @@ class ResultRow(TypedDict, total=False):
     lpips: float | None
     lpips_note: str | None
     collapsed: bool
-    # rendered depth against the capture's sensor depth (None where no view has any)
+    # the rendered depth against the sensor's on the held-out views (`metrics.depth_errors`)
     depth_views: int
     depth_abs_rel: float | None
     depth_rmse: float | None
@@ -153,7 +153,8 @@ class ResultRow(TypedDict, total=False):
     limit_cpu_s: float | None
     limit_threads: int | None
     limit_wall_s: float | None
-    # a run with --online: {clock: its stream's summary, "series_file", "batch", "delta"}
+    # a run with --online (`bench.harness.online`): {clock: its stream's summary,
+    # "series_file", "batch", "final", "delta"}
     online: dict[str, Any]
     # a sweep's row adds its run
     run_id: str
