@@ -53,12 +53,42 @@ def image_metrics(
         PluginOutputError: a render is not float32 (H, W, 3) in [0, 1] with (H, W) depth
             (`core.outputs.check_render`; the row fails at stage "render" with its message).
     """
+    indices = (captures.test if views is None else views).tolist()
+    preds, depths, seconds = render_views(
+        rep, captures, indices, run_dir / "renders" / name, options.saved_renders
+    )
+    targets = [captures.target_rgb(i) for i in indices]
+    masks = [captures.mask[i] for i in indices]
+    p, g, m = np.stack(preds), np.stack(targets), np.stack(masks)
+    out: dict[str, Any] = {
+        "test_views": len(preds),
+        "render_s": float(np.mean(seconds)),
+        **psnr_summary(p, g, m),
+        "ssim": metrics.ssim(p, g) if min(p.shape[1:3]) >= metrics.SSIM_WINDOW else None,
+        **depth_summary(depths, [captures.depth[i] for i in indices]),
+    }
+    out.update(lpips_summary(p, g))
+    baselines = metrics.constant_baselines(g, captures.background)
+    # the baselines are pooled PSNRs of constant images, so the pooled PSNR is what compares
+    out["collapsed"] = metrics.is_collapsed(out["psnr_pooled"], baselines)
+    return out
+
+
+def render_views(
+    rep: Any, captures: Any, indices: list[int], renders: Path, saved: int
+) -> tuple[list[NDArray[np.float32]], list[NDArray[np.float32]], list[float]]:
+    """Render the views `indices`: their rgb ((H, W, 3) in [0, 1]), depth ((H, W), NaN where
+    empty) and seconds per render; the first `saved` go to `renders/view_<index>.png`.
+
+    Raises:
+        PluginOutputError: a render is not float32 (H, W, 3) in [0, 1] with (H, W) depth.
+    """
     from PIL import Image
 
+    from repbench.core.atomic import atomic_path
     from repbench.core.outputs import check_render
 
-    preds, targets, masks, seconds, depths = [], [], [], [], []
-    indices = (captures.test if views is None else views).tolist()
+    preds, depths, seconds = [], [], []
     for k, i in enumerate(indices):
         t = time.perf_counter()
         rgb, depth = rep.render(captures.cameras[i])
@@ -68,30 +98,12 @@ def image_metrics(
         rgb, depth = check_render(rgb, depth, captures.cameras[i])
         preds.append(rgb)
         depths.append(depth)
-        targets.append(captures.target_rgb(i))
-        masks.append(captures.mask[i])
-        if k < options.saved_renders:
-            path = run_dir / "renders" / name / f"view_{i:03d}.png"
+        if k < saved:
+            path = renders / f"view_{i:03d}.png"
             path.parent.mkdir(parents=True, exist_ok=True)
-            from repbench.core.atomic import atomic_path
-
             with atomic_path(path) as tmp:
-                Image.fromarray(np.round(preds[-1] * 255).astype(np.uint8)).save(tmp, format="PNG")
-    p, g, m = np.stack(preds), np.stack(targets), np.stack(masks)
-    out: dict[str, Any] = {
-        "test_views": len(preds),
-        "render_s": float(np.mean(seconds)),
-        **psnr_summary(p, g, m),
-        "ssim": metrics.ssim(p, g) if min(p.shape[1:3]) >= metrics.SSIM_WINDOW else None,
-        **depth_summary(
-            depths, [captures.depth[i] for i in (captures.test if views is None else views).tolist()]
-        ),
-    }
-    out.update(lpips_summary(p, g))
-    baselines = metrics.constant_baselines(g, captures.background)
-    # the baselines are pooled PSNRs of constant images, so the pooled PSNR is what compares
-    out["collapsed"] = metrics.is_collapsed(out["psnr_pooled"], baselines)
-    return out
+                Image.fromarray(np.round(rgb * 255).astype(np.uint8)).save(tmp, format="PNG")
+    return preds, depths, seconds
 
 
 def lpips_summary(pred: NDArray[np.floating], target: NDArray[np.floating]) -> dict[str, Any]:

@@ -284,8 +284,8 @@ def run_sweep(
         workers: runs at a time (local threads; Ray CPUs of a local instance); default the cores.
         address: Ray cluster address ("auto" or HOST:PORT); only for executor "ray".
         retry_failed: run again the runs whose row says failed.
-        on_event: called as `on_event(kind, data)` with kind "start" ({"folder", "todo",
-            "skipped"}) and "row" ({"row", "done", "total"}), for progress output.
+        on_event: `on_event(kind, data)`: "start" ({"folder", "todo", "skipped"}), "row"
+            ({"row", "done", "total"}).
         memory_limit_bytes: each run's memory limit, passed to `run_plugin`; None: no limit
             (the CLI passes the harness's `default_memory_limit_bytes()`). Like the time limit
             it is not part of the config key.
