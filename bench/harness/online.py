@@ -123,21 +123,28 @@ def measure_online(
         streamed()
     if options.batch_baseline:
         enter("batch baseline")
-        final = CheckpointScorer(
-            captures, CheckpointOptions(test_views=max(1, len(captures.test)), seed=seed)
-        )
-        views = [int(v) for v in captures.train]
-        batch = rep_cls(params)
-        batch.build(captures.train_set())
-        online["batch"] = {k: v for k, v in final(batch, views).items() if k in HEADLINE}
-        del batch
-        got = {k: v for k, v in final(rep, views).items() if k in HEADLINE}
-        online["final"] = got
-        online["delta"] = {
-            k: got[k] - online["batch"][k]
-            for k in HEADLINE
-            if isinstance(got.get(k), float) and isinstance(online["batch"].get(k), float)
-        }
+        online.update(compare_with_batch(rep_cls, params, rep, captures, seed))
     assert rep is not None
     built: Representation[Any] = rep
     return built
+
+
+def compare_with_batch(
+    rep_cls: type[Representation[Any]], params: Any, online_map: Any, captures: CaptureSet, seed: int
+) -> dict[str, Any]:
+    """The online map and the plugin's batch `build` of the same train frames, scored by the
+    same code on every test view: {"batch": scores, "final": scores, "delta": online - batch}
+    for the `HEADLINE` metrics (a metric either map lacks is left out of "delta")."""
+    scorer = CheckpointScorer(captures, CheckpointOptions(test_views=max(1, len(captures.test)), seed=seed))
+    views = [int(v) for v in captures.train]
+    batch_map = rep_cls(params)
+    batch_map.build(captures.train_set())
+    batch = {k: v for k, v in scorer(batch_map, views).items() if k in HEADLINE}
+    del batch_map  # freed before the online map is scored, which allocates again
+    final = {k: v for k, v in scorer(online_map, views).items() if k in HEADLINE}
+    delta = {
+        k: final[k] - batch[k]
+        for k in HEADLINE
+        if isinstance(final.get(k), float) and isinstance(batch.get(k), float)
+    }
+    return {"batch": batch, "final": final, "delta": delta}

@@ -214,11 +214,7 @@ def feed(
     while k < len(order):
         if options.clock == "realtime":
             mapper = max(mapper, float(arrival[k]))  # idle until the next frame arrives
-            # the newest frame that has arrived by now; the ones before it are skipped
-            newest = int(np.searchsorted(arrival, mapper, side="right")) - 1
-            if newest > k:
-                result.dropped.extend(int(v) for v in order[k:newest])
-                k = newest
+            k = _skip_to_newest(arrival, order, k, mapper, result.dropped)
         view = int(order[k])
         frame = frame_at(captures, view, float(stamps[view]) if stamps is not None else float(arrival[k]))
         start = mapper
@@ -227,42 +223,38 @@ def feed(
         latency, cpu = timer() - wall0, _cpu_s() - cpu0
         mapper = start + latency
         integrated.append(view)
-        n = len(integrated)
-        last = k == len(order) - 1
+        n, last = len(integrated), k == len(order) - 1
         at_checkpoint = checkpoint is not None and (n % options.checkpoint_frames == 0 or last)
         # a map may defer work to its next question (a Poisson solve, a mesh extraction): the
         # first query after the frames since the last checkpoint pays it, and is timed first
         ready_s = _first_query_s(rep, probe, timer) if at_checkpoint else None
-        read_size = size is not None and (n % options.size_every == 0 or k == len(order) - 1)
+        read_size = size is not None and (n % options.size_every == 0 or last)
+        bytes_now = size() if read_size and size is not None else None
         result.frames.append(
-            FrameRecord(
-                view,
-                float(arrival[k]),
-                start,
-                latency,
-                cpu,
-                _rss_bytes(),
-                size() if read_size and size else None,
-            )
+            FrameRecord(view, float(arrival[k]), start, latency, cpu, _rss_bytes(), bytes_now)
         )
-        k += 1
-        if at_checkpoint:
-            assert checkpoint is not None
+        if at_checkpoint and checkpoint is not None:
             scores = checkpoint(rep, list(integrated))
-            result.checkpoints.append(
-                {
-                    "frames": n,
-                    "mapper_s": mapper,
-                    "arrival_s": float(arrival[k - 1]),
-                    "ready_s": ready_s,
-                    **scores,
-                }
-            )
+            mark = {"frames": n, "mapper_s": mapper, "arrival_s": float(arrival[k]), "ready_s": ready_s}
+            result.checkpoints.append({**mark, **scores})
+        k += 1
         if progress is not None:
             progress(k, len(order))
     if checkpoint is not None and not integrated:
         result.checkpoints.append({"frames": 0, "mapper_s": 0.0, "arrival_s": 0.0, **checkpoint(rep, [])})
     return result
+
+
+def _skip_to_newest(
+    arrival: NDArray[np.float64], order: NDArray[np.int64], k: int, now: float, dropped: list[int]
+) -> int:
+    """The position of the newest frame that has arrived by `now` (at least `k`); the frames
+    from `k` up to it are appended to `dropped` (the real-time rule of the module doc)."""
+    newest = int(np.searchsorted(arrival, now, side="right")) - 1
+    if newest > k:
+        dropped.extend(int(v) for v in order[k:newest])
+        return newest
+    return k
 
 
 def _first_query_s(rep: Any, probe: NDArray[np.float64], timer: Callable[[], float]) -> float | None:
