@@ -68,6 +68,14 @@ LOAD_DENSE_RATIO = 256
 LOAD_DENSE_FLOOR = 2**22
 #: deflate cannot expand a stored member by more than about 1032x; a larger declared array is hostile
 MAX_DEFLATE_RATIO = 1100
+#: a saved TSDF inflates to about 4x its file (the default R2D2 map: 3.6 MB from 0.87 MB; its
+#: most compressible member, uniform colours, 97x): all members together may declare at most
+#: this many times the file's size, or LOAD_BYTES_FLOOR, so a small file cannot ask for gigabytes
+MAX_FILE_INFLATE_RATIO = 200
+LOAD_BYTES_FLOOR = 64 * 2**20
+#: and never more than a map at the dense limit can hold (tsdf, weight and colour per voxel,
+#: twice for the blocks' rounding, and its mesh), whatever the file's size
+MAX_LOAD_BYTES = 2 * MAX_DENSE_VOXELS * 64
 #: OpenGL camera axes (y up, looking down -z) to OpenCV's (y down, looking down +z)
 GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 SEED = 0
@@ -800,6 +808,14 @@ def read_npz(path: Path) -> dict[str, NDArray[Any]]:
         raise InputError(f"{path.name}: not a repbench TSDF file (not an .npz zip archive)") from None
     out: dict[str, NDArray[Any]] = {}
     with zf:
+        declared = sum(info.file_size for info in zf.infolist())
+        allowed = min(MAX_LOAD_BYTES, max(LOAD_BYTES_FLOOR, MAX_FILE_INFLATE_RATIO * size))
+        if declared > allowed:
+            raise InputError(
+                f"{path.name}: its arrays declare {declared} bytes in all, over the {allowed} a "
+                f"TSDF file of {size} bytes can hold (at most {MAX_FILE_INFLATE_RATIO}x its size, "
+                f"{MAX_LOAD_BYTES} in any case)"
+            )
         for info in zf.infolist():
             name = info.filename.removesuffix(".npy")
             if info.file_size > MAX_DEFLATE_RATIO * max(info.compress_size, 1) or info.compress_size > size:

@@ -219,6 +219,23 @@ def test_load_refuses_object_arrays_and_bombs(sphere_map: Tsdf, tmp_path: Path) 
         Tsdf.load(bomb)
 
 
+def test_a_small_file_declaring_much_more_than_a_tsdf_inflates_to_is_refused_before_reading(
+    sphere_map: Tsdf, tmp_path: Path
+) -> None:
+    good = sphere_map.save(tmp_path / "map.npz")
+    with np.load(good, allow_pickle=False) as z:
+        arrays: dict[str, np.ndarray] = {k: z[k] for k in z.files}
+    # 96 MiB of zeros deflate to about 0.1 MB: every member is within deflate's own ratio, but
+    # the file as a whole asks for far more than a real TSDF file of its size holds
+    arrays["color"] = np.zeros((96 * 2**20,), np.uint8)
+    bomb = tmp_path / "inflates.npz"
+    np.savez_compressed(bomb, allow_pickle=False, **arrays)
+    assert bomb.stat().st_size < 2**20
+    with pytest.raises(InputError, match=r"inflates\.npz: its arrays declare \d+ bytes in all, over the"):
+        Tsdf.load(bomb)
+    assert Tsdf.load(good).query(np.zeros((1, 3))).shape == (1,)  # a real file is well inside
+
+
 def test_capture_without_depth_is_input_error(sphere: CaptureSet) -> None:
     blind = analytic_captures("sphere", size=RADIUS, views=6, width=16, height=16)
     blind.depth[:] = np.nan
