@@ -23,6 +23,7 @@ from repbench.bench.harness.memory_cap import memory_capped
 from repbench.bench.results import ResultRow, RunFolder
 from repbench.core.atomic import atomic_path
 from repbench.core.errors import InputError, ParamError
+from repbench.core.incremental import check_stream
 from repbench.core.registry import Registry
 from repbench.core.representation import Representation
 
@@ -134,6 +135,8 @@ def run_benchmark(
 
     with memory_capped(memory_limit_bytes, str(captures_dir)):  # the parent under the children's limit
         captures = load_captures(captures_dir, options.capture_format, options.capture_split)
+    if options.online is not None:
+        check_stream(captures)  # a frame every online map would refuse: bad input, before any child
     folder = RunFolder(run_dir)
     folder.create()
     jobs = [PluginJob.from_class(classes[n], params[n]) for n in classes]

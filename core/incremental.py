@@ -129,6 +129,20 @@ def stream_frames(captures: CaptureSet, indices: NDArray[np.int64] | None = None
         yield frame_at(captures, int(view), t)
 
 
+def check_stream(captures: CaptureSet, indices: NDArray[np.int64] | None = None) -> None:
+    """Check every frame of `stream_frames(captures, indices)` as `FrameGate` would, integrating
+    nothing: what an online run checks before any map is built.
+
+    Raises:
+        InputError: the first unusable frame (its index and field), e.g. two train frames
+            with the same timestamp.
+    """
+    gate = FrameGate(stream_header(captures))
+    for frame in stream_frames(captures, indices):
+        gate.check(frame)
+        gate.accept(frame)
+
+
 def integrate_all(rep: Incremental, captures: CaptureSet) -> None:
     """Begin a map on `captures`' header and integrate its train frames in stream order."""
     rep.begin(stream_header(captures))

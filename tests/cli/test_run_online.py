@@ -84,3 +84,17 @@ def test_a_sweep_streams_each_run_with_online(path_dir: Path, tmp_path: Path) ->
     row = json.loads(run.read_text())
     row = row.get("row", row)
     assert set(row["online"]) >= {"fast", "series_file"} and "realtime" not in row["online"]
+
+
+def test_frames_an_online_map_would_refuse_are_bad_input_before_any_build(tmp_path: Path) -> None:
+    caps = analytic_captures("box", size=0.4, views=8, width=40, height=30)
+    caps.timestamps = np.array([0.0, 0.1, 0.1, 0.3, 0.4, 0.5, 0.6, 0.7])  # two frames at 0.1 s
+    folder = tmp_path / "dup"
+    save_captures(caps, folder)
+    assert {1, 2} <= set(load_captures(folder).train.tolist())  # the two are train frames
+    out = tmp_path / "run"
+    args = ["run", "--online", "--captures", str(folder), "--plugin", "point_cloud", "--out", str(out)]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == EXIT_BAD_INPUT, res.output
+    assert "frame 2: timestamp 0.1 s is not after the previous frame's 0.1 s" in res.output
+    assert not out.exists()
