@@ -20,7 +20,7 @@ from typing import Any
 
 from repbench.bench.harness.online_scores import CheckpointOptions, CheckpointScorer
 from repbench.bench.harness.streaming import CLOCKS, Clock, StreamOptions, feed
-from repbench.core.atomic import write_json
+from repbench.core.atomic import write_json, write_text
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.incremental import Incremental
@@ -118,6 +118,7 @@ def measure_online(
     path = run_dir / SERIES_DIR / f"{rep_cls.name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, series)
+    write_text(path.with_suffix(".csv"), frames_csv(series))
     online["series_file"] = str(path.relative_to(run_dir))
     if streamed is not None:
         streamed()
@@ -148,3 +149,22 @@ def compare_with_batch(
         if isinstance(final.get(k), float) and isinstance(batch.get(k), float)
     }
     return {"batch": batch, "final": final, "delta": delta}
+
+
+#: the columns of `online/<plugin>.csv`, one row per integrated frame of each clock
+FRAME_COLUMNS = ("clock", "view", "arrival_s", "start_s", "latency_s", "cpu_s", "rss_bytes", "size_bytes")
+
+
+def frames_csv(series: dict[str, Any]) -> str:
+    """The per-frame records of every clock of `series` as CSV text (pandas-readable; an
+    empty cell where a frame's size was not read)."""
+    import csv
+    import io
+
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(FRAME_COLUMNS)
+    for clock, stream in series.items():
+        for f in stream["frames"]:
+            writer.writerow([clock, *("" if f[k] is None else f[k] for k in FRAME_COLUMNS[1:])])
+    return buf.getvalue()

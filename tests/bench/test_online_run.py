@@ -56,6 +56,9 @@ def test_tsdf_streamed_under_both_clocks_matches_its_batch_map(
     # the first query after new frames is timed at every checkpoint (tsdf derives its blocks then)
     assert all(c["ready_s"] > 0 for c in series["fast"]["checkpoints"])
     assert online["fast"]["ready_median_s"] > 0
+    csv_lines = (tmp_path / online["series_file"]).with_suffix(".csv").read_text().splitlines()
+    assert csv_lines[0].startswith("clock,view,arrival_s") and len(csv_lines) == 1 + 2 * n
+    assert csv_lines[1].startswith(f"fast,{series['fast']['frames'][0]['view']},")
     assert rep.query(path_captures.bounds.mean(0, keepdims=True)).shape == (1,)
     row = {"name": "tsdf", **out}
     assert latency_table([row])[1][0][:3] == ["tsdf", "fast", f"{n}/{n}"]
