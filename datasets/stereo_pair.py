@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from repbench.core.camera import Camera
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.datasets.formats._sequence import CV_TO_GL, Intrinsics, depth_bounds, depth_near_far
@@ -66,6 +67,39 @@ def _block_mean(img: NDArray[Any], s: int) -> NDArray[np.float64]:
     return x.reshape(h // s, s, w // s, s, *x.shape[2:]).mean(axis=(1, 3))
 
 
+def _downsample(
+    left: NDArray[np.uint8],
+    right: NDArray[np.uint8],
+    disparity: NDArray[np.floating],
+    calib: StereoCalibration,
+    s: int,
+) -> tuple[NDArray[np.uint8], NDArray[np.float64], StereoCalibration]:
+    """Both views and the disparity as means of s x s blocks, and the calibration that goes
+    with them: (2, H/s, W/s, 3) uint8 images, (H/s, W/s) disparity in small-image pixels."""
+    rgb = np.stack([np.round(_block_mean(v, s)) for v in (left, right)]).astype(np.uint8)
+    disp = _block_mean(disparity, s) / s  # pixels of the small image
+    small = StereoCalibration(
+        calib.focal_px / s,
+        (calib.cx + 0.5) / s - 0.5,
+        (calib.cy + 0.5) / s - 0.5,
+        calib.baseline_m,
+        calib.doffs_px / s,
+    )
+    return rgb, disp, small
+
+
+def _pair_cameras(calib: StereoCalibration, w: int, h: int) -> list[Camera]:
+    """The left camera at the origin and the right one `baseline_m` to its right (rectified),
+    whose principal point is offset by doffs (Middlebury's convention), OpenGL axes."""
+    right_cv = np.eye(4)
+    right_cv[0, 3] = calib.baseline_m
+    f = calib.focal_px
+    return [
+        Intrinsics(f, f, calib.cx, calib.cy).camera(w, h, CV_TO_GL.copy()),
+        Intrinsics(f, f, calib.cx + calib.doffs_px, calib.cy).camera(w, h, right_cv @ CV_TO_GL),
+    ]
+
+
 def stereo_pair_captures(
     left: NDArray[np.uint8],
     right: NDArray[np.uint8],
@@ -95,26 +129,10 @@ def stereo_pair_captures(
         )
     if stride < 1:
         raise InputError(f"{source}: stride must be at least 1, got {stride}")
-    s = stride
-    rgb = np.stack([np.round(_block_mean(v, s)) for v in (left, right)]).astype(np.uint8)
-    disp = _block_mean(disparity, s) / s  # pixels of the small image
-    small = StereoCalibration(
-        calib.focal_px / s,
-        (calib.cx + 0.5) / s - 0.5,
-        (calib.cy + 0.5) / s - 0.5,
-        calib.baseline_m,
-        calib.doffs_px / s,
-    )
+    rgb, disp, small = _downsample(left, right, disparity, calib, stride)
     depth_left = disparity_depth(disp, small)
     h, w = depth_left.shape
-    right_cv = np.eye(4)
-    right_cv[0, 3] = calib.baseline_m
-    cams = [
-        Intrinsics(small.focal_px, small.focal_px, small.cx, small.cy).camera(w, h, CV_TO_GL.copy()),
-        Intrinsics(small.focal_px, small.focal_px, small.cx + small.doffs_px, small.cy).camera(
-            w, h, right_cv @ CV_TO_GL
-        ),
-    ]
+    cams = _pair_cameras(small, w, h)
     depth = np.stack([depth_left, np.full((h, w), np.nan, np.float32)])
     near, far = depth_near_far(depth, source)
     metadata: dict[str, Any] = {
@@ -122,7 +140,7 @@ def stereo_pair_captures(
         "source": source,
         "has_masks": False,
         "calibration": asdict(calib),
-        "stride": s,
+        "stride": stride,
         "split": {"rule": "left view trains, right view held out"},
     }
     return CaptureSet(
