@@ -12,7 +12,7 @@ Nothing here writes anything.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -176,6 +176,18 @@ def _map_file(folder: RunFolder, row: ResultRow | None, name: str) -> Path | Non
     return found[0] if found else None
 
 
+def _recorded_captures(run_dir: Path, info: Mapping[str, Any]) -> Path | None:
+    """The capture folder run.json names, or None; a relative path was relative to where the
+    run was started, so it is also tried beside the run folder."""
+    recorded = (info.get("captures") or {}).get("path")
+    if not isinstance(recorded, str) or not recorded:
+        return None
+    path = Path(recorded)
+    if not path.is_absolute() and not path.exists():
+        path = next((p for p in (run_dir / path, run_dir.parent / path) if p.exists()), path)
+    return path
+
+
 def open_run(
     run_dir: Path,
     captures: Path | None = None,
@@ -198,16 +210,7 @@ def open_run(
     rows = folder.read_rows()
     by_name = {str(r["name"]): r for r in rows}
     source = ViewSource(title=str(run_dir))
-    cap_path = captures
-    if cap_path is None:
-        recorded = (info.get("captures") or {}).get("path")
-        if isinstance(recorded, str) and recorded:
-            cap_path = Path(recorded)
-            # a relative path was relative to where the run was started: try beside the run too
-            if not cap_path.is_absolute() and not cap_path.exists():
-                cap_path = next(
-                    (p for p in (run_dir / cap_path, run_dir.parent / cap_path) if p.exists()), cap_path
-                )
+    cap_path = captures if captures is not None else _recorded_captures(run_dir, info)
     if cap_path is not None:
         source.captures = _load_captures(cap_path, source.notes, "the run's capture folder")
     else:
