@@ -16,6 +16,8 @@ made it), "environment" (the block `repbench run` writes as environment.json: "c
     python scripts/results.py --check         exit 1 with a diff where a table differs
     python scripts/results.py --from-run RUN_DIR --name NAME --command "repbench run ..."
                                               make docs/results/NAME.json from a run folder
+    python scripts/results.py --from-sweep SWEEP_DIR --name NAME --command "repbench sweep ..."
+                                              the same from a sweep folder
 
 A marker whose JSON is absent is left as it is, with a warning; --check counts it as a
 difference unless it is named by --allow-missing NAME.
@@ -348,6 +350,29 @@ def from_run(run_dir: Path, name: str, command: str, root: Path) -> Path:
     return out
 
 
+def from_sweep(sweep_dir: Path, name: str, command: str, root: Path) -> Path:
+    """docs/results/NAME.json from a sweep folder: its sweep.json (kind, levels, options), every
+    run's row under runs/ (with its "factors"), and the environment of this machine now (a
+    sweep folder records none; the conversion is made where the sweep ran)."""
+    sys.path.insert(0, str(root))
+    from repbench.bench.environment import collect_environment
+
+    info = json.loads((sweep_dir / "sweep.json").read_text(encoding="utf-8"))
+    rows = [json.loads(p.read_text(encoding="utf-8")) for p in sorted((sweep_dir / "runs").glob("*.json"))]
+    doc = {
+        "kind": info.get("kind", "sweep"),
+        "command": command,
+        "environment": collect_environment(),
+        "levels": list(info.get("levels") or {}),
+        "sweep": {k: info.get(k) for k in ("created", "profile", "factors", "options")},
+        "results": rows,
+    }
+    out = root / RESULTS / f"{name}.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--check", action="store_true", help="change nothing; exit 1 with a diff on a difference")
@@ -356,14 +381,22 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--root", type=Path, default=ROOT, help="the repository (default: this script's)")
     ap.add_argument("--from-run", type=Path, metavar="RUN_DIR", help="make docs/results/NAME.json from a run")
-    ap.add_argument("--name", help="with --from-run: the result file's name")
-    ap.add_argument("--command", help="with --from-run: the command line that made the run")
+    ap.add_argument(
+        "--from-sweep", type=Path, metavar="SWEEP_DIR", help="make docs/results/NAME.json from a sweep"
+    )
+    ap.add_argument("--name", help="with --from-run/--from-sweep: the result file's name")
+    ap.add_argument("--command", help="with --from-run/--from-sweep: the command line that made it")
     args = ap.parse_args(argv)
     root = args.root.resolve()
     if args.from_run:
         if not (args.name and args.command):
             ap.error("--from-run needs --name and --command")
         print(from_run(args.from_run, args.name, args.command, root))
+        return 0
+    if args.from_sweep:
+        if not (args.name and args.command):
+            ap.error("--from-sweep needs --name and --command")
+        print(from_sweep(args.from_sweep, args.name, args.command, root))
         return 0
     failed = False
     for md in markdown_files(root):

@@ -15,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 # result files whose markers are in the docs but whose run is not committed yet: a default
 # `repbench run`, the paper-profile run and the noise sweep; the check reports them missing
-ALLOWED_MISSING = ("paper-run", "noise-sweep")
+ALLOWED_MISSING = ("paper-run",)
 
 
 def load_script() -> ModuleType:
@@ -190,3 +190,26 @@ def test_markers_inside_code_fences_are_examples(results: ModuleType, tmp_path: 
     (tmp_path / "README.md").write_text(example)
     results.main(["--root", str(tmp_path), *allow(*ALLOWED_MISSING)])
     assert (tmp_path / "README.md").read_text() == example
+
+
+def test_a_noise_sweep_folder_becomes_a_result_file_and_its_table(
+    results: ModuleType, tmp_path: Path
+) -> None:
+    """--from-sweep takes sweep.json's levels in their order and every run's row with its factors."""
+    sweep = tmp_path / "sweep"
+    (sweep / "runs").mkdir(parents=True)
+    info = {"kind": "noise", "levels": {"none": None, "high": {"name": "high"}}, "profile": "quick"}
+    (sweep / "sweep.json").write_text(json.dumps(info))
+    for level, psnr in (("high", 15.21), ("none", 20.71)):  # written out of order
+        row = {"name": "point_cloud", "status": "ok", "psnr": psnr, "fscore": 0.5, "distance_mae": 0.01}
+        row["factors"] = {"noise": level, "plugin": "point_cloud"}
+        (sweep / "runs" / f"noise={level}__plugin=point_cloud.json").write_text(json.dumps(row))
+    root = tmp_path / "repo"
+    (root / "docs").mkdir(parents=True)
+    (root / "docs" / "page.md").write_text("<!-- results:n noise -->\n<!-- /results:n noise -->\n")
+    args = ["--from-sweep", str(sweep), "--name", "n", "--command", "repbench sweep --noise none,high"]
+    assert results.main([*args, "--root", str(root)]) == 0
+    assert results.main(["--root", str(root)]) == 0
+    page = (root / "docs" / "page.md").read_text()
+    assert "| point_cloud | 20.71 / 15.21 | 0.500 / 0.500 | 10.00 / 10.00 |" in page
+    assert "`repbench sweep --noise none,high`" in page
