@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 from repbench.core.camera import Camera, rotate_rows
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
+from repbench.core.incremental import Frame
 from repbench.core.params import RepParams, param
 from repbench.plugins._grid import KeySums, scene_length
 
@@ -178,6 +179,13 @@ class CloudAccumulator:
         [0, 1], unit view directions."""
         self._sums.add(keys, np.concatenate([points, colors, dirs], axis=1))
         self._cloud = None
+
+    def add_frame(self, frame: Frame) -> None:
+        """Merge one frame's depth samples (`view_samples`); a point beyond the packed keys
+        raises `InputError` naming the frame before anything is merged."""
+        pts, cols, dirs = view_samples(frame.camera, frame.depth, frame.rgb)
+        keys = self.keys(pts, f"frame {frame.index}: depth")
+        self.add(keys, pts, cols, dirs)
 
     def means(self) -> CloudData:
         """The per-voxel means, in the order voxels were first seen (unfiltered)."""

@@ -42,7 +42,6 @@ from repbench.plugins._cloud import (
     CloudParams,
     has_depth,
     median_spacing,
-    view_samples,
 )
 from repbench.plugins._distance import SampledDistance, cached_field, node_budget, sampled_box
 from repbench.plugins._grid import grid_lookup
@@ -210,9 +209,7 @@ class PointCloud(Representation[PointCloudParams]):
         if self._gate is None or self._acc is None:
             raise InputError("point_cloud: integrate() before begin()")
         self._gate.check(frame)
-        pts, cols, dirs = view_samples(frame.camera, frame.depth, frame.rgb)
-        keys = self._acc.keys(pts, f"frame {frame.index}: depth")  # raises before any change
-        self._acc.add(keys, pts, cols, dirs)
+        self._acc.add_frame(frame)  # raises before any change
         self._stale = True
         self._gate.accept(frame)
 

@@ -77,7 +77,6 @@ from repbench.plugins._cloud import (
     CloudParams,
     has_depth,
     median_spacing,
-    view_samples,
 )
 from repbench.plugins._distance import (
     NODES_PER_TRIANGLE,
@@ -405,9 +404,7 @@ class PoissonMesh(Representation[PoissonMeshParams]):
         if self._gate is None or self._acc is None:
             raise InputError("poisson_mesh: integrate() before begin()")
         self._gate.check(frame)
-        pts, cols, dirs = view_samples(frame.camera, frame.depth, frame.rgb)
-        keys = self._acc.keys(pts, f"frame {frame.index}: depth")  # raises before any change
-        self._acc.add(keys, pts, cols, dirs)
+        self._acc.add_frame(frame)  # raises before any change
         self._stale = True
         self._gate.accept(frame)
 
