@@ -16,6 +16,7 @@ from typing import Any
 
 from repbench.bench.harness.streaming import CLOCKS
 from repbench.bench.report.figures import pyplot, save_figure
+from repbench.bench.report.tables import markdown_table
 
 #: the anytime curves' panels: (checkpoint key, axis label, factor to the axis unit)
 CURVES: tuple[tuple[str, str, float], ...] = (
@@ -184,39 +185,25 @@ def figure_curves(run_dir: Path, rows: Sequence[Mapping[str, Any]], path: Path) 
     return save_figure(fig, path)
 
 
-def markdown_section(rows: Sequence[Mapping[str, Any]], figure: str | None) -> list[str]:
-    """The report's "Online mapping" section in Markdown, or [] for a batch run."""
+#: the paragraph under the report's "Online mapping" heading
+INTRO = (
+    "Each map was grown frame by frame along the capture's path. Latency is one `integrate` "
+    "call (wall and CPU); the realtime clock drops a frame that arrives while the mapper is "
+    "busy. Quality at checkpoints is off the mapper's clock."
+)
+
+
+def section_tables(rows: Sequence[Mapping[str, Any]]) -> list[tuple[list[str], list[list[str]]]]:
+    """The online section's tables that have rows: the latency table, the batch comparison."""
+    return [(header, body) for header, body in (latency_table(rows), batch_table(rows)) if body]
+
+
+def markdown_section(rows: Sequence[Mapping[str, Any]]) -> list[str]:
+    """The report's "Online mapping" section in Markdown, or [] for a batch run (the anytime
+    figure is among the report's figures)."""
     if not online_rows(rows):
         return []
-    lines = ["## Online mapping", ""]
-    lines += [
-        "Each map was grown frame by frame along the capture's path. Latency is one `integrate` "
-        "call (wall and CPU); the realtime clock drops a frame that arrives while the mapper is "
-        "busy. Quality at checkpoints is off the mapper's clock.",
-        "",
-    ]
-    for header, body in (latency_table(rows), batch_table(rows)):
-        if body:
-            lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-            lines += ["| " + " | ".join(r) + " |" for r in body]
-            lines.append("")
-    if figure:
-        lines += [f"![anytime quality, memory and latency]({figure})", ""]
+    lines = ["## Online mapping", "", INTRO, ""]
+    for header, body in section_tables(rows):
+        lines += [markdown_table(header, body), ""]
     return lines
-
-
-def html_section(rows: Sequence[Mapping[str, Any]], figure: str | None) -> list[str]:
-    """The same section as HTML."""
-    import html
-
-    if not online_rows(rows):
-        return []
-    out = ["<h2>Online mapping</h2>"]
-    for header, body in (latency_table(rows), batch_table(rows)):
-        if body:
-            out.append("<table><tr>" + "".join(f"<th>{html.escape(h)}</th>" for h in header) + "</tr>")
-            out += ["<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>" for r in body]
-            out.append("</table>")
-    if figure:
-        out.append(f'<img src="{html.escape(figure)}" alt="anytime quality, memory and latency">')
-    return out

@@ -852,7 +852,7 @@ def render_markdown(
         out += [f"### {title}", "", markdown_table(*table), "", note, ""]
     if ctx["per_view"] is not None:
         out += ["### PSNR per held-out view (dB)", "", markdown_table(*ctx["per_view"]), ""]
-    out += online.markdown_section(rows, None)
+    out += online.markdown_section(rows)
     skipped = [r for r in rows if r.get("status") == STATUS_NOT_APPLICABLE]
     if skipped:
         out += ["Not applicable (not built):", ""]
@@ -916,7 +916,9 @@ def render_html(
         parts += [f"<h3>{esc(title)}</h3>", _html_table(*table), f"<p>{esc(note)}</p>"]
     if ctx["per_view"] is not None:
         parts += ["<h3>PSNR per held-out view (dB)</h3>", _html_table(*ctx["per_view"])]
-    parts += online.html_section(rows, None)
+    if online.online_rows(rows):
+        parts += ["<h2>Online mapping</h2>", f"<p>{esc(online.INTRO)}</p>"]
+        parts += [_html_table(*table) for table in online.section_tables(rows)]
     parts += _not_applicable_html(rows)
     failed = [r for r in rows if is_failure(r)]
     if failed:

@@ -64,7 +64,7 @@ def test_tsdf_streamed_under_both_clocks_matches_its_batch_map(
     assert latency_table([row])[1][0][:3] == ["tsdf", "fast", f"{n}/{n}"]
     assert batch_table([row])[1][0][0] == "tsdf"
     assert figure_curves(tmp_path, [row], tmp_path / "curves.png") is not None
-    assert markdown_section([row], "curves.png")[0] == "## Online mapping"
+    assert markdown_section([row])[0] == "## Online mapping"
 
 
 def test_a_plugin_without_the_capability_says_why() -> None:
