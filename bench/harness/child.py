@@ -17,7 +17,6 @@ import importlib
 import importlib.util
 import math
 import os
-import resource
 import signal
 import sys
 import time
@@ -36,6 +35,7 @@ from repbench.bench.harness.measurements import (
     image_metrics,
 )
 from repbench.bench.harness.online import measure_online, not_online
+from repbench.bench.harness.process import cpu_seconds, maxrss_bytes, status_bytes
 from repbench.bench.results import NOT_APPLICABLE_KEY
 from repbench.core import metrics
 from repbench.core.representation import Representation
@@ -175,33 +175,10 @@ def resolve_class(job: PluginJob) -> type[Representation]:
     return obj
 
 
-def _rusage_cpu() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
-
-
-def _maxrss_bytes() -> int:
-    # Linux reports kilobytes, macOS bytes
-    scale = 1 if sys.platform == "darwin" else 1024
-    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * scale
-
-
 RSS_METHOD_HWM = "linux VmHWM after build, reset through /proc/self/clear_refs just before it"
 RSS_METHOD_MAXRSS = (
     "ru_maxrss of the child process: its whole life's peak, which includes the parent's size at spawn"
 )
-
-
-def _proc_status_bytes(field_name: str) -> int | None:
-    """A "kB" field of /proc/self/status (VmRSS, VmHWM) in bytes; None where there is none."""
-    try:
-        text = Path("/proc/self/status").read_text()
-    except OSError:
-        return None
-    for line in text.splitlines():
-        if line.startswith(field_name + ":"):
-            return int(line.split()[1]) * 1024
-    return None
 
 
 class BuildMemory:
@@ -219,7 +196,7 @@ class BuildMemory:
 
     def start(self) -> int:
         """Reset the high-water mark; returns the baseline RSS in bytes."""
-        rss = _proc_status_bytes("VmRSS")
+        rss = status_bytes("VmRSS")
         try:
             Path("/proc/self/clear_refs").write_text("5")
             reset = rss is not None
@@ -227,7 +204,7 @@ class BuildMemory:
             reset = False
         if reset and rss is not None:
             self.method = RSS_METHOD_HWM
-            self.baseline = _proc_status_bytes("VmRSS") or rss
+            self.baseline = status_bytes("VmRSS") or rss
         else:
             import psutil
 
@@ -237,10 +214,10 @@ class BuildMemory:
     def peak(self) -> int:
         """The peak RSS in bytes since `start()` (see `method` for what exactly)."""
         if self.method == RSS_METHOD_HWM:
-            hwm = _proc_status_bytes("VmHWM")
+            hwm = status_bytes("VmHWM")
             if hwm is not None:
                 return hwm
-        return _maxrss_bytes()
+        return maxrss_bytes()
 
 
 def measure(
@@ -316,10 +293,10 @@ def build(
         enter("build")
         rep = rep_cls(params)
         out["baseline_rss_bytes"] = memory.start()
-        wall0, cpu0 = time.perf_counter(), _rusage_cpu()
+        wall0, cpu0 = time.perf_counter(), cpu_seconds()
         rep.build(train)
         out["build_s"] = time.perf_counter() - wall0
-        out["cpu_s"] = _rusage_cpu() - cpu0
+        out["cpu_s"] = cpu_seconds() - cpu0
         # the build's high-water mark: the loaded captures (the baseline) plus what build needed
         out["peak_rss_bytes"] = memory.peak()
     out["rss_method"] = memory.method
@@ -397,7 +374,7 @@ class _EvalClock:
         out["eval_stage_s"] = self._stages
         self._out = out
         self._stage: str | None = None
-        self._wall0, self._cpu0 = time.perf_counter(), _rusage_cpu()
+        self._wall0, self._cpu0 = time.perf_counter(), cpu_seconds()
         self._t = self._wall0
 
     def enter(self, name: str) -> None:
@@ -409,7 +386,7 @@ class _EvalClock:
     def finish(self) -> None:
         self._close()
         self._out["eval_s"] = time.perf_counter() - self._wall0
-        self._out["eval_cpu_s"] = _rusage_cpu() - self._cpu0
+        self._out["eval_cpu_s"] = cpu_seconds() - self._cpu0
 
     def _close(self) -> None:
         now = time.perf_counter()

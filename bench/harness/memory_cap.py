@@ -14,23 +14,12 @@ from __future__ import annotations
 import contextlib
 import resource
 from collections.abc import Iterator
-from pathlib import Path
 
+from repbench.bench.harness.process import status_bytes
 from repbench.core.errors import InputError
 
 #: the least a capped read is allowed, whatever the limit (see `memory_capped`)
 MIN_CAP_BYTES = 512 * 2**20
-
-
-def _data_bytes() -> int | None:
-    """This process's data segment now (VmData of /proc/self/status), or None off Linux."""
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmData:"):
-                return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
 
 
 @contextlib.contextmanager
@@ -45,7 +34,7 @@ def memory_capped(limit_bytes: int | None, what: str) -> Iterator[None]:
     Raises:
         InputError: the block ran out of the allowed memory; names `what` and the limit.
     """
-    current = _data_bytes() if limit_bytes is not None else None
+    current = status_bytes("VmData") if limit_bytes is not None else None
     if limit_bytes is None or current is None:
         yield
         return

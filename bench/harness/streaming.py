@@ -20,16 +20,15 @@ one: the latency a planner asking the map would see.
 from __future__ import annotations
 
 import math
-import resource
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
+from repbench.bench.harness.process import cpu_seconds, maxrss_bytes, status_bytes
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
 from repbench.core.incremental import Incremental, frame_at, stream_header, stream_order
@@ -218,9 +217,9 @@ def feed(
         view = int(order[k])
         frame = frame_at(captures, view, float(stamps[view]) if stamps is not None else float(arrival[k]))
         start = mapper
-        wall0, cpu0 = timer(), _cpu_s()
+        wall0, cpu0 = timer(), cpu_seconds()
         rep.integrate(frame)
-        latency, cpu = timer() - wall0, _cpu_s() - cpu0
+        latency, cpu = timer() - wall0, cpu_seconds() - cpu0
         mapper = start + latency
         integrated.append(view)
         n, last = len(integrated), k == len(order) - 1
@@ -231,7 +230,7 @@ def feed(
         read_size = size is not None and (n % options.size_every == 0 or last)
         bytes_now = size() if read_size and size is not None else None
         result.frames.append(
-            FrameRecord(view, float(arrival[k]), start, latency, cpu, _rss_bytes(), bytes_now)
+            FrameRecord(view, float(arrival[k]), start, latency, cpu, rss_bytes(), bytes_now)
         )
         if at_checkpoint and checkpoint is not None:
             scores = checkpoint(rep, list(integrated))
@@ -243,6 +242,12 @@ def feed(
     if checkpoint is not None and not integrated:
         result.checkpoints.append({"frames": 0, "mapper_s": 0.0, "arrival_s": 0.0, **checkpoint(rep, [])})
     return result
+
+
+def rss_bytes() -> int:
+    """This process's resident memory in bytes (VmRSS; the life's peak where there is none)."""
+    rss = status_bytes("VmRSS")
+    return rss if rss is not None else maxrss_bytes()
 
 
 def _skip_to_newest(
@@ -265,17 +270,3 @@ def _first_query_s(rep: Any, probe: NDArray[np.float64], timer: Callable[[], flo
     t = timer()
     query(probe)
     return timer() - t
-
-
-def _cpu_s() -> float:
-    r = resource.getrusage(resource.RUSAGE_SELF)
-    return r.ru_utime + r.ru_stime
-
-
-def _rss_bytes() -> int:
-    """This process's resident memory in bytes (/proc/self/statm; ru_maxrss elsewhere)."""
-    try:
-        pages = int(Path("/proc/self/statm").read_text().split()[1])
-        return pages * resource.getpagesize()
-    except (OSError, ValueError, IndexError):
-        return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
