@@ -124,19 +124,23 @@ def measure_online(
         streamed()
     if options.batch_baseline:
         enter("batch baseline")
-        online.update(compare_with_batch(rep_cls, params, rep, captures, seed))
+        online.update(compare_with_batch(rep_cls, params, rep, captures, scorer))
     assert rep is not None
     built: Representation[Any] = rep
     return built
 
 
 def compare_with_batch(
-    rep_cls: type[Representation[Any]], params: Any, online_map: Any, captures: CaptureSet, seed: int
+    rep_cls: type[Representation[Any]],
+    params: Any,
+    online_map: Any,
+    captures: CaptureSet,
+    checkpoints: CheckpointScorer,
 ) -> dict[str, Any]:
     """The online map and the plugin's batch `build` of the same train frames, scored by the
-    same code on every test view: {"batch": scores, "final": scores, "delta": online - batch}
-    for the `HEADLINE` metrics (a metric either map lacks is left out of "delta")."""
-    scorer = CheckpointScorer(captures, CheckpointOptions(test_views=max(1, len(captures.test)), seed=seed))
+    checkpoints' scorer on every test view: {"batch": scores, "final": scores, "delta": online -
+    batch} for the `HEADLINE` metrics (a metric either map lacks is left out of "delta")."""
+    scorer = checkpoints.with_test_views(max(1, len(captures.test)))
     views = [int(v) for v in captures.train]
     batch_map = rep_cls(params)
     batch_map.build(captures.train_set())

@@ -10,6 +10,7 @@ other.
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -94,14 +95,19 @@ class CheckpointScorer:
     def __init__(self, captures: CaptureSet, options: CheckpointOptions) -> None:
         self.captures = captures
         self.options = options
-        test = captures.test
-        n = min(options.test_views, len(test))
-        self.views = test[np.linspace(0, len(test) - 1, n).round().astype(int)] if n else test[:0]
+        self.views = _spread(captures.test, options.test_views)
         gt = captures.ground_truth
         self.surface = SeenSurface(captures, options.gt_points, options.seed) if gt is not None else None
         self.threshold = options.fscore_fraction * gt.diagonal if gt is not None else math.nan
         self._distance_points: NDArray[np.float64] | None = None
         self._distance_truth: NDArray[np.float64] | None = None
+
+    def with_test_views(self, n: int) -> CheckpointScorer:
+        """The same scorer on `n` evenly spaced test views, sharing this one's ray-cast
+        visibility and distance references (what was computed for one is not computed again)."""
+        other = copy.copy(self)
+        other.views = _spread(self.captures.test, n)
+        return other
 
     def __call__(self, rep: Any, views: list[int]) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -155,3 +161,9 @@ class CheckpointScorer:
         d = np.asarray(rep.distance(self._distance_points), np.float64)
         mae: float | None = distance_errors(d, self._distance_truth)["distance_mae"]
         return mae
+
+
+def _spread(views: NDArray[np.int64], n: int) -> NDArray[np.int64]:
+    """At most `n` of `views`, evenly spaced over them (first and last included)."""
+    k = min(n, len(views))
+    return views[np.linspace(0, len(views) - 1, k).round().astype(int)] if k else views[:0]
