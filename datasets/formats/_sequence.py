@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -430,3 +432,23 @@ def shared_intrinsics(captures: CaptureSet) -> Intrinsics:
 def write_split(folder: Path, captures: CaptureSet, names: list[str]) -> None:
     """`SPLIT_FILE` in `folder`: the capture's split by frame name (what `frame_split` reads)."""
     (folder / SPLIT_FILE).write_text(json.dumps(split_document(captures, names), indent=2) + "\n")
+
+
+def numbered_files(folder: Path, pattern: re.Pattern[str], what: str) -> list[int]:
+    """The numbers that `pattern`'s first group reads from the names in `folder`, ascending.
+
+    Raises:
+        CaptureError: more than MAX_VIEWS of them (counted as the folder is listed), or none
+            ("no `what`").
+    """
+    numbers = []
+    with os.scandir(folder) as it:
+        for entry in it:
+            m = pattern.fullmatch(entry.name)
+            if m:
+                numbers.append(int(m.group(1)))
+                if len(numbers) > MAX_VIEWS:
+                    raise CaptureError(f"{folder}: more than the {MAX_VIEWS} frames a capture may have")
+    if not numbers:
+        raise CaptureError(f"{folder}: no {what}")
+    return sorted(numbers)

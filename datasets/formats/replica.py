@@ -26,12 +26,13 @@ import numpy as np
 from repbench.core.atomic import atomic_dir
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import CaptureError
-from repbench.datasets.formats._common import MAX_VIEWS, read_image, read_object, resolve_inside
+from repbench.datasets.formats._common import read_image, read_object, resolve_inside
 from repbench.datasets.formats._sequence import (
     CV_TO_GL,
     Frame,
     Intrinsics,
     depth_units,
+    numbered_files,
     opencv_pose,
     sequence_captures,
     shared_intrinsics,
@@ -84,17 +85,7 @@ def _camera(folder: Path, hw: tuple[int, int]) -> tuple[Intrinsics, float, str]:
 
 def _frame_numbers(results: Path) -> list[int]:
     """The numbers of results/frame*.jpg, ascending."""
-    numbers = []
-    with os.scandir(results) as it:
-        for entry in it:
-            m = _FRAME.fullmatch(entry.name)
-            if m:
-                numbers.append(int(m.group(1)))
-                if len(numbers) > MAX_VIEWS:
-                    raise CaptureError(f"{results}: more than the {MAX_VIEWS} frames a capture may have")
-    if not numbers:
-        raise CaptureError(f"{results}: no frame*.jpg")
-    return sorted(numbers)
+    return numbered_files(results, _FRAME, "frame*.jpg")
 
 
 def load_replica(folder: Path, split: Path | None = None) -> CaptureSet:

@@ -17,6 +17,7 @@ says so. Frames are 30 Hz sensor frames numbered in order: timestamps are i / 30
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -26,12 +27,13 @@ from numpy.typing import NDArray
 from repbench.core.atomic import atomic_dir
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import CaptureError
-from repbench.datasets.formats._common import MAX_VIEWS, read_image, resolve_inside
+from repbench.datasets.formats._common import read_image, resolve_inside
 from repbench.datasets.formats._sequence import (
     CV_TO_GL,
     Frame,
     Intrinsics,
     depth_units,
+    numbered_files,
     opencv_pose,
     sequence_captures,
     shared_intrinsics,
@@ -69,19 +71,13 @@ def _intrinsics(path: Path) -> Intrinsics:
     return Intrinsics(float(k[0, 0]), float(k[1, 1]), float(k[0, 2]), float(k[1, 2]))
 
 
+# ASCII digits only, as str.isdigit on an ASCII stem
+_COLOR = re.compile(r"([0-9]+)\.jpg")
+
+
 def _frame_ids(color: Path) -> list[int]:
     """The numbers of color/<i>.jpg, ascending."""
-    ids = []
-    with os.scandir(color) as it:
-        for entry in it:
-            stem, dot, ext = entry.name.partition(".")
-            if dot and ext == "jpg" and stem.isascii() and stem.isdigit():
-                ids.append(int(stem))
-                if len(ids) > MAX_VIEWS:
-                    raise CaptureError(f"{color}: more than the {MAX_VIEWS} frames a capture may have")
-    if not ids:
-        raise CaptureError(f"{color}: no <number>.jpg")
-    return sorted(ids)
+    return numbered_files(color, _COLOR, "<number>.jpg")
 
 
 def load_scannet(folder: Path, split: Path | None = None) -> CaptureSet:
