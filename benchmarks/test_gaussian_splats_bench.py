@@ -7,6 +7,8 @@ Groups: `splats-raster-vs-reference` renders the same 300 Gaussians into a 24x24
 sorted-pairs rasterizer and with the plain per-pixel loop (the claim is the ratio of medians);
 `splats-train-step` is one forward + backward of a train view from the depth initialisation
 (10 000 Gaussians, degree 3), with the (pixel, Gaussian) pair count in extra_info;
+`splats-raster-backward` is the same step (projection, compositing, loss, backward) with the
+analytic compositing backward and with autograd through the same forward;
 `splats-query` is the density query of 1M points in the bounds. Held-out PSNR against
 training time is `benchmarks/splat_training.py`.
 """
@@ -69,6 +71,32 @@ def test_train_step(benchmark: Any, default_captures: CaptureSet) -> None:
     proj = raster.project(g.detached(), view, 3)
     benchmark.extra_info["candidate_pairs"] = int(raster._pairs(proj, 100, 100)[0].shape[0])
     benchmark.extra_info["gaussians"] = len(g)
+
+
+@pytest.fixture(scope="module")
+def depth_init_case(default_captures: CaptureSet) -> tuple[G.Gaussians, raster.View, torch.Tensor]:
+    train = default_captures.train_set()
+    g = T.make_params(G.init_from_depth(train, 10000, 3, 0.1, 0))
+    return g, raster.View.of(train.cameras[0]), torch.from_numpy(train.target_rgb(0))
+
+
+def _raster_step(fn: Any, case: tuple[G.Gaussians, raster.View, torch.Tensor]) -> None:
+    g, view, target = case
+    torch.set_num_threads(1)
+    p = raster.project(g, view, 3)
+    T.photometric_loss(fn(p, view.width, view.height, torch.ones(3)).rgb, target, 0.2).backward()
+
+
+@pytest.mark.benchmark(group="splats-raster-backward")
+def test_raster_analytic_backward(benchmark: Any, depth_init_case: Any) -> None:
+    benchmark.pedantic(_raster_step, args=(raster.rasterize, depth_init_case), rounds=7, warmup_rounds=1)
+
+
+@pytest.mark.benchmark(group="splats-raster-backward")
+def test_raster_autograd_backward(benchmark: Any, depth_init_case: Any) -> None:
+    benchmark.pedantic(
+        _raster_step, args=(raster.rasterize_autograd, depth_init_case), rounds=7, warmup_rounds=1
+    )
 
 
 @pytest.mark.benchmark(group="splats-query")

@@ -118,6 +118,58 @@ def covariances(log_scales: torch.Tensor, quats: torch.Tensor) -> torch.Tensor:
     return m @ m.transpose(-1, -2)
 
 
+def sh_basis(degree: int, dirs: torch.Tensor) -> torch.Tensor:
+    """The real SH basis functions of bands 1..degree along `dirs` (the degree-0 one is SH_C0).
+
+    Args:
+        degree: 0 to 3. dirs: (N, 3) unit view directions (camera to Gaussian).
+
+    Returns:
+        (N, (degree + 1)^2 - 1): the weights of the coefficients 1.. of each channel.
+    """
+    if degree < 1:
+        return dirs.new_zeros(len(dirs), 0)
+    x, y, z = dirs.unbind(-1)
+    cols = [-SH_C1 * y, SH_C1 * z, -SH_C1 * x]
+    if degree >= 2:
+        xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
+        cols += [
+            SH_C2[0] * xy,
+            SH_C2[1] * yz,
+            SH_C2[2] * (2 * zz - xx - yy),
+            SH_C2[3] * xz,
+            SH_C2[4] * (xx - yy),
+        ]
+    if degree >= 3:
+        cols += [
+            SH_C3[0] * y * (3 * xx - yy),
+            SH_C3[1] * xy * z,
+            SH_C3[2] * y * (4 * zz - xx - yy),
+            SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy),
+            SH_C3[4] * x * (4 * zz - xx - yy),
+            SH_C3[5] * z * (xx - yy),
+            SH_C3[6] * x * (xx - 3 * yy),
+        ]
+    return torch.stack(cols, -1)
+
+
+def eval_sh_split(
+    degree: int, sh_dc: torch.Tensor, sh_rest: torch.Tensor, dirs: torch.Tensor
+) -> torch.Tensor:
+    """`eval_sh` on the two coefficient tensors (no concatenation; one batched product for
+    the higher bands, so autograd has two ops to go back through rather than 16 per band).
+
+    Args:
+        sh_dc: (N, 1, 3). sh_rest: (N, K - 1, 3), K >= (degree + 1)^2. dirs: (N, 3) unit.
+    """
+    out = SH_C0 * sh_dc[:, 0]
+    if degree < 1:
+        return out
+    basis = sh_basis(degree, dirs)
+    rest = sh_rest[:, : basis.shape[1]]
+    return out + torch.bmm(basis[:, None, :], rest)[:, 0]
+
+
 def eval_sh(degree: int, sh: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
     """Colour of each Gaussian seen along `dirs`, before the +0.5 offset.
 
@@ -128,34 +180,7 @@ def eval_sh(degree: int, sh: torch.Tensor, dirs: torch.Tensor) -> torch.Tensor:
     Returns:
         (N, 3) the SH sum (3DGS then adds 0.5 and clamps at 0).
     """
-    out = SH_C0 * sh[:, 0]
-    if degree < 1:
-        return out
-    x, y, z = (dirs[:, k : k + 1] for k in range(3))
-    out = out - SH_C1 * y * sh[:, 1] + SH_C1 * z * sh[:, 2] - SH_C1 * x * sh[:, 3]
-    if degree < 2:
-        return out
-    xx, yy, zz, xy, yz, xz = x * x, y * y, z * z, x * y, y * z, x * z
-    out = (
-        out
-        + SH_C2[0] * xy * sh[:, 4]
-        + SH_C2[1] * yz * sh[:, 5]
-        + SH_C2[2] * (2 * zz - xx - yy) * sh[:, 6]
-        + SH_C2[3] * xz * sh[:, 7]
-        + SH_C2[4] * (xx - yy) * sh[:, 8]
-    )
-    if degree < 3:
-        return out
-    return (
-        out
-        + SH_C3[0] * y * (3 * xx - yy) * sh[:, 9]
-        + SH_C3[1] * xy * z * sh[:, 10]
-        + SH_C3[2] * y * (4 * zz - xx - yy) * sh[:, 11]
-        + SH_C3[3] * z * (2 * zz - 3 * xx - 3 * yy) * sh[:, 12]
-        + SH_C3[4] * x * (4 * zz - xx - yy) * sh[:, 13]
-        + SH_C3[5] * z * (xx - yy) * sh[:, 14]
-        + SH_C3[6] * x * (xx - 3 * yy) * sh[:, 15]
-    )
+    return eval_sh_split(degree, sh[:, :1], sh[:, 1:], dirs)
 
 
 def depth_points(captures: CaptureSet) -> tuple[NDArray[np.float64], NDArray[np.float32]]:

@@ -14,21 +14,27 @@ square of that radius; pairs with alpha < 1/255 are skipped; a pixel stops befor
 Gaussian that would take its transmittance below 1e-4.
 
 Two CPU implementations of that rule, tested to agree: `rasterize` (sorted (pixel, Gaussian)
-pairs, segmented log-transmittance sums; differentiable by autograd, the training path) and
-`rasterize_reference` (a plain loop per pixel). On CUDA with gsplat installed,
-`render_gsplat` uses gsplat's fused kernels instead.
+pairs, segmented log-transmittance sums, an analytic backward; the training path) and
+`rasterize_reference` (a plain loop per pixel). `rasterize_autograd` is `rasterize`'s forward
+differentiated by autograd, the reference its backward is tested against. On CUDA with gsplat
+installed, `render_gsplat` uses gsplat's fused kernels instead.
+
+The pairs are exact boxes per Gaussian (the ellipse's alpha >= 1/255 box inside its radius
+square) rather than 3DGS's 16x16 tiles: on ~100-pixel images most Gaussians cover a few
+pixels, and a tile list would make every pixel of a tile evaluate every Gaussian touching it.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
 
 from repbench.core.camera import Camera
-from repbench.plugins.gaussian_splats.gaussians import Gaussians, covariances, eval_sh
+from repbench.plugins.gaussian_splats.gaussians import Gaussians, covariances, eval_sh_split
 
 ALPHA_MAX = 0.99
 ALPHA_MIN = 1.0 / 255.0
@@ -136,7 +142,7 @@ def project(g: Gaussians, view: View, degree: int) -> Projected:
         level = 2 * torch.log((opac / ALPHA_MIN).clamp_min(1.0))
         extents = torch.stack([torch.sqrt(level * a.detach()), torch.sqrt(level * c.detach())], -1)
     dirs = torch.nn.functional.normalize(g.means - view.origin, dim=-1)
-    colors = (eval_sh(degree, g.sh, dirs) + 0.5).clamp_min(0.0)
+    colors = (eval_sh_split(degree, g.sh_dc, g.sh_rest, dirs) + 0.5).clamp_min(0.0)
     return Projected(means2d, conics, tz, radii, colors, torch.sigmoid(g.opacity_logits), extents)
 
 
@@ -155,8 +161,11 @@ class Rendered:
 
 
 @torch.no_grad()
-def _pairs(p: Projected, width: int, height: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Candidate (gaussian, pixel x, pixel y) int64 triples.
+def _pairs(
+    p: Projected, width: int, height: int, order: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Candidate (gaussian, pixel x, pixel y) int64 triples, Gaussian by Gaussian in `order`
+    (an (N,) permutation; default 0..N-1), each Gaussian's pixels row by row.
 
     A pixel is a candidate of a Gaussian when its centre lies in the Gaussian's radius square
     (the 3DGS support) and in the box of `extents` (outside it alpha < 1/255, so the pair
@@ -172,14 +181,19 @@ def _pairs(p: Projected, width: int, height: int) -> tuple[torch.Tensor, torch.T
     y1 = torch.floor(v + ey - 0.5).clamp(-1, height - 1).long()
     nx, ny = (x1 - x0 + 1).clamp_min(0), (y1 - y0 + 1).clamp_min(0)
     counts = torch.where(p.radii > 0, nx * ny, torch.zeros_like(nx))
-    gid = torch.repeat_interleave(torch.arange(len(counts), device=counts.device), counts)
+    ids = torch.arange(len(counts), device=counts.device) if order is None else order
+    counts = counts.index_select(0, ids)
+    keep = counts > 0
+    ids, counts = ids[keep], counts[keep]
+    slot = torch.repeat_interleave(torch.arange(len(ids), device=counts.device), counts)
+    gid = ids.index_select(0, slot)
     starts = torch.cumsum(counts, 0) - counts
-    local = (torch.arange(len(gid), device=counts.device) - starts[gid]).double()
+    local = (torch.arange(len(gid), device=counts.device) - starts.index_select(0, slot)).double()
     # float64 division is exact here (counts < 2^53) and much faster than int64 division
-    w = nx[gid].double()
+    w = nx.index_select(0, gid).double()
     row = torch.floor(local / w)
-    px = x0[gid] + (local - row * w).long()
-    py = y0[gid] + row.long()
+    px = x0.index_select(0, gid) + (local - row * w).long()
+    py = y0.index_select(0, gid) + row.long()
     return gid, px, py
 
 
@@ -191,50 +205,119 @@ def _pair_alpha(feat: torch.Tensor, px: torch.Tensor, py: torch.Tensor) -> tuple
     return (feat[:, 5] * torch.exp(-power)).clamp_max(ALPHA_MAX), power
 
 
-def rasterize(p: Projected, width: int, height: int, background: torch.Tensor) -> Rendered:
-    """Composite projected Gaussians (the 3DGS rule of the module doc), differentiably.
+def _sorted_pairs(
+    p: Projected, feat: torch.Tensor, width: int, height: int
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The pairs with alpha >= 1/255, sorted by pixel and then by depth (no autograd).
 
-    Candidate pairs are filtered (alpha >= 1/255) without autograd, then the kept ones are
-    sorted by pixel and depth; the transmittance in front of each pair is exp of a segmented
-    cumulative sum of log(1 - alpha) (float64, so long segments keep their precision).
+    The pairs are enumerated Gaussian by Gaussian in depth order, so one stable sort by pixel
+    leaves each pixel's list front to back (equal depths in index order, as before).
 
-    Args:
-        p: the projection. width, height: pixels. background: (3,) colour behind everything.
+    Returns (gid, px, py, pix) int64, pix = py * width + px non-decreasing.
     """
-    dev = p.means2d.device
-    # one gather of all per-Gaussian features, so backward is one scatter
-    feat = torch.cat([p.means2d, p.conics, p.opacities[:, None], p.depths[:, None], p.colors], 1)
-    gid, px, py = _pairs(p, width, height)
     with torch.no_grad():
-        a0, pw0 = _pair_alpha(feat.detach()[gid], px, py)
-        keep = (a0 >= ALPHA_MIN) & (pw0 >= 0)
-        gid, px, py = gid[keep], px[keep], py[keep]
+        by_depth = torch.argsort(p.depths.detach(), stable=True)
+        gid, px, py = _pairs(p, width, height, by_depth)
+        a0, pw0 = _pair_alpha(feat.detach().index_select(0, gid), px, py)
+        keep = torch.nonzero((a0 >= ALPHA_MIN) & (pw0 >= 0)).squeeze(1)
+        gid, px, py = gid.index_select(0, keep), px.index_select(0, keep), py.index_select(0, keep)
         pix = py * width + px
-        rank = torch.empty_like(p.radii)
-        rank[torch.argsort(p.depths.detach(), stable=True)] = torch.arange(len(rank), device=dev)
-        order = torch.argsort(pix * max(1, len(rank)) + rank[gid], stable=True)
-        gid, px, py, pix = gid[order], px[order], py[order], pix[order]
-    f = feat[gid]
-    alpha, _ = _pair_alpha(f, px, py)
-    log_t = torch.log1p(-alpha.double())
-    incl = torch.cumsum(log_t, 0)
-    with torch.no_grad():
-        first = torch.searchsorted(pix, pix)
-    seg_incl = incl - (incl[first] - log_t[first])
-    with torch.no_grad():
+        # int32 keys sort faster; width * height < 2^31 for any image this renders
+        order = torch.argsort(pix.int(), stable=True)
+        return tuple(t.index_select(0, order) for t in (gid, px, py, pix))  # type: ignore[return-value]
+
+
+class _Composite(torch.autograd.Function):
+    """Front-to-back compositing of sorted pairs with an analytic backward.
+
+    forward(feat (N, 10) = (u, v, a, b, c, opacity, depth, r, g, b), gid, px, py, pix (M,)
+    int64 sorted by pixel then depth, n_pix) -> (sums (P, 4): weighted (r, g, b, depth) per
+    pixel, t_final (P,): transmittance left behind the last live pair).
+
+    With T_k the transmittance in front of pair k of a pixel and w_k = alpha_k T_k, the
+    backward is, for the pixel's upstream gradients g (4,) and g_T:
+    dL/dalpha_k = T_k g.f_k - (sum_{j>k} w_j g.f_j + g_T T_final) / (1 - alpha_k),
+    dL/df_k = w_k g; then through alpha = min(0.99, o exp(-power)) to u, v, a, b, c and o,
+    and one index_add of the pairs' (M, 10) gradients onto the Gaussians. Pairs past a
+    pixel's stop (not live) get none, as in the forward they add nothing.
+    """
+
+    @staticmethod
+    def forward(
+        ctx: Any,
+        feat: torch.Tensor,
+        gid: torch.Tensor,
+        px: torch.Tensor,
+        py: torch.Tensor,
+        pix: torch.Tensor,
+        n_pix: int,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        f = feat.index_select(0, gid)
+        dx = px.to(f.dtype) + 0.5 - f[:, 0]
+        dy = py.to(f.dtype) + 0.5 - f[:, 1]
+        power = 0.5 * (f[:, 2] * dx * dx + f[:, 4] * dy * dy) + f[:, 3] * dx * dy
+        gauss = torch.exp(-power)
+        raw = f[:, 5] * gauss
+        alpha = raw.clamp_max(ALPHA_MAX)
+        log_t = torch.log1p(-alpha.double())
+        incl = torch.cumsum(log_t, 0)
+        counts = torch.bincount(pix, minlength=n_pix)
+        ends = torch.cumsum(counts, 0)
+        first = (ends - counts).index_select(0, pix)
+        seg_incl = incl - (incl.index_select(0, first) - log_t.index_select(0, first))
         # 3DGS stops a pixel before the Gaussian that would take T below T_MIN; the inclusive
         # transmittance only falls along a segment, so this keeps a prefix of each pixel's list
         live = seg_incl >= math.log(T_MIN)
-    w = (alpha.double() * torch.exp(seg_incl - log_t)).float() * live
-    n_pix = width * height
-    # colour and depth in one scatter: (M, 4) weighted (r, g, b, z)
-    vals = w[:, None] * torch.cat([f[:, 7:10], f[:, 6:7]], 1)
-    acc4 = torch.zeros(n_pix, 4, device=dev, dtype=vals.dtype).index_add(0, pix, vals)
-    log_final = torch.zeros(n_pix, device=dev, dtype=torch.float64).index_add(0, pix, log_t * live)
-    t_final = torch.exp(log_final).float()
-    rgb = acc4[:, :3] + t_final[:, None] * background
+        t_front = torch.exp(seg_incl - log_t)
+        w = (alpha.double() * t_front).float() * live
+        fv = f[:, (7, 8, 9, 6)]
+        sums = torch.zeros(n_pix, 4, device=f.device, dtype=f.dtype).index_add_(0, pix, w[:, None] * fv)
+        log_final = torch.zeros(n_pix, device=f.device, dtype=torch.float64).index_add_(0, pix, log_t * live)
+        t_final = torch.exp(log_final).float()
+        ctx.save_for_backward(f, gid, pix, dx, dy, gauss, raw, alpha, t_front.float(), w, live, ends, t_final)
+        ctx.n = feat.shape[0]
+        return sums, t_final
+
+    @staticmethod
+    def backward(
+        ctx: Any, g_sums: torch.Tensor, g_t: torch.Tensor
+    ) -> tuple[torch.Tensor | None, ...]:
+        f, gid, pix, dx, dy, gauss, raw, alpha, t_front, w, live, ends, t_final = ctx.saved_tensors
+        gp = g_sums.index_select(0, pix)
+        gf = (gp * f[:, (7, 8, 9, 6)]).sum(1)
+        # the weighted colour behind each pair: a segmented suffix sum (float64: it is a
+        # difference of running sums over the whole image)
+        cq = torch.cumsum((w * gf).double(), 0)
+        behind = (cq.index_select(0, (ends - 1).index_select(0, pix)) - cq).float()
+        g_alpha = (t_front * gf - (behind + (g_t * t_final).index_select(0, pix)) / (1 - alpha)) * live
+        g_alpha = g_alpha * (raw < ALPHA_MAX)
+        g_power = -g_alpha * raw
+        a, b, c = f[:, 2], f[:, 3], f[:, 4]
+        grads = torch.stack(
+            [
+                g_power * -(a * dx + b * dy),
+                g_power * -(c * dy + b * dx),
+                g_power * 0.5 * dx * dx,
+                g_power * dx * dy,
+                g_power * 0.5 * dy * dy,
+                g_alpha * gauss,
+                w * gp[:, 3],
+                w * gp[:, 0],
+                w * gp[:, 1],
+                w * gp[:, 2],
+            ],
+            1,
+        )
+        g_feat = torch.zeros(ctx.n, 10, device=f.device, dtype=f.dtype).index_add_(0, gid, grads)
+        return g_feat, None, None, None, None, None
+
+
+def _finish(
+    p: Projected, sums: torch.Tensor, t_final: torch.Tensor, width: int, height: int, background: torch.Tensor
+) -> Rendered:
+    rgb = sums[:, :3] + t_final[:, None] * background
     acc = 1.0 - t_final
-    dep = acc4[:, 3]
+    dep = sums[:, 3]
     depth = torch.where(acc >= 0.5, dep / acc.clamp_min(1e-10), torch.full_like(dep, math.nan))
     return Rendered(
         rgb.reshape(height, width, 3),
@@ -243,6 +326,52 @@ def rasterize(p: Projected, width: int, height: int, background: torch.Tensor) -
         p.means2d,
         p.radii,
     )
+
+
+def _features(p: Projected) -> torch.Tensor:
+    """(N, 10) u, v, a, b, c, opacity, depth, r, g, b: one gather for every pair."""
+    return torch.cat([p.means2d, p.conics, p.opacities[:, None], p.depths[:, None], p.colors], 1)
+
+
+def rasterize(p: Projected, width: int, height: int, background: torch.Tensor) -> Rendered:
+    """Composite projected Gaussians (the 3DGS rule of the module doc), differentiably.
+
+    Candidate pairs are filtered (alpha >= 1/255) and sorted by pixel and depth without
+    autograd; the transmittance in front of each pair is exp of a segmented cumulative sum of
+    log(1 - alpha) (float64, so long segments keep their precision); the backward is
+    analytic (`_Composite`), tested against autograd through the same ops
+    (`rasterize_autograd`).
+
+    Args:
+        p: the projection. width, height: pixels. background: (3,) colour behind everything.
+    """
+    feat = _features(p)
+    gid, px, py, pix = _sorted_pairs(p, feat, width, height)
+    sums, t_final = _Composite.apply(feat, gid, px, py, pix, width * height)
+    return _finish(p, sums, t_final, width, height, background)
+
+
+def rasterize_autograd(p: Projected, width: int, height: int, background: torch.Tensor) -> Rendered:
+    """`rasterize` differentiated by autograd through its ops (the reference for its
+    analytic backward, and the former training path)."""
+    dev = p.means2d.device
+    feat = _features(p)
+    gid, px, py, pix = _sorted_pairs(p, feat, width, height)
+    f = feat[gid]
+    alpha, _ = _pair_alpha(f, px, py)
+    log_t = torch.log1p(-alpha.double())
+    incl = torch.cumsum(log_t, 0)
+    with torch.no_grad():
+        first = torch.searchsorted(pix, pix)
+    seg_incl = incl - (incl[first] - log_t[first])
+    with torch.no_grad():
+        live = seg_incl >= math.log(T_MIN)
+    w = (alpha.double() * torch.exp(seg_incl - log_t)).float() * live
+    n_pix = width * height
+    vals = w[:, None] * torch.cat([f[:, 7:10], f[:, 6:7]], 1)
+    sums = torch.zeros(n_pix, 4, device=dev, dtype=vals.dtype).index_add(0, pix, vals)
+    log_final = torch.zeros(n_pix, device=dev, dtype=torch.float64).index_add(0, pix, log_t * live)
+    return _finish(p, sums, torch.exp(log_final).float(), width, height, background)
 
 
 @torch.no_grad()

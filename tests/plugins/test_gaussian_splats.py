@@ -83,6 +83,44 @@ def test_rasterizer_stops_where_the_reference_does_at_low_transmittance() -> Non
     assert alpha.max() > 1 - 1e-3 and alpha.max() <= 1 - raster.T_MIN
 
 
+def _stacked_opaque(n: int = 40) -> G.Gaussians:
+    """Nearly opaque Gaussians on the view axis of `_camera`: pixels stop at T < 1e-4, and"""
+    g = _random_gaussians(n, 3, opacity_range=(0.98, 0.99))
+    g.means = torch.zeros(n, 3) + torch.linspace(-0.2, 0.2, n)[:, None] * torch.tensor([0.0, 1.0, 0.0])
+    return g
+
+
+def _backward_case(case: str) -> tuple[Camera, G.Gaussians]:
+    if case == "opaque-stack":
+        return _camera(8, 8), _stacked_opaque()
+    if case == "clamped":  # wide and above 0.99 opaque: alpha = 0.99 near their centres
+        g = _random_gaussians(20, 4, opacity_range=(0.995, 0.9999))
+        g.log_scales = g.log_scales + math.log(5.0)
+        return _camera(16, 12), g
+    return _camera(16, 12), _random_gaussians(60, int(case[-1]))
+
+
+@pytest.mark.parametrize("case", ["random-0", "random-1", "opaque-stack", "clamped"])
+def test_analytic_backward_matches_autograd(case: str) -> None:
+    # every output (colour, depth, alpha) weighted at random, so each of the backward's terms
+    # (the colour behind a pair, the final transmittance, the clamp) carries gradient
+    cam, g0 = _backward_case(case)
+    gen = torch.Generator().manual_seed(5)
+    w_rgb, w_d, w_a = (torch.rand(cam.height, cam.width, *s, generator=gen) for s in ((3,), (), ()))
+    bg = torch.tensor([0.2, 0.5, 1.0])
+    grads, outs = [], []
+    for fn in (raster.rasterize, raster.rasterize_autograd):
+        g = T.make_params(g0)
+        out = fn(raster.project(g, raster.View.of(cam), 2), cam.width, cam.height, bg)
+        loss = (out.rgb * w_rgb).sum() + (torch.nan_to_num(out.depth) * w_d).sum() + (out.alpha * w_a).sum()
+        grads.append(torch.autograd.grad(loss, list(g.tensors().values())))
+        outs.append(out)
+    assert torch.equal(outs[0].rgb, outs[1].rgb) and torch.equal(outs[0].alpha, outs[1].alpha)
+    for name, a, b in zip(g0.tensors(), *grads, strict=True):
+        assert b.abs().max() > 0, name
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5 * float(b.abs().max()), msg=name)
+
+
 def test_projection_agrees_with_the_camera_and_an_autograd_jacobian() -> None:
     cam = _camera()
     g = _random_gaussians(5, 4)
