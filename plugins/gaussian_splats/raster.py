@@ -279,9 +279,7 @@ class _Composite(torch.autograd.Function):
         return sums, t_final
 
     @staticmethod
-    def backward(
-        ctx: Any, g_sums: torch.Tensor, g_t: torch.Tensor
-    ) -> tuple[torch.Tensor | None, ...]:
+    def backward(ctx: Any, g_sums: torch.Tensor, g_t: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         f, gid, pix, dx, dy, gauss, raw, alpha, t_front, w, live, ends, t_final = ctx.saved_tensors
         gp = g_sums.index_select(0, pix)
         gf = (gp * f[:, (7, 8, 9, 6)]).sum(1)
