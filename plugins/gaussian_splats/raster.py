@@ -218,13 +218,26 @@ def _sorted_pairs(
     with torch.no_grad():
         by_depth = torch.argsort(p.depths.detach(), stable=True)
         gid, px, py = _pairs(p, width, height, by_depth)
-        a0, pw0 = _pair_alpha(feat.detach().index_select(0, gid), px, py)
+        # the 6 columns alpha needs (u, v, a, b, c, opacity), not all 10
+        a0, pw0 = _pair_alpha(feat.detach()[:, :6].contiguous().index_select(0, gid), px, py)
         keep = torch.nonzero((a0 >= ALPHA_MIN) & (pw0 >= 0)).squeeze(1)
         gid, px, py = gid.index_select(0, keep), px.index_select(0, keep), py.index_select(0, keep)
         pix = py * width + px
         # int32 keys sort faster; width * height < 2^31 for any image this renders
         order = torch.argsort(pix.int(), stable=True)
         return tuple(t.index_select(0, order) for t in (gid, px, py, pix))  # type: ignore[return-value]
+
+
+def _scatter_columns(cols: list[torch.Tensor], index: torch.Tensor, n: int) -> torch.Tensor:
+    """(len(cols), n): row k is cols[k] (M,) summed at `index` (M,) int64.
+
+    One 1-D index_add per column: on the CPU it is several times faster than one index_add
+    of an (M, k) block, which adds row slices one pair at a time.
+    """
+    out = torch.zeros(len(cols), n, device=index.device, dtype=cols[0].dtype)
+    for row, col in zip(out, cols, strict=True):
+        row.index_add_(0, index, col)
+    return out
 
 
 class _Composite(torch.autograd.Function):
@@ -270,8 +283,7 @@ class _Composite(torch.autograd.Function):
         live = seg_incl >= math.log(T_MIN)
         t_front = torch.exp(seg_incl - log_t)
         w = (alpha.double() * t_front).float() * live
-        fv = f[:, (7, 8, 9, 6)]
-        sums = torch.zeros(n_pix, 4, device=f.device, dtype=f.dtype).index_add_(0, pix, w[:, None] * fv)
+        sums = _scatter_columns([w * f[:, k] for k in (7, 8, 9, 6)], pix, n_pix).T
         log_final = torch.zeros(n_pix, device=f.device, dtype=torch.float64).index_add_(0, pix, log_t * live)
         t_final = torch.exp(log_final).float()
         ctx.save_for_backward(f, gid, pix, dx, dy, gauss, raw, alpha, t_front.float(), w, live, ends, t_final)
@@ -291,22 +303,19 @@ class _Composite(torch.autograd.Function):
         g_alpha = g_alpha * (raw < ALPHA_MAX)
         g_power = -g_alpha * raw
         a, b, c = f[:, 2], f[:, 3], f[:, 4]
-        grads = torch.stack(
-            [
-                g_power * -(a * dx + b * dy),
-                g_power * -(c * dy + b * dx),
-                g_power * 0.5 * dx * dx,
-                g_power * dx * dy,
-                g_power * 0.5 * dy * dy,
-                g_alpha * gauss,
-                w * gp[:, 3],
-                w * gp[:, 0],
-                w * gp[:, 1],
-                w * gp[:, 2],
-            ],
-            1,
-        )
-        g_feat = torch.zeros(ctx.n, 10, device=f.device, dtype=f.dtype).index_add_(0, gid, grads)
+        grads = [
+            g_power * -(a * dx + b * dy),
+            g_power * -(c * dy + b * dx),
+            g_power * 0.5 * dx * dx,
+            g_power * dx * dy,
+            g_power * 0.5 * dy * dy,
+            g_alpha * gauss,
+            w * gp[:, 3],
+            w * gp[:, 0],
+            w * gp[:, 1],
+            w * gp[:, 2],
+        ]
+        g_feat = _scatter_columns(grads, gid, ctx.n).T
         return g_feat, None, None, None, None, None
 
 
