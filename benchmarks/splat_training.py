@@ -12,20 +12,17 @@ wall clock would show; on the shared machine quote both.
     .venv/bin/python benchmarks/splat_training.py --seconds 180 --nerf-seconds 0
     .venv/bin/python benchmarks/splat_training.py --cpu-seconds 180 --eval-every 10 --nerf-seconds 0
     .venv/bin/python benchmarks/splat_training.py --seconds 120 --nerf-seconds 0 --set iterations=1000
+    # and one train step with an older revision's rasterizer against this one's, interleaved
+    .venv/bin/python benchmarks/splat_training.py --raster-against 77f9a3a --seconds 15 --nerf-seconds 0
 
 gaussian_splats runs its quick profile with `FAST` applied (then `--set field=value`
-overrides): the 3DGS schedule (densify from 500 to 15 000 of 30 000 steps, every 100,
-gradient threshold 2e-4, opacity reset every 3000) scaled to a 2000-step run, with
+overrides): 2000 steps of the scaled 3DGS schedule, 20 000 initial Gaussians, no opacity
+reset; benchmarks/README.md ("gaussian_splats on the CPU") says what that changes from the
+paper's schedule, why, and what it measured.
 
-- 20 000 Gaussians from the depth points at the start instead of 10 000: on 100x100 views
-  the depth initialisation already covers the object, and each refine round's growth only
-  reaches the budget after about 60 steps; measured 26.4 dB at 8.5 CPU s against 25.8 dB
-  (1000-step schedule, budget 20 000 against 30 000);
-- no opacity reset: a reset on this capture drops the held-out PSNR to 15 dB and takes
-  about 100 steps (15 CPU s) to come back (27.2 dB at 105 steps, 15.3 at 200, 27.7 at 300),
-  a loss a time-bounded run does not earn back; the depth initialisation leaves few floaters
-  for it to remove. The densification window (1/60 to 1/2 of the run), its period (1/300)
-  and threshold are the scaled paper values.
+Measured 2026-12-21 on the shared 2-core AMD EPYC (load 4.7-6.1), `--cpu-seconds 180
+--eval-every 5 --nerf-seconds 0`: 26 dB at 12.3 training CPU s (20.2 wall); 26.91 dB by 15
+CPU s, 28.24 by 60, 28.66 by 180 (815 steps, 30 000 Gaussians); 30 dB not reached.
 """
 
 from __future__ import annotations
@@ -193,6 +190,79 @@ def run_nerf(captures: Any, seconds: float, eval_every: float) -> dict[str, Any]
     }
 
 
+def _module_at(rev: str, path: str, name: str, replace: dict[str, str], tmp: Path) -> Any:
+    """The file `path` of git revision `rev` imported as module `name` (text replaced first)."""
+    import importlib.util
+
+    src = subprocess.run(["git", "show", f"{rev}:{path}"], capture_output=True, text=True, check=True).stdout
+    for old, new in replace.items():
+        src = src.replace(old, new)
+    (tmp / f"{name}.py").write_text(src)
+    spec = importlib.util.spec_from_file_location(name, tmp / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def raster_against(
+    rev: str, captures: Any, sizes: tuple[int, ...] = (10000, 30000), rounds: int = 12
+) -> dict:
+    """Median wall and CPU ms of one train step (projection, compositing, loss, backward; one
+    thread) with `rev`'s rasterizer and this checkout's, interleaved in this process, from the
+    depth initialisation (degree 3) on the train views in turn; and their ratios."""
+    import statistics
+    import tempfile
+
+    import torch
+
+    from repbench.plugins.gaussian_splats import gaussians as G
+    from repbench.plugins.gaussian_splats import raster
+    from repbench.plugins.gaussian_splats import train as T
+
+    torch.set_num_threads(1)
+    pkg = "plugins/gaussian_splats"
+    with tempfile.TemporaryDirectory() as d:
+        old_g = _module_at(rev, f"{pkg}/gaussians.py", "_old_gaussians", {}, Path(d))
+        imp = "from repbench.plugins.gaussian_splats.gaussians import"
+        old_r = _module_at(
+            rev, f"{pkg}/raster.py", "_old_raster", {imp: "from _old_gaussians import"}, Path(d)
+        )
+    train = captures.train_set()
+    targets = [torch.from_numpy(train.target_rgb(i)) for i in range(train.num_views)]
+    out: dict[str, Any] = {"rev": rev}
+    for n in sizes:
+        g = T.make_params(G.init_from_depth(train, n, 3, 0.1, 0))
+        impls = {
+            "old": (old_r, old_g.Gaussians(**g.tensors()), [old_r.View.of(c) for c in train.cameras]),
+            "new": (raster, g, [raster.View.of(c) for c in train.cameras]),
+        }
+        times: dict[str, tuple[list[float], list[float]]] = {k: ([], []) for k in impls}
+        for r in range(rounds + 1):
+            i = r % train.num_views
+            for name, (mod, gs, views) in impls.items():
+                t, c = time.perf_counter(), time.process_time()
+                rendered = mod.render(gs, views[i], 3, torch.ones(3))
+                T.photometric_loss(rendered.rgb, targets[i], 0.2).backward()
+                if r:  # the first round warms up
+                    times[name][0].append(1000 * (time.perf_counter() - t))
+                    times[name][1].append(1000 * (time.process_time() - c))
+                for t_ in g.tensors().values():
+                    t_.grad = None
+        med = {k: (statistics.median(w), statistics.median(c)) for k, (w, c) in times.items()}
+        out[str(n)] = {
+            "old_wall_ms": med["old"][0],
+            "old_cpu_ms": med["old"][1],
+            "new_wall_ms": med["new"][0],
+            "new_cpu_ms": med["new"][1],
+            "ratio_wall": med["old"][0] / med["new"][0],
+            "ratio_cpu": med["old"][1] / med["new"][1],
+        }
+        print(f"[raster] {n} Gaussians: {out[str(n)]}", file=sys.stderr, flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=180.0, help="gaussian_splats training-time budget")
@@ -206,6 +276,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--nerf-seconds", type=float, default=600.0, help="tiny_nerf budget (0 skips it)")
     ap.add_argument("--eval-every", type=float, default=5.0, help="training seconds between evaluations")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
+    ap.add_argument(
+        "--raster-against",
+        metavar="REV",
+        help="also time one train step with git revision REV's rasterizer and this checkout's "
+        "(interleaved; 10 000 and 30 000 Gaussians) and record the ratio",
+    )
     ap.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = ap.parse_args(argv)
     from repbench.datasets.cache import default_captures
@@ -213,6 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     overrides = dict(s.split("=", 1) for s in args.set)
     captures = default_captures()
     load = {"before": subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()}
+    raster = raster_against(args.raster_against, captures) if args.raster_against else None
     runs = [run_splats(captures, args.seconds, args.eval_every, overrides, args.cpu_seconds)]
     if args.nerf_seconds > 0:
         runs.append(run_nerf(captures, args.nerf_seconds, args.eval_every))
@@ -228,10 +305,11 @@ def main(argv: list[str] | None = None) -> int:
         "load": load,
         "runs": runs,
         "ratio_time_to_26db_splats_over_nerf": (t_gs / t_nerf) if t_gs and t_nerf else None,
+        "raster_step_against": raster,
     }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "splat_training.json").write_text(json.dumps(result, indent=1))
-    summary = {k: result[k] for k in ("load", "ratio_time_to_26db_splats_over_nerf")}
+    summary = {k: result[k] for k in ("load", "ratio_time_to_26db_splats_over_nerf", "raster_step_against")}
     for r in runs:
         keys = [k for k in r if k.startswith(("wall_to", "cpu_to", "psnr_by", "train_"))]
         summary[r["plugin"]] = {k: r[k] for k in ["time_to_26db", *keys]} | {"final": r["curve"][-1]}
