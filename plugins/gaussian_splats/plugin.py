@@ -171,6 +171,8 @@ class GaussianSplatsMap(Representation[GaussianSplatsParams]):
     #: evaluation (1M-point query 10, 11 renders 2, surface points 2), 27.65 dB held out (its
     #: run's row, load 2-4: 148.8 CPU s of build, 167.0 in the child in all); the
     #: former 120 s budget (1000-step schedule) stopped where the load let it, 26.1 to 27.3 dB.
+    #: With the analytic compositing backward (2026-12-21, load 5): 123.6 CPU s of build
+    #: against 177.4 with the former rasterizer in the same session, 27.652 dB both.
     #: paper: 3DGS's own 30 000 steps.
     profiles: ClassVar[Profiles] = {
         "smoke": {"iterations": 20, "sh_degree": 1, "init_points": 200, "max_gaussians": 600, "log_every": 5},
