@@ -82,6 +82,40 @@ def test_encoding_gradient_matches_reference(spec: GridSpec) -> None:
     torch.testing.assert_close(fast, table.grad, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize(
+    "spec", [GridSpec(8, 4, 17, 16, 143), GridSpec(3, 1, 8, 2, 64), GridSpec(2, 2, 22, 8, 2048)]
+)
+def test_corner_indices_are_the_plain_rows_and_weights(spec: GridSpec) -> None:
+    # exactly (not within a tolerance) the rows and float32 weights written corner by corner:
+    # the fast path's layout must not change a single bit of what training sees
+    from repbench.plugins.hash_nerf.encoding import PRIMES
+
+    torch.manual_seed(0)
+    enc = HashEncoding(spec)
+    x = torch.rand(500, 3)
+    x[0], x[1], x[2] = 0.0, 1.0, torch.tensor([1.5, -0.5, 0.5])  # corners, and outside the cube
+    idx, w = enc.corner_indices(x)
+    offset = 0
+    for level, (res, size, dense) in enumerate(
+        zip(spec.resolutions(), spec.level_sizes(), spec.dense(), strict=True)
+    ):
+        pos = x.clamp(0, 1) * res
+        i0 = pos.floor().clamp(0, res - 1)
+        frac = pos - i0
+        for c in range(8):
+            b = [(c >> k) & 1 for k in range(3)]
+            corner = [i0[:, k].long() + b[k] for k in range(3)]
+            if dense:
+                row = corner[0] + (res + 1) * (corner[1] + (res + 1) * corner[2])
+            else:
+                row = (corner[0] * PRIMES[0]) ^ (corner[1] * PRIMES[1]) ^ (corner[2] * PRIMES[2])
+                row = row % (1 << spec.log2_table)
+            wk = [frac[:, k] if b[k] else 1 - frac[:, k] for k in range(3)]
+            assert torch.equal(idx[:, level, c].long(), offset + row), (level, c)
+            assert torch.equal(w[:, level, c], wk[0] * wk[1] * wk[2]), (level, c)
+        offset += size
+
+
 def test_optimizer_is_fused_adam_with_instant_ngp_settings(monkeypatch: pytest.MonkeyPatch) -> None:
     from repbench.plugins.hash_nerf import train as T
 
