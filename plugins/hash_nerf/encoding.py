@@ -169,7 +169,11 @@ class HashEncoding(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """(N, L * F) features of points x (N, 3) in [0, 1]; differentiable in `table` only."""
-        idx, w = self.corner_indices(x)
+        return self.gather(*self.corner_indices(x))
+
+    def gather(self, idx: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+        """(N, L * F) features from `corner_indices`' idx and w (N, L, 8) (a caller that has
+        them already, e.g. for a subset of points it looked up before, need not recompute)."""
         n, levels, _ = idx.shape
         out = _WeightedGather.apply(self.table, idx.reshape(n * levels, 8), w.reshape(n * levels, 8))
         return out.reshape(n, levels * self.spec.features)

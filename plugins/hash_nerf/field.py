@@ -71,15 +71,25 @@ class HashField(nn.Module):
 
     def density(self, x: torch.Tensor, bf16: bool = False) -> torch.Tensor:
         """(N,) sigma in 1/metre at points x (N, 3) in [0, 1]."""
-        enc = self.encoding(x)
-        with _autocast(x.device, bf16):
+        return self.density_at(*self.encoding.corner_indices(x), bf16)
+
+    def density_at(self, idx: torch.Tensor, w: torch.Tensor, bf16: bool = False) -> torch.Tensor:
+        """`density` of the points whose corners (`HashEncoding.corner_indices`) are idx, w."""
+        enc = self.encoding.gather(idx, w)
+        with _autocast(enc.device, bf16):
             h = self.density_mlp(enc)
         return self._sigma(h[:, 0])
 
     def forward(self, x: torch.Tensor, bf16: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """Colour (N, 3) in [0, 1] and density (N,) in 1/metre at points x (N, 3) in [0, 1]."""
-        enc = self.encoding(x)
-        with _autocast(x.device, bf16):
+        return self.forward_at(*self.encoding.corner_indices(x), bf16)
+
+    def forward_at(
+        self, idx: torch.Tensor, w: torch.Tensor, bf16: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """`forward` of the points whose corners (`HashEncoding.corner_indices`) are idx, w."""
+        enc = self.encoding.gather(idx, w)
+        with _autocast(enc.device, bf16):
             h = self.density_mlp(enc)
             rgb = torch.sigmoid(self.color_mlp(h[:, 1:]).float())
         return rgb.float(), self._sigma(h[:, 0])

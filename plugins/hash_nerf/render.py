@@ -124,21 +124,28 @@ def render_rays(
 
     `early_stop` > 0 first evaluates the density alone (no gradient) and drops samples whose
     transmittance is below it: they are hidden behind the surface and cannot change the pixel.
+    The kept samples' table corners (`HashEncoding.corner_indices`) are looked up once, for
+    both passes.
     """
     t, pts, keep = march(scene, o, d, gen)
     n, k = t.shape
-    if early_stop > 0 and bool(keep.any()):
+    flat = torch.nonzero(keep.reshape(-1)).squeeze(1)
+    corners = field.encoding.corner_indices(scene.normalise(pts.reshape(-1, 3)[flat]))
+    if early_stop > 0 and flat.numel() > 0:
         with torch.no_grad():
-            tau = torch.zeros(n, k, device=o.device)
-            tau[keep] = field.density(scene.normalise(pts[keep]), bf16) * scene.step
+            tau = torch.zeros(n * k, device=o.device)
+            tau[flat] = field.density_at(*corners, bf16) * scene.step
+            tau = tau.view(n, k)
             # "not below" rather than "above": a NaN transmittance keeps its sample, so a NaN
             # field reaches the loss (divergence) instead of rendering as empty space
-            keep &= ~(torch.exp(-(torch.cumsum(tau, -1) - tau)) < early_stop)
-    flat = torch.nonzero(keep.reshape(-1)).squeeze(1)
+            visible = ~(torch.exp(-(torch.cumsum(tau, -1) - tau)) < early_stop)
+            sel = torch.nonzero(visible.reshape(-1)[flat]).squeeze(1)
+        flat = flat[sel]
+        corners = (corners[0][sel], corners[1][sel])
     if flat.numel() == 0:
         bg = scene.background.expand(n, 3)
         return bg.clone(), torch.zeros(n, device=o.device), torch.zeros(n, device=o.device), 0
-    rgb_s, sigma = field(scene.normalise(pts.reshape(-1, 3)[flat]), bf16)
+    rgb_s, sigma = field.forward_at(*corners, bf16)
     tau = torch.zeros(n * k, device=o.device).scatter(0, flat, sigma * scene.step)
     rgb = torch.zeros(n * k, 3, device=o.device).index_copy(0, flat, rgb_s)
     colour, depth, acc = composite(tau.view(n, k), rgb.view(n, k, 3), t, scene.background)
