@@ -19,7 +19,6 @@ on the mesh to a median under a millimetre (tests/datasets/test_pybullet_capture
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -30,6 +29,8 @@ from numpy.typing import NDArray
 from repbench.core.captures import GroundTruth
 from repbench.core.errors import InputError
 from repbench.core.geometry import sample_surface
+from repbench.datasets.winding import winding_inside
+from repbench.datasets.winding import winding_number as winding_number  # the reference, kept here
 
 # tessellation of the primitives: fine enough that the facets sit far below a pixel's footprint
 CYLINDER_SECTIONS = 96
@@ -189,8 +190,10 @@ def _mesh_inside(mesh: Any) -> InsideFn:
 
     Closed meshes use Open3D's ray parity (three rays, majority vote, robust to hitting an edge).
     Open meshes (the finger STLs of R2D2 have holes) use the generalised winding number,
-    which is exact for closed meshes and degrades gracefully across holes; it costs points x
-    triangles, so very large open meshes fall back to ray parity.
+    which is exact for closed meshes and degrades gracefully across holes (`winding_inside`
+    gives the direct sum's labels without summing every triangle at every point). The budget
+    of the direct sum still picks ray parity for very large open meshes, so the labels are
+    those of the direct sum wherever it was used before.
     """
     verts = np.asarray(mesh.vertices, np.float64)
     tris = verts[np.asarray(mesh.faces)]
@@ -223,37 +226,10 @@ def _mesh_inside(mesh: Any) -> InsideFn:
         if watertight or q.shape[0] * len(tris) > _WINDING_BUDGET:
             out[box] = ray_parity(q)
         else:
-            out[box] = winding_number(q, tris) > 0.5
+            out[box] = winding_inside(q, tris)
         return out
 
     return inside
-
-
-def winding_number(points: NDArray[np.float64], tris: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Generalised winding number (Jacobson et al. 2013) of a triangle soup at each point.
-
-    Args:
-        points: (P, 3) query points. tris: (F, 3, 3) triangle corners, outward orientation.
-
-    Returns:
-        (P,) float64, about 1 inside and 0 outside a closed, outward-oriented surface.
-    """
-    out = np.zeros(len(points))
-    chunk = max(1, 1_000_000 // max(1, len(tris)))  # ~100 MB of temporaries
-    for s in range(0, len(points), chunk):
-        a = tris[None, :, 0] - points[s : s + chunk, None]
-        b = tris[None, :, 1] - points[s : s + chunk, None]
-        c = tris[None, :, 2] - points[s : s + chunk, None]
-        la, lb, lc = (np.linalg.norm(v, axis=-1) for v in (a, b, c))
-        det = np.einsum("pfi,pfi->pf", a, np.cross(b, c))
-        den = (
-            la * lb * lc
-            + np.einsum("pfi,pfi->pf", a, b) * lc
-            + np.einsum("pfi,pfi->pf", b, c) * la
-            + np.einsum("pfi,pfi->pf", c, a) * lb
-        )
-        out[s : s + chunk] = np.arctan2(det, den).sum(axis=1) / (2 * math.pi)
-    return out
 
 
 def parts_mesh(parts: list[Part]) -> Any:

@@ -1,0 +1,243 @@
+"""Generalised winding numbers of triangle soups: the direct sum, and an inside test that gives
+the direct sum's labels (w > 0.5) at a fraction of its cost.
+
+`winding_number` sums every triangle's solid angle at every point (Jacobson et al. 2013): exact,
+but points x triangles terms. `winding_inside` uses two facts about that same function w:
+
+- w is 0 at infinity and jumps by exactly +-1 where a path crosses a triangle's interior;
+- between crossings its gradient is the Biot-Savart field of the soup's boundary, the directed
+  edges left over once every edge is cancelled against an opposite copy with identical
+  coordinates (a closed soup has none, and its w is an integer off the surface).
+
+So along the ray from -infinity in +x to a point p, w(p) = J + S, with J the signed count of the
+triangles the ray crosses (an integer, exactly) and |S| <= R, a bound from the boundary edges'
+lengths and distances to the ray (0 for a closed soup). Where the crossings are certain (the ray
+is not within a rounding bound of any triangle's edge, and no crossing lies within one of p) and
+R < 0.5 - margin, the label is J > 0.5, the same as the direct sum's, which lies within R +
+rounding of J. Every other point (near a hole, on or at rounding distance of the surface) gets
+the direct sum itself, so the labels equal `winding_number(points, tris) > 0.5` at every point;
+no accuracy parameter is involved, only rounding bounds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+# a point is labelled from J only where R leaves at least this much room to the 0.5 threshold:
+# far above the direct sum's rounding error (~1e-13) at any point that is not on the surface
+_MARGIN = 1e-6
+# relative rounding bound of the edge functions and crossing abscissae (float64 eps is 2.2e-16)
+_ROUND = 1e-12
+# largest number of candidate point-triangle pairs held at once (~0.5 GB of temporaries)
+_PAIRS_PER_CHUNK = 4_000_000
+
+
+def winding_number(points: NDArray[np.float64], tris: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Generalised winding number (Jacobson et al. 2013) of a triangle soup at each point.
+
+    The direct sum over every triangle: the reference the fast inside test reproduces.
+
+    Args:
+        points: (P, 3) query points. tris: (F, 3, 3) triangle corners, outward orientation.
+
+    Returns:
+        (P,) float64, about 1 inside and 0 outside a closed, outward-oriented surface.
+    """
+    out = np.zeros(len(points))
+    chunk = max(1, 1_000_000 // max(1, len(tris)))  # ~100 MB of temporaries
+    for s in range(0, len(points), chunk):
+        a = tris[None, :, 0] - points[s : s + chunk, None]
+        b = tris[None, :, 1] - points[s : s + chunk, None]
+        c = tris[None, :, 2] - points[s : s + chunk, None]
+        la, lb, lc = (np.linalg.norm(v, axis=-1) for v in (a, b, c))
+        det = np.einsum("pfi,pfi->pf", a, np.cross(b, c))
+        den = (
+            la * lb * lc
+            + np.einsum("pfi,pfi->pf", a, b) * lc
+            + np.einsum("pfi,pfi->pf", b, c) * la
+            + np.einsum("pfi,pfi->pf", c, a) * lb
+        )
+        out[s : s + chunk] = np.arctan2(det, den).sum(axis=1) / (2 * math.pi)
+    return out
+
+
+def boundary_edges(tris: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The soup's boundary: directed edges left after cancelling opposite copies.
+
+    Edges are matched by their corners' exact coordinates, so a closed surface whose vertices
+    are duplicated (unmerged) still has none. An edge left k times appears k times.
+
+    Args:
+        tris: (F, 3, 3) triangle corners.
+
+    Returns:
+        (E, 2, 3) float64 edges (start, end); E == 0 for a closed soup.
+    """
+    corners = np.asarray(tris, np.float64).reshape(-1, 3)
+    uniq, vid = np.unique(corners, axis=0, return_inverse=True)
+    f = vid.reshape(-1, 3).astype(np.int64)
+    src = f.ravel()
+    dst = f[:, [1, 2, 0]].ravel()
+    keep = src != dst  # a degenerate edge has no length and no field
+    src, dst = src[keep], dst[keep]
+    n = np.int64(len(uniq))
+    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
+    keys, inv = np.unique(lo * n + hi, return_inverse=True)
+    net = np.bincount(inv.ravel(), weights=np.where(src < dst, 1.0, -1.0), minlength=len(keys))
+    net = np.rint(net).astype(np.int64)
+    rep = np.abs(net)
+    a, b = keys // n, keys % n
+    start = np.where(net > 0, a, b).repeat(rep)
+    end = np.where(net > 0, b, a).repeat(rep)
+    return np.stack([uniq[start], uniq[end]], axis=1)
+
+
+def _candidate_pairs(
+    qyz: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """(point, triangle) index pairs whose point lies in the triangle's y-z box (a superset).
+
+    Triangles are binned on a square grid over the y-z plane; a point meets the triangles of
+    its own bin. qyz: (P, 2) points; lo, hi: (F, 2) boxes, already padded by the caller.
+    """
+    nb = int(np.clip(math.sqrt(len(lo)), 1, 256))
+    org = np.minimum(lo.min(0), qyz.min(0))
+    width = np.maximum(np.maximum(hi.max(0), qyz.max(0)) - org, 1e-300) / nb
+    b0 = np.clip(((lo - org) / width).astype(np.int64), 0, nb - 1)
+    b1 = np.clip(((hi - org) / width).astype(np.int64), 0, nb - 1)
+    span = b1 - b0 + 1
+    count = span[:, 0] * span[:, 1]
+    tri = np.repeat(np.arange(len(lo)), count)
+    r = np.arange(len(tri)) - np.repeat(np.cumsum(count) - count, count)
+    cell = (b0[tri, 0] + r // span[tri, 1]) * nb + b0[tri, 1] + r % span[tri, 1]
+    order = np.argsort(cell, kind="stable")
+    tri_sorted = tri[order]
+    per_bin = np.bincount(cell, minlength=nb * nb)
+    first = np.cumsum(per_bin) - per_bin
+    qb = np.clip(((qyz - org) / width).astype(np.int64), 0, nb - 1)
+    qcell = qb[:, 0] * nb + qb[:, 1]
+    k = per_bin[qcell]
+    pt = np.repeat(np.arange(len(qyz)), k)
+    off = np.arange(len(pt)) - np.repeat(np.cumsum(k) - k, k)
+    t = tri_sorted[np.repeat(first[qcell], k) + off]
+    inside = ((qyz[pt] >= lo[t]) & (qyz[pt] <= hi[t])).all(axis=1)
+    return pt[inside], t[inside]
+
+
+def ray_crossings(
+    points: NDArray[np.float64], tris: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Signed count J of the triangles crossed by the ray (-inf, p_x] along +x, at each point.
+
+    Entering a triangle against its outward normal counts +1, leaving counts -1. A pair whose
+    classification a rounding error could change (the ray within the rounding bound of an edge
+    or vertex of the triangle's y-z projection, or the crossing within one of p) makes the
+    point uncertain.
+
+    Args:
+        points: (P, 3). tris: (F, 3, 3) corners.
+
+    Returns:
+        J: (P,) int64. certain: (P,) bool, False where J may be wrong.
+    """
+    jump = np.zeros(len(points), np.int64)
+    certain = np.ones(len(points), bool)
+    if len(points) == 0 or len(tris) == 0:
+        return jump, certain
+    yz = tris[:, :, 1:]
+    scale = np.abs(yz).max(axis=(1, 2)) + np.abs(points[:, 1:]).max()
+    extent = (yz.max(axis=1) - yz.min(axis=1)).max(axis=1)
+    err = _ROUND * (extent + scale) * (extent + scale)  # bound on an edge function's error
+    pad = (_ROUND * (extent + scale))[:, None]
+    xmin = tris[:, :, 0].min(axis=1)
+    pt_all, t_all = _candidate_pairs(points[:, 1:], yz.min(axis=1) - pad, yz.max(axis=1) + pad)
+    for s in range(0, len(pt_all), _PAIRS_PER_CHUNK):
+        pt, t = pt_all[s : s + _PAIRS_PER_CHUNK], t_all[s : s + _PAIRS_PER_CHUNK]
+        near = xmin[t] <= points[pt, 0] + pad[t, 0]  # a triangle wholly beyond p is not crossed
+        pt, t = pt[near], t[near]
+        sign, unsure = _pair_crossings(points[pt], tris[t], err[t])
+        np.add.at(jump, pt, sign)
+        certain[pt[unsure]] = False
+    return jump, certain
+
+
+def _cross2(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """z of the 2D cross product of (..., 2) vectors."""
+    return np.asarray(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0])
+
+
+def _pair_crossings(
+    p: NDArray[np.float64], tri: NDArray[np.float64], err: NDArray[np.float64]
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Crossing of each pair's ray (-inf, p_x] with its triangle.
+
+    Args:
+        p: (N, 3) points. tri: (N, 3, 3) corners. err: (N,) bound on the edge functions' error.
+
+    Returns:
+        sign: (N,) +1 entering, -1 leaving, 0 not crossed. unsure: (N,) rounding could change it.
+    """
+    q = p[:, 1:]
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    # edge functions in y-z: each is the triangle's doubled area times the opposite corner's
+    # barycentric coordinate, so they share a sign exactly when the ray meets the interior
+    e = np.stack(
+        [
+            _cross2(b[:, 1:] - a[:, 1:], q - a[:, 1:]),  # weight of c
+            _cross2(c[:, 1:] - b[:, 1:], q - b[:, 1:]),  # weight of a
+            _cross2(a[:, 1:] - c[:, 1:], q - c[:, 1:]),  # weight of b
+        ],
+        axis=1,
+    )
+    pos, neg = e > err[:, None], e < -err[:, None]
+    hit = pos.all(axis=1) | neg.all(axis=1)
+    miss = pos.any(axis=1) & neg.any(axis=1)
+    area = e.sum(axis=1)  # doubled signed area of the projection, the normal's x component
+    safe = np.where(hit, area, 1.0)
+    xs = tri[:, :, 0]
+    x0, x1 = xs.min(axis=1), xs.max(axis=1)
+    rel = e[:, 0] * (c[:, 0] - x0) + e[:, 1] * (a[:, 0] - x0) + e[:, 2] * (b[:, 0] - x0)
+    xhit = x0 + rel / safe
+    xerr = 12 * err / np.abs(safe) * (x1 - x0) + _ROUND * (
+        np.abs(x0) + np.abs(x1) + np.abs(p[:, 0]) + x1 - x0
+    )
+    before = hit & (xhit + xerr < p[:, 0])
+    unsure = ~(hit | miss) | (hit & ~before & (xhit - xerr <= p[:, 0]))
+    sign = np.where(before, -np.sign(area), 0.0).astype(np.int64)
+    return sign, unsure
+
+
+def winding_inside(points: NDArray[np.float64], tris: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """`winding_number(points, tris) > 0.5` at every point, from ray crossings where certain.
+
+    An open soup S is closed by the cone from one apex over its boundary: S - cone is a closed
+    chain, so w_S = J(S) - J(cone) + w_cone, with w_cone summed directly over the E boundary
+    edges' cone triangles (E x points terms, not F x points).
+
+    Args:
+        points: (P, 3) query points. tris: (F, 3, 3) triangle corners, outward orientation.
+
+    Returns:
+        (P,) bool, the direct sum's labels (see the module docstring for why they are equal).
+    """
+    pts = np.asarray(points, np.float64)
+    tri = np.asarray(tris, np.float64)
+    edges = boundary_edges(tri)
+    if len(edges) >= len(tri):  # a soup of loose triangles: the cone would cost as much
+        return np.asarray(winding_number(pts, tri) > 0.5)
+    jump, certain = ray_crossings(pts, tri)
+    w = jump.astype(np.float64)
+    if len(edges):
+        apex = np.broadcast_to(edges[:, 0].mean(axis=0), (len(edges), 1, 3))
+        cone = np.concatenate([apex, edges], axis=1)  # (apex, start, end): boundary = the edges
+        cone_jump, cone_certain = ray_crossings(pts, cone)
+        w += winding_number(pts, cone) - cone_jump
+        certain &= cone_certain & (np.abs(w - 0.5) > _MARGIN)
+    out = w > 0.5
+    todo = np.flatnonzero(~certain)
+    if todo.size:
+        out[todo] = winding_number(pts[todo], tri) > 0.5
+    return out
