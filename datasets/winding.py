@@ -95,36 +95,47 @@ def boundary_edges(tris: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.stack([uniq[start], uniq[end]], axis=1)
 
 
-def _candidate_pairs(
-    qyz: NDArray[np.float64], lo: NDArray[np.float64], hi: NDArray[np.float64]
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """(point, triangle) index pairs whose point lies in the triangle's y-z box (a superset).
+class _TriangleBins:
+    """Triangles' y-z boxes binned on a square grid, to find the triangles a point's ray meets.
 
-    Triangles are binned on a square grid over the y-z plane; a point meets the triangles of
-    its own bin. qyz: (P, 2) points; lo, hi: (F, 2) boxes, already padded by the caller.
+    Args:
+        lo, hi: (F, 2) the triangles' y-z boxes, already padded by the caller.
+        qyz: (P, 2) every query point's y-z, so the grid covers them too.
     """
-    nb = int(np.clip(math.sqrt(len(lo)), 1, 256))
-    org = np.minimum(lo.min(0), qyz.min(0))
-    width = np.maximum(np.maximum(hi.max(0), qyz.max(0)) - org, 1e-300) / nb
-    b0 = np.clip(((lo - org) / width).astype(np.int64), 0, nb - 1)
-    b1 = np.clip(((hi - org) / width).astype(np.int64), 0, nb - 1)
-    span = b1 - b0 + 1
-    count = span[:, 0] * span[:, 1]
-    tri = np.repeat(np.arange(len(lo)), count)
-    r = np.arange(len(tri)) - np.repeat(np.cumsum(count) - count, count)
-    cell = (b0[tri, 0] + r // span[tri, 1]) * nb + b0[tri, 1] + r % span[tri, 1]
-    order = np.argsort(cell, kind="stable")
-    tri_sorted = tri[order]
-    per_bin = np.bincount(cell, minlength=nb * nb)
-    first = np.cumsum(per_bin) - per_bin
-    qb = np.clip(((qyz - org) / width).astype(np.int64), 0, nb - 1)
-    qcell = qb[:, 0] * nb + qb[:, 1]
-    k = per_bin[qcell]
-    pt = np.repeat(np.arange(len(qyz)), k)
-    off = np.arange(len(pt)) - np.repeat(np.cumsum(k) - k, k)
-    t = tri_sorted[np.repeat(first[qcell], k) + off]
-    inside = ((qyz[pt] >= lo[t]) & (qyz[pt] <= hi[t])).all(axis=1)
-    return pt[inside], t[inside]
+
+    def __init__(self, lo: NDArray[np.float64], hi: NDArray[np.float64], qyz: NDArray[np.float64]) -> None:
+        self.lo, self.hi, self.nb = lo, hi, int(np.clip(math.sqrt(len(lo)), 1, 256))
+        self.org = np.minimum(lo.min(0), qyz.min(0))
+        self.width = np.maximum(np.maximum(hi.max(0), qyz.max(0)) - self.org, 1e-300) / self.nb
+        b0, b1 = self.bin(lo), self.bin(hi)
+        span = b1 - b0 + 1
+        count = span[:, 0] * span[:, 1]
+        tri = np.repeat(np.arange(len(lo)), count)
+        r = np.arange(len(tri)) - np.repeat(np.cumsum(count) - count, count)
+        cell = (b0[tri, 0] + r // span[tri, 1]) * self.nb + b0[tri, 1] + r % span[tri, 1]
+        self.tris = tri[np.argsort(cell, kind="stable")]
+        self.per_bin = np.bincount(cell, minlength=self.nb * self.nb)
+        self.first = np.cumsum(self.per_bin) - self.per_bin
+
+    def bin(self, yz: NDArray[np.float64]) -> NDArray[np.int64]:
+        """(N, 2) bin indices of (N, 2) y-z points, clipped to the grid."""
+        return np.clip(((yz - self.org) / self.width).astype(np.int64), 0, self.nb - 1)
+
+    def cells(self, qyz: NDArray[np.float64]) -> NDArray[np.int64]:
+        """(P,) flat bin of each point."""
+        qb = self.bin(qyz)
+        return np.asarray(qb[:, 0] * self.nb + qb[:, 1])
+
+    def pairs(
+        self, qyz: NDArray[np.float64], qcell: NDArray[np.int64]
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """(point, triangle) index pairs whose point lies in the triangle's box."""
+        k = self.per_bin[qcell]
+        pt = np.repeat(np.arange(len(qyz)), k)
+        off = np.arange(len(pt)) - np.repeat(np.cumsum(k) - k, k)
+        t = self.tris[np.repeat(self.first[qcell], k) + off]
+        inside = ((qyz[pt] >= self.lo[t]) & (qyz[pt] <= self.hi[t])).all(axis=1)
+        return pt[inside], t[inside]
 
 
 def ray_crossings(
@@ -151,17 +162,32 @@ def ray_crossings(
     scale = np.abs(yz).max(axis=(1, 2)) + np.abs(points[:, 1:]).max()
     extent = (yz.max(axis=1) - yz.min(axis=1)).max(axis=1)
     err = _ROUND * (extent + scale) * (extent + scale)  # bound on an edge function's error
-    pad = (_ROUND * (extent + scale))[:, None]
+    pad = _ROUND * (extent + scale)
     xmin = tris[:, :, 0].min(axis=1)
-    pt_all, t_all = _candidate_pairs(points[:, 1:], yz.min(axis=1) - pad, yz.max(axis=1) + pad)
-    for s in range(0, len(pt_all), _PAIRS_PER_CHUNK):
-        pt, t = pt_all[s : s + _PAIRS_PER_CHUNK], t_all[s : s + _PAIRS_PER_CHUNK]
-        near = xmin[t] <= points[pt, 0] + pad[t, 0]  # a triangle wholly beyond p is not crossed
+    bins = _TriangleBins(yz.min(axis=1) - pad[:, None], yz.max(axis=1) + pad[:, None], points[:, 1:])
+    qcell = bins.cells(points[:, 1:])
+    load = np.cumsum(bins.per_bin[qcell])
+    for s in _chunks(load, _PAIRS_PER_CHUNK):
+        pt, t = bins.pairs(points[s, 1:], qcell[s])
+        pt += s.start
+        near = xmin[t] <= points[pt, 0] + pad[t]  # a triangle wholly beyond p is not crossed
         pt, t = pt[near], t[near]
         sign, unsure = _pair_crossings(points[pt], tris[t], err[t])
         np.add.at(jump, pt, sign)
         certain[pt[unsure]] = False
     return jump, certain
+
+
+def _chunks(load: NDArray[np.int64], most: int) -> list[slice]:
+    """Consecutive slices of the points whose cumulative `load` grows by at most `most` each
+    (one point alone may exceed it)."""
+    out: list[slice] = []
+    start, base = 0, 0
+    while start < len(load):
+        stop = max(start + 1, int(np.searchsorted(load, base + most, side="right")))
+        out.append(slice(start, stop))
+        base, start = int(load[stop - 1]), stop
+    return out
 
 
 def _cross2(u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float64]:

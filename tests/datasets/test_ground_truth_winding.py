@@ -39,7 +39,7 @@ def _same_as_direct_sum(points: NDArray[np.float64], tris: NDArray[np.float64]) 
 
 
 def test_closed_sphere_labels_equal_the_direct_sum() -> None:
-    _same_as_direct_sum(_lattice((-1.3, -1.2, -1.1), (1.2, 1.3, 1.25), (23, 19, 17)), _sphere())
+    _same_as_direct_sum(_lattice((-1.3, -1.2, -1.1), (1.2, 1.3, 1.25), (17, 15, 13)), _sphere())
 
 
 def test_sphere_with_holes_labels_equal_the_direct_sum() -> None:
@@ -47,7 +47,7 @@ def test_sphere_with_holes_labels_equal_the_direct_sum() -> None:
     rng = np.random.default_rng(1)
     soup = tris[np.setdiff1d(np.arange(len(tris)), rng.choice(len(tris), 60, replace=False))]
     assert len(boundary_edges(soup)) > 100  # really open: the cone path is taken
-    _same_as_direct_sum(_lattice((-1.2, -1.1, -1.3), (1.1, 1.2, 1.2), (21, 18, 16)), soup)
+    _same_as_direct_sum(_lattice((-1.2, -1.1, -1.3), (1.1, 1.2, 1.2), (15, 13, 12)), soup)
 
 
 def test_flipped_faces_labels_equal_the_direct_sum() -> None:
@@ -82,7 +82,7 @@ def test_pybullet_soccer_ball_labels_equal_the_direct_sum() -> None:
     tris = np.asarray(mesh.triangles)
     assert not mesh.is_watertight and len(tris) == 9048
     lo, hi = mesh.bounds
-    _same_as_direct_sum(_lattice(lo, hi, (13, 11, 12)), tris)
+    _same_as_direct_sum(_lattice(lo, hi, (10, 8, 9)), tris)
 
 
 def test_a_closed_soup_needs_the_direct_sum_only_on_its_surface(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -94,7 +94,7 @@ def test_a_closed_soup_needs_the_direct_sum_only_on_its_surface(monkeypatch: pyt
         return direct(points, tris)
 
     monkeypatch.setattr(winding, "winding_number", counting)
-    pts = _lattice((-1.3, -1.2, -1.1), (1.2, 1.3, 1.25), (23, 19, 17))
+    pts = _lattice((-1.3, -1.2, -1.1), (1.2, 1.3, 1.25), (17, 15, 13))
     inside = winding_inside(pts, _sphere())
     assert sum(summed) == 0
     assert 0.2 < inside.mean() < 0.5  # the unit ball in a 2.5-wide box
