@@ -2,21 +2,24 @@
 the direct sum's labels (w > 0.5) at a fraction of its cost.
 
 `winding_number` sums every triangle's solid angle at every point (Jacobson et al. 2013): exact,
-but points x triangles terms. `winding_inside` uses two facts about that same function w:
+but points x triangles terms. `winding_inside` computes the same function w another way:
 
-- w is 0 at infinity and jumps by exactly +-1 where a path crosses a triangle's interior;
-- between crossings its gradient is the Biot-Savart field of the soup's boundary, the directed
-  edges left over once every edge is cancelled against an opposite copy with identical
-  coordinates (a closed soup has none, and its w is an integer off the surface).
+- a closed soup (every edge cancelled by an opposite copy with identical coordinates; unmerged
+  duplicate vertices do not matter) has an integer w off the surface: 0 at infinity, +-1 at
+  each crossing of a triangle's interior. Along the ray from -infinity in +x to a point p,
+  w(p) = J(p), the signed count of the triangles the ray crosses, exactly.
+- an open soup S is closed by the cone from one apex over its boundary edges (the directed
+  edges left after that cancellation): S - cone is closed, so w_S = J(S) - J(cone) + w_cone,
+  and w_cone is a direct sum over the E cone triangles only (E is 0 to a few thousand, against
+  up to tens of thousands of faces).
 
-So along the ray from -infinity in +x to a point p, w(p) = J + S, with J the signed count of the
-triangles the ray crosses (an integer, exactly) and |S| <= R, a bound from the boundary edges'
-lengths and distances to the ray (0 for a closed soup). Where the crossings are certain (the ray
-is not within a rounding bound of any triangle's edge, and no crossing lies within one of p) and
-R < 0.5 - margin, the label is J > 0.5, the same as the direct sum's, which lies within R +
-rounding of J. Every other point (near a hole, on or at rounding distance of the surface) gets
-the direct sum itself, so the labels equal `winding_number(points, tris) > 0.5` at every point;
-no accuracy parameter is involved, only rounding bounds.
+A crossing is certain where no rounding error can change it: the ray is not within a rounding
+bound of an edge or vertex of the triangle's y-z projection, and the crossing does not lie
+within a rounding bound of p. At every point where one is not (on the surface, on an edge, at
+rounding distance of either), or where the estimate lies within `_MARGIN` of 0.5, the direct sum
+itself is taken. So the labels equal `winding_number(points, tris) > 0.5` at every point, with
+no accuracy parameter; the one proviso is a point within about 1e-9 (relative) of an edge where
+w is also within 1e-6 of 0.5, where the direct sum's own rounding decides its label.
 """
 
 from __future__ import annotations
@@ -26,8 +29,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-# a point is labelled from J only where R leaves at least this much room to the 0.5 threshold:
-# far above the direct sum's rounding error (~1e-13) at any point that is not on the surface
+# a point is labelled without the full direct sum only where its estimate is at least this far
+# from 0.5: far above the direct sum's rounding error (~1e-13) off the surface and its edges
 _MARGIN = 1e-6
 # relative rounding bound of the edge functions and crossing abscissae (float64 eps is 2.2e-16)
 _ROUND = 1e-12
