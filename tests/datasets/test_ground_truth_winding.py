@@ -130,3 +130,13 @@ def test_mesh_part_inside_test_uses_the_same_labels() -> None:
     lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
     expect = (winding_number(pts, np.asarray(mesh.triangles)) > 0.5) & ((pts >= lo) & (pts <= hi)).all(1)
     assert np.array_equal(_mesh_inside(mesh)(pts), expect)
+
+
+def test_points_taken_in_small_chunks_give_the_same_crossings(monkeypatch: pytest.MonkeyPatch) -> None:
+    tris = _sphere(2)
+    pts = _lattice((-1.2, -1.1, -1.2), (1.1, 1.2, 1.3), (11, 9, 10))
+    whole = ray_crossings(pts, tris)
+    monkeypatch.setattr(winding, "_PAIRS_PER_CHUNK", 50)
+    chunked = ray_crossings(pts, tris)
+    assert np.array_equal(whole[0], chunked[0]) and np.array_equal(whole[1], chunked[1])
+    assert (whole[0] == 1).sum() > 100
