@@ -239,6 +239,44 @@ def _pair_crossings(
     return sign, unsure
 
 
+def cone_winding(
+    points: NDArray[np.float64], apex: NDArray[np.float64], edges: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """`winding_number` of the cone triangles (apex, start, end) over `edges`, summed directly.
+
+    The same formula, with the apex's and every edge corner's offset from the point computed
+    once per point instead of once per triangle, one coordinate array at a time.
+
+    Args:
+        points: (P, 3). apex: (3,). edges: (E, 2, 3) directed edges (start, end).
+
+    Returns:
+        (P,) float64.
+    """
+    verts, idx = np.unique(edges.reshape(-1, 3), axis=0, return_inverse=True)
+    s, e = idx.reshape(-1, 2).T
+    out = np.zeros(len(points))
+    chunk = max(1, 1_000_000 // max(1, len(edges)))
+    for i in range(0, len(points), chunk):
+        p = points[i : i + chunk]
+        a = [(apex[k] - p[:, k])[:, None] for k in range(3)]  # (n, 1) each
+        d = [verts[None, :, k] - p[:, k, None] for k in range(3)]  # (n, V) each
+        la = np.sqrt(a[0] ** 2 + a[1] ** 2 + a[2] ** 2)
+        ld = np.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+        ad = a[0] * d[0] + a[1] * d[1] + a[2] * d[2]
+        b, c = [x[:, s] for x in d], [x[:, e] for x in d]
+        lb, lc = ld[:, s], ld[:, e]
+        det = (
+            a[0] * (b[1] * c[2] - b[2] * c[1])
+            + a[1] * (b[2] * c[0] - b[0] * c[2])
+            + a[2] * (b[0] * c[1] - b[1] * c[0])
+        )
+        bc = b[0] * c[0] + b[1] * c[1] + b[2] * c[2]
+        den = la * lb * lc + ad[:, s] * lc + bc * la + ad[:, e] * lb
+        out[i : i + chunk] = np.arctan2(det, den).sum(axis=1) / (2 * math.pi)
+    return out
+
+
 def winding_inside(points: NDArray[np.float64], tris: NDArray[np.float64]) -> NDArray[np.bool_]:
     """`winding_number(points, tris) > 0.5` at every point, from ray crossings where certain.
 
@@ -260,10 +298,11 @@ def winding_inside(points: NDArray[np.float64], tris: NDArray[np.float64]) -> ND
     jump, certain = ray_crossings(pts, tri)
     w = jump.astype(np.float64)
     if len(edges):
-        apex = np.broadcast_to(edges[:, 0].mean(axis=0), (len(edges), 1, 3))
-        cone = np.concatenate([apex, edges], axis=1)  # (apex, start, end): boundary = the edges
+        apex = edges[:, 0].mean(axis=0)
+        # (apex, start, end): the cone's boundary is the soup's
+        cone = np.concatenate([np.broadcast_to(apex, (len(edges), 1, 3)), edges], axis=1)
         cone_jump, cone_certain = ray_crossings(pts, cone)
-        w += winding_number(pts, cone) - cone_jump
+        w += cone_winding(pts, apex, edges) - cone_jump
         certain &= cone_certain & (np.abs(w - 0.5) > _MARGIN)
     out = w > 0.5
     todo = np.flatnonzero(~certain)

@@ -140,3 +140,15 @@ def test_points_taken_in_small_chunks_give_the_same_crossings(monkeypatch: pytes
     chunked = ray_crossings(pts, tris)
     assert np.array_equal(whole[0], chunked[0]) and np.array_equal(whole[1], chunked[1])
     assert (whole[0] == 1).sum() > 100
+
+
+def test_cone_winding_is_the_direct_sum_over_the_cone() -> None:
+    tris = _sphere(3)
+    rng = np.random.default_rng(3)
+    edges = boundary_edges(tris[rng.random(len(tris)) > 0.2])
+    apex = np.array([0.1, -0.2, 0.05])
+    cone = np.concatenate([np.broadcast_to(apex, (len(edges), 1, 3)), edges], axis=1)
+    pts = rng.uniform(-1.3, 1.3, (400, 3))
+    np.testing.assert_allclose(
+        winding.cone_winding(pts, apex, edges), winding_number(pts, cone), rtol=0, atol=1e-11
+    )
