@@ -107,9 +107,13 @@ class _TriangleBins:
     """
 
     def __init__(self, lo: NDArray[np.float64], hi: NDArray[np.float64], qyz: NDArray[np.float64]) -> None:
-        self.lo, self.hi, self.nb = lo, hi, int(np.clip(math.sqrt(len(lo)), 1, 256))
+        self.lo, self.hi = lo, hi
         self.org = np.minimum(lo.min(0), qyz.min(0))
-        self.width = np.maximum(np.maximum(hi.max(0), qyz.max(0)) - self.org, 1e-300) / self.nb
+        size = np.maximum(np.maximum(hi.max(0), qyz.max(0)) - self.org, 1e-300)
+        # about one bin per triangle, but none under half a typical triangle (a cone's are large)
+        typical = max(float(np.median((hi - lo).max(axis=1))), 1e-300)
+        self.nb = int(np.clip(min(math.sqrt(len(lo)), 2 * float(size.max()) / typical), 1, 256))
+        self.width = size / self.nb
         b0, b1 = self.bin(lo), self.bin(hi)
         span = b1 - b0 + 1
         count = span[:, 0] * span[:, 1]
