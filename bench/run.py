@@ -20,6 +20,7 @@ from repbench.bench.environment import collect_environment
 from repbench.bench.harness import parent
 from repbench.bench.harness.job import MeasureOptions, PluginJob
 from repbench.bench.harness.memory_cap import memory_capped
+from repbench.bench.harness.pool import run_in_threads
 from repbench.bench.results import ResultRow, RunFolder
 from repbench.core.atomic import atomic_path
 from repbench.core.errors import InputError, ParamError
@@ -56,6 +57,15 @@ def plugin_params(cls: type[Representation], profile: str, overrides: Mapping[st
         return base
     parsed = cls.Params.from_strings(dict(overrides), owner=cls.name)
     return dataclasses.replace(base, **{k: getattr(parsed, k) for k in overrides})
+
+
+def default_workers(classes: Mapping[str, type[Representation]], params: Mapping[str, Any]) -> int:
+    """Plugins to build at once by default: the usable CPU cores over the most threads one
+    plugin's build uses (`PluginJob.threads`), at most one per plugin, at least one."""
+    from repbench.bench.environment import usable_cpus
+
+    threads = max((PluginJob.from_class(cls, params[n]).threads for n, cls in classes.items()), default=1)
+    return max(1, min(len(classes), usable_cpus() // max(1, threads)))
 
 
 def check_cuda_devices(params: Mapping[str, Any]) -> None:
@@ -113,8 +123,9 @@ def run_benchmark(
     profile: str = "quick",
     memory_limit_bytes: int | None = None,
     on_event: Event | None = None,
+    workers: int = 1,
 ) -> list[ResultRow]:
-    """Run the plugins one after another into `run_dir`; returns their rows.
+    """Run the plugins into `run_dir`, `workers` at a time; returns their rows in run order.
 
     Args:
         classes: plugin name -> class, in run order (`select_plugins`).
@@ -125,6 +136,10 @@ def run_benchmark(
         profile: the profile the params came from (recorded in run.json).
         memory_limit_bytes: each plugin's memory limit; None: no limit.
         on_event: progress, see `Event`.
+        workers: plugins built at once, each in its own child (`harness.pool`). Above 1 the
+            costliest start first (`PluginJob.expected_cpu_s` of `profile`), so that the
+            longest build does not start last; each child's limit counts its own CPU time,
+            so a concurrent build does not make it fail.
 
     The capture set is read (and validated) before the run folder is made, so bad input
     leaves nothing behind. The report is the caller's (`write_report_or_reason`). On Ctrl-C
@@ -141,7 +156,8 @@ def run_benchmark(
     folder.create()
     jobs = [PluginJob.from_class(classes[n], params[n]) for n in classes]
     info = _run_info(captures, captures_dir, jobs, classes, options, profile)
-    folder.write_run_info({**info, "memory_limit_bytes": memory_limit_bytes, "interrupted": False})
+    info |= {"memory_limit_bytes": memory_limit_bytes, "interrupted": False, "workers": workers}
+    folder.write_run_info(info)
     folder.write_environment(
         collect_environment(
             seeds={"query_points": options.seed, "captures": captures.metadata.get("seed")},
@@ -151,9 +167,14 @@ def run_benchmark(
     _save_ground_truth_views(captures, folder, options.saved_renders)
     rows: list[ResultRow] = []
     try:
-        for index, job in enumerate(jobs, 1):
-            rows.append(
-                _run_one(job, index, jobs, captures_dir, folder, options, memory_limit_bytes, on_event)
+        if workers <= 1:
+            for index, job in enumerate(jobs, 1):
+                rows.append(
+                    _run_one(job, index, jobs, captures_dir, folder, options, memory_limit_bytes, on_event)
+                )
+        else:
+            rows = _run_concurrently(
+                jobs, workers, profile, captures_dir, folder, options, memory_limit_bytes, on_event
             )
     except KeyboardInterrupt:
         # what finished is on disk already; say the run is incomplete, report it, give up
@@ -177,10 +198,7 @@ def _run_one(
     """Build and measure one plugin, write its row; returns the row."""
     emit = on_event or (lambda kind, data: None)
     emit("plugin", {"name": job.name, "index": index, "total": len(jobs)})
-
-    def stage(name: str, text: str, elapsed: float) -> None:
-        emit("stage", {"name": name, "stage": text, "elapsed_s": elapsed})
-
+    stage = _stage_emitter(emit)
     # through the module, so a test (or a wrapper) that replaces parent.run_plugin is used
     row = parent.run_plugin(
         job, captures_dir, folder.root, options, stage, memory_limit_bytes=memory_limit_bytes
@@ -188,6 +206,54 @@ def _run_one(
     folder.write_result(row, [j.name for j in jobs])
     emit("row", {"row": row, "done": index, "total": len(jobs)})
     return row
+
+
+def _run_concurrently(
+    jobs: list[PluginJob],
+    workers: int,
+    profile: str,
+    captures_dir: Path,
+    folder: RunFolder,
+    options: MeasureOptions,
+    memory_limit_bytes: int | None,
+    on_event: Event | None,
+) -> list[ResultRow]:
+    """`_run_one` for every job on `workers` threads, costliest first; rows in `jobs` order."""
+    emit = on_event or (lambda kind, data: None)
+    names = [j.name for j in jobs]
+    costliest = costliest_first(jobs, profile)
+
+    def build(job: PluginJob) -> ResultRow:
+        emit("plugin", {"name": job.name, "index": names.index(job.name) + 1, "total": len(jobs)})
+        stage = _stage_emitter(emit)
+        return parent.run_plugin(
+            job, captures_dir, folder.root, options, stage, memory_limit_bytes=memory_limit_bytes
+        )
+
+    done: dict[str, ResultRow] = {}
+    for job, row in run_in_threads(costliest, build, workers):
+        if isinstance(row, Exception):  # the harness's own fault, not the plugin's
+            error = f"run: {type(row).__name__}: {row}"
+            row = ResultRow(name=job.name, params=job.params, status="failed", stage=None, error=error)
+        folder.write_result(row, names)  # here, on the one thread that writes the folder
+        done[job.name] = row
+        emit("row", {"row": row, "done": len(done), "total": len(jobs)})
+    return [done[n] for n in names]
+
+
+def costliest_first(jobs: Sequence[PluginJob], profile: str) -> list[PluginJob]:
+    """`jobs` by their declared cost in `profile` (`expected_cpu_s`), highest first; a job that
+    declares none counts as free, and equal costs keep the run order."""
+    return sorted(jobs, key=lambda j: -j.expected_cpu_s.get(profile, 0.0))
+
+
+def _stage_emitter(emit: Event) -> Callable[[str, str, float], None]:
+    """The harness's stage callback, as the run's "stage" event."""
+
+    def stage(name: str, text: str, elapsed: float) -> None:
+        emit("stage", {"name": name, "stage": text, "elapsed_s": elapsed})
+
+    return stage
 
 
 def write_report_or_reason(run_dir: Path) -> str | None:

@@ -44,6 +44,7 @@ class RunInfo(Document):
     render_views: list[Count] | None = None
     memory_limit_bytes: Bytes | None = None
     interrupted: bool = False
+    workers: Count | None = None
 
 
 class Row(Document):

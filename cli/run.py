@@ -21,6 +21,7 @@ from repbench.bench.harness.job import MeasureOptions
 from repbench.bench.results import ResultRow, check_can_create, encode_row, is_failure
 from repbench.bench.run import (
     check_cuda_devices,
+    default_workers,
     os_reason,
     plugin_params,
     run_benchmark,
@@ -58,6 +59,13 @@ from repbench.datasets.formats import FORMATS
 @opts.set_option
 @opts.profile_option("quick", "quick: the whole run in minutes on a 2-core CPU; paper: the paper's protocol.")
 @opts.limit_options("plugin")
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Plugins built at once, each in its own process (default: the usable CPU cores over "
+    "the most threads one plugin uses; 1 measures every plugin alone).",
+)
 @online_options
 @opts.out_option("Run folder (default: runs/<timestamp>).")
 @opts.json_option("Print the results as JSON on stdout.")
@@ -72,6 +80,7 @@ def run_cmd(
     profile: str,
     timeout: float | None,
     memory_limit: int | None,
+    workers: int | None,
     online: bool,
     clock: str | None,
     fps: float | None,
@@ -108,6 +117,7 @@ def run_cmd(
             profile=profile,
             memory_limit_bytes=memory_limit,
             on_event=ProgressPrinter(),
+            workers=workers if workers is not None else default_workers(classes, params),
         )
     except KeyboardInterrupt:
         where = f": the finished rows are in {run_dir}" if (run_dir / "run.json").is_file() else ""

@@ -728,6 +728,13 @@ FIGURE_TITLES = {
 
 
 # ----------------------------------------------------------------------------- documents
+def _workers_text(workers: Any) -> str:
+    """How many plugins built at once (run.json "workers"; older runs: one)."""
+    if not isinstance(workers, int) or workers <= 1:
+        return "1 (each plugin measured alone)"
+    return f"{workers} (each in its own process; its timings shared the machine with another build)"
+
+
 def _context(folder: RunFolder) -> dict[str, Any]:
     info = folder.read_run_info()
     env = folder.read_environment()
@@ -745,6 +752,7 @@ def _context(folder: RunFolder) -> dict[str, Any]:
             f"of {image_size_text(caps.get('image_size'))}, {len(caps.get('test', []))} held out)",
         ),
         ("profile", str(info.get("profile", "?"))),
+        ("plugins at once", _workers_text(info.get("workers"))),
         (
             "machine",
             f"{env.get('cpu', '?')}, {env.get('usable_cpus', '?')} CPUs, "

@@ -17,12 +17,11 @@ not yet finished.
 
 from __future__ import annotations
 
-import contextlib
-import time
 from collections.abc import Generator
 from pathlib import Path
 from typing import Any
 
+from repbench.bench.harness.pool import kill_spawned_children, run_in_threads
 from repbench.bench.sweeps.tasks import RAY_MISSING, Executor, Task, failed_row, import_ray
 from repbench.core.errors import InputError
 
@@ -48,62 +47,21 @@ def local_executor(
     Yields (task, row) as runs finish. Closing the generator early (an interrupt) cancels the
     queued runs and kills the children this process spawned, so no build outlives the sweep.
     """
-    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
-
     from repbench.bench.harness.parent import run_plugin
 
-    started = time.time()
-    pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="repbench-sweep")
-    futures = {
-        pool.submit(
-            run_plugin, t.job, captures_dir, t.run_dir, options, memory_limit_bytes=memory_limit_bytes
-        ): t
-        for t in tasks
-    }
-    clean = False
+    def call(t: Task) -> dict[str, Any]:
+        return dict(
+            run_plugin(t.job, captures_dir, t.run_dir, options, memory_limit_bytes=memory_limit_bytes)
+        )
+
+    runs = run_in_threads(tasks, call, workers)
     try:
-        pending = set(futures)
-        while pending:
-            # a timeout keeps the main thread responsive to Ctrl-C
-            done, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            for fut in done:
-                task = futures[fut]
-                try:
-                    row: dict[str, Any] = dict(fut.result())
-                except Exception as exc:  # run_plugin never raises for plugin faults; this is ours
-                    row = failed_row(task, f"sweep: {type(exc).__name__}: {exc}")
-                yield task, row
-        clean = True
+        for task, row in runs:
+            if isinstance(row, Exception):
+                row = failed_row(task, f"sweep: {type(row).__name__}: {row}")
+            yield task, row
     finally:
-        if not clean:
-            for fut in futures:
-                fut.cancel()
-            kill_spawned_children(started)
-        pool.shutdown(wait=True, cancel_futures=True)
-
-
-def kill_spawned_children(since: float) -> list[int]:
-    """Kill this process's multiprocessing-spawn children started after `since` (and theirs).
-
-    Only children whose command line is multiprocessing's `spawn_main` are touched (the
-    harness's build processes), never the resource tracker or anything else.
-
-    Returns:
-        The pids killed.
-    """
-    import psutil
-
-    killed: list[int] = []
-    for child in psutil.Process().children():
-        with contextlib.suppress(psutil.Error):
-            if child.create_time() + 1.0 < since or "spawn_main" not in " ".join(child.cmdline()):
-                continue
-            tree = [child, *child.children(recursive=True)]
-            for p in tree:
-                with contextlib.suppress(psutil.Error):
-                    p.kill()
-                    killed.append(p.pid)
-    return killed
+        runs.close()
 
 
 def executor_for(executor: str | Executor, address: str | None = None) -> Executor:
