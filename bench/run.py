@@ -152,11 +152,33 @@ def run_benchmark(
         captures = load_captures(captures_dir, options.capture_format, options.capture_split)
     if options.online is not None:
         check_stream(captures)  # a frame every online map would refuse: bad input, before any child
-    folder = RunFolder(run_dir)
-    folder.create()
     jobs = [PluginJob.from_class(classes[n], params[n]) for n in classes]
     info = _run_info(captures, captures_dir, jobs, classes, options, profile)
     info |= {"memory_limit_bytes": memory_limit_bytes, "interrupted": False, "workers": workers}
+    folder = _start_folder(run_dir, info, captures, options, profile)
+    try:
+        if workers <= 1:
+            return [
+                _run_one(job, index, jobs, captures_dir, folder, options, memory_limit_bytes, on_event)
+                for index, job in enumerate(jobs, 1)
+            ]
+        return _run_concurrently(
+            jobs, workers, profile, captures_dir, folder, options, memory_limit_bytes, on_event
+        )
+    except KeyboardInterrupt:
+        # what finished is on disk already; say the run is incomplete, report it, give up
+        folder.mark_interrupted()
+        if folder.read_rows():
+            write_report_or_reason(folder.root)
+        raise
+
+
+def _start_folder(
+    run_dir: Path, info: dict[str, Any], captures: Any, options: MeasureOptions, profile: str
+) -> RunFolder:
+    """Make the run folder with its run.json (`info`), environment and ground-truth views."""
+    folder = RunFolder(run_dir)
+    folder.create()
     folder.write_run_info(info)
     folder.write_environment(
         collect_environment(
@@ -165,24 +187,7 @@ def run_benchmark(
         )
     )
     _save_ground_truth_views(captures, folder, options.saved_renders)
-    rows: list[ResultRow] = []
-    try:
-        if workers <= 1:
-            for index, job in enumerate(jobs, 1):
-                rows.append(
-                    _run_one(job, index, jobs, captures_dir, folder, options, memory_limit_bytes, on_event)
-                )
-        else:
-            rows = _run_concurrently(
-                jobs, workers, profile, captures_dir, folder, options, memory_limit_bytes, on_event
-            )
-    except KeyboardInterrupt:
-        # what finished is on disk already; say the run is incomplete, report it, give up
-        folder.mark_interrupted()
-        if rows:
-            write_report_or_reason(folder.root)
-        raise
-    return rows
+    return folder
 
 
 def _run_one(

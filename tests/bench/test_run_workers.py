@@ -105,3 +105,26 @@ def test_workers_below_one_is_refused(tmp_path: Path) -> None:
     assert res.exit_code == EXIT_BAD_INPUT
     assert "--workers" in res.output
     assert not (tmp_path / "r").exists()
+
+
+def test_ctrl_c_during_a_concurrent_run_keeps_and_reports_the_finished_rows(
+    captures_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ball_done = threading.Event()
+
+    def fake(job: PluginJob, *args: Any, **kwargs: Any) -> ResultRow:
+        if job.name == "costly_map":  # started first; interrupted once ball_map's row is in
+            ball_done.wait(10)
+            for _ in range(100):
+                if (tmp_path / "run" / "results" / "ball_map.json").is_file():
+                    break
+                threading.Event().wait(0.1)
+            raise KeyboardInterrupt
+        ball_done.set()
+        return ResultRow(name=job.name, status="ok", params=job.params)
+
+    monkeypatch.setattr(parent, "run_plugin", fake)
+    with pytest.raises(KeyboardInterrupt):
+        _run({"ball_map": hp.BallMap, "costly_map": hp.CostlyMap}, captures_dir, tmp_path / "run", 2)
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["interrupted"] is True
+    assert (tmp_path / "run" / "report.md").is_file()  # the finished row is reported
