@@ -195,6 +195,30 @@ def _apply(func: F, *decorators: Callable[[F], F]) -> F:
     return func
 
 
+def capture_layout_options(func: F) -> F:
+    """`--format LAYOUT` and `--split FILE`: how to read a recorded capture (`load_captures`)."""
+    from repbench.datasets.formats import FORMATS
+
+    return _apply(
+        func,
+        click.option(
+            "--format",
+            "capture_format",
+            type=click.Choice(FORMATS),
+            default=None,
+            help="Layout of --captures (default: recognised from its files).",
+        ),
+        click.option(
+            "--split",
+            "capture_split",
+            type=click.Path(path_type=Path, dir_okay=False, exists=True),
+            default=None,
+            help="Split file of a TUM, Replica or ScanNet sequence (default: its repbench_split.json, "
+            "else every k-th frame held out).",
+        ),
+    )
+
+
 def capture_options(func: F) -> F:
     """`--captures PATH`, `--object NAME` or `--scene NAME_OR_FILE` (one of them; `resolve_captures`).
 

@@ -34,25 +34,11 @@ from repbench.cli.progress import ProgressPrinter
 from repbench.core import registry as _registry
 from repbench.core.atomic import finite_or_none
 from repbench.core.errors import EXIT_PLUGIN_FAILED, InputError
-from repbench.datasets.formats import FORMATS
 
 
 @click.command("run")
 @opts.capture_options
-@click.option(
-    "--format",
-    "capture_format",
-    type=click.Choice(FORMATS),
-    default=None,
-    help="Layout of --captures (default: recognised from its files).",
-)
-@click.option(
-    "--split",
-    "capture_split",
-    type=click.Path(path_type=Path, dir_okay=False, exists=True),
-    default=None,
-    help="Split file of a TUM, Replica or ScanNet sequence (default: its repbench_split.json, else every k-th frame held out).",
-)
+@opts.capture_layout_options
 @click.option(
     "--plugin", "plugins", multiple=True, help="Plugin to run (repeatable); default: all registered."
 )

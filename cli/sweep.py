@@ -70,6 +70,8 @@ class SweepSettings:
         executor, workers, address, retry_failed: as `run_sweep` takes them.
         as_json: print JSON instead of the tables.
         online: every run streams its frames (`--online`); None: batch builds.
+        capture_format, capture_split: `--format` and `--split` (a recorded capture's layout
+            and split file, absolute); None: recognised, the folder's own split.
     """
 
     captures: Path | None
@@ -84,10 +86,17 @@ class SweepSettings:
     retry_failed: bool
     as_json: bool
     online: OnlineOptions | None = None
+    capture_format: str | None = None
+    capture_split: str | None = None
 
     def measure_options(self) -> MeasureOptions:
         return MeasureOptions.for_profile(
-            self.profile, self.timeout, query_points=SWEEP_QUERY_POINTS, online=self.online
+            self.profile,
+            self.timeout,
+            query_points=SWEEP_QUERY_POINTS,
+            online=self.online,
+            capture_format=self.capture_format,
+            capture_split=self.capture_split,
         )
 
     def run_args(self, label: str, workers: int | None = None) -> dict[str, Any]:
@@ -152,6 +161,7 @@ class SweepSettings:
     help="--scaling: the other factor's value [100x128].",
 )
 @opts.capture_options
+@opts.capture_layout_options
 @opts.profile_option(None, "Base params of every run (default quick; paper with --paper).")
 @opts.set_option
 @opts.limit_options("run")
@@ -220,6 +230,11 @@ def sweep_cmd(
     """
     settings = _settings(shared, paper)
     kind = _kind(grids, paper, rate_distortion, noise, scaling, (scaling_views, scaling_sizes, scaling_base))
+    if kind in ("noise", "scaling") and (settings.capture_format or settings.capture_split):
+        # both render the capture again from its simulator recipe: a recording has none
+        raise InputError(
+            f"--{kind} renders simulated captures again; --format and --split are for a grid sweep"
+        )
     if kind == "noise":
         _noise_sweep(plugins, noise, out, settings)
         return
@@ -294,6 +309,8 @@ def _settings(shared: dict[str, Any], paper: bool) -> SweepSettings:
         address=shared["address"],
         retry_failed=shared["retry_failed"],
         as_json=shared["as_json"],
+        capture_format=shared["capture_format"],
+        capture_split=None if shared["capture_split"] is None else str(shared["capture_split"].resolve()),
         online=online_from_options(
             shared["online"],
             shared["clock"],

@@ -216,18 +216,38 @@ def paper_grid_texts() -> dict[str, list[str]]:
 
 
 # ----------------------------------------------------------------------------- folder
+# the files that list a capture's frames and poses, per layout (`captures_fingerprint`)
+INDEX_FILES = (
+    "transforms.json",
+    "transforms_train.json",
+    "rgb.txt",
+    "depth.txt",
+    "groundtruth.txt",
+    "traj.txt",
+    "repbench_split.json",
+)
+
+
 def captures_fingerprint(captures_dir: Path) -> str:
-    """A short hash of a capture folder's index file (transforms.json or the file itself)."""
+    """A short hash of a capture folder's index files (or of the file itself).
+
+    The index is what lists the frames and poses: transforms.json (repbench, nerfstudio,
+    Blender), rgb.txt/depth.txt/groundtruth.txt (TUM), traj.txt (Replica), the split file;
+    a ScanNet export's pose/ folder is hashed by its file names and sizes.
+    """
     captures_dir = Path(captures_dir)
-    index = captures_dir
+    files = [captures_dir] if captures_dir.is_file() else []
     if captures_dir.is_dir():
-        names = ["transforms.json", "transforms_train.json"]
-        index = next((captures_dir / n for n in names if (captures_dir / n).is_file()), captures_dir)
+        files = [captures_dir / n for n in INDEX_FILES if (captures_dir / n).is_file()]
     h = hashlib.sha256()
-    if index.is_file():
+    for index in files:  # contents only: a transforms.json folder keeps its earlier hash
         with index.open("rb") as f:
             for chunk in iter(lambda: f.read(1 << 20), b""):
                 h.update(chunk)
+    poses = captures_dir / "pose"
+    if poses.is_dir():
+        for p in sorted(poses.iterdir()):
+            h.update(f"{p.name}:{p.stat().st_size}\0".encode())
     return h.hexdigest()[:16]
 
 
@@ -244,7 +264,15 @@ def config_of(spec: SweepSpec, captures_dir: Path, options: Any) -> dict[str, An
             "path": str(Path(captures_dir).resolve()),
             "fingerprint": captures_fingerprint(captures_dir),
         },
-    }
+    } | _split_fingerprint(options)
+
+
+def _split_fingerprint(options: Any) -> dict[str, str]:
+    """{"split": hash of the --split file's contents}, or {} without one (older keys unchanged)."""
+    split = getattr(options, "capture_split", None)
+    if split is None or not Path(split).is_file():
+        return {}
+    return {"split": hashlib.sha256(Path(split).read_bytes()).hexdigest()[:16]}
 
 
 def config_key(config: Mapping[str, Any]) -> str:
@@ -302,7 +330,8 @@ def run_sweep(
 
     captures_dir = Path(captures_dir).resolve()
     with memory_capped(memory_limit_bytes, str(captures_dir)):  # the parent under the runs' limit
-        captures = load_captures(captures_dir)  # validate before making the folder
+        # validate before making the folder
+        captures = load_captures(captures_dir, options.capture_format, options.capture_split)
     config = config_of(spec, captures_dir, options)
     key = config_key(config)
     folder = SweepFolder(out if out is not None else default_out(spec, key))

@@ -93,3 +93,42 @@ def test_run_takes_a_forced_format_and_a_split_file_to_every_child(tmp_path: Pat
     report = (run_dir / "report.md").read_text()
     assert "**geometry**: not available" in report and "### Held-out depth" in report
     assert report.count("Not available: the capture carries no ground-truth geometry") == 2
+
+
+def test_a_grid_sweep_reads_a_sequence_with_its_split_and_the_others_refuse_it(tmp_path: Path) -> None:
+    import json
+
+    cap = WRITERS["replica"](analytic_captures("box", views=6, width=32, height=24), tmp_path / "replica")
+    (cap / "repbench_split.json").unlink()
+    split = tmp_path / "split.json"
+    split.write_text(json.dumps({"test": ["results/frame000001.jpg", "results/frame000004.jpg"]}))
+    base = ["sweep", "point_cloud", "--captures", str(cap), "--profile", "smoke"]
+    grid = ["--grid", "voxel_size=0.02,0.04"]
+    bad = CliRunner().invoke(main, [*base, *grid, "--format", "tum", "--out", str(tmp_path / "s0")])
+    assert bad.exit_code == 2 and "rgb.txt: missing" in bad.output and not (tmp_path / "s0").exists()
+    out = tmp_path / "s1"
+    res = CliRunner().invoke(main, [*base, *grid, "--split", str(split), "--out", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    rows = [json.loads(p.read_text()) for p in sorted((out / "runs").glob("*.json"))]
+    assert [r["status"] for r in rows] == ["ok", "ok"]
+    assert {r["test_views"] for r in rows} == {2}  # the split file's two held-out frames
+    for kind in (["--noise", "none,low"], ["--scaling", "--scaling-views", "3,6"]):
+        res = CliRunner().invoke(main, [*base, *kind, "--split", str(split), "--out", str(tmp_path / "s2")])
+        assert res.exit_code == 2 and "--format and --split are for a grid sweep" in res.output
+        assert not (tmp_path / "s2").exists()
+
+
+def test_a_changed_split_file_changes_the_sweep_key(tmp_path: Path) -> None:
+    from repbench.bench.harness.job import MeasureOptions
+    from repbench.bench.sweeps.grid import config_key, config_of, make_spec
+    from repbench.core.registry import load_registry
+
+    cap = WRITERS["replica"](analytic_captures("box", views=6, width=32, height=24), tmp_path / "replica")
+    split = tmp_path / "split.json"
+    spec = make_spec(load_registry().get("point_cloud"), {"voxel_size": ["0.02"]}, {}, "smoke")
+    keys = []
+    for text in ('{"test": [1]}', '{"test": [2]}'):
+        split.write_text(text)
+        options = MeasureOptions.for_profile("smoke", None, capture_split=str(split))
+        keys.append(config_key(config_of(spec, cap, options)))
+    assert keys[0] != keys[1]

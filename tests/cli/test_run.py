@@ -211,7 +211,9 @@ def test_interrupted_run_exits_130_and_marks_the_run(
 
     monkeypatch.setattr(harness, "run_plugin", ctrl_c_on_the_second)
     out = tmp_path / "r"
-    res = _run("--captures", str(captures_dir), *FAST, "--plugin", "raise_map", "--out", str(out))
+    # one at a time: ball_map finishes before the Ctrl-C (two at once would stop it too)
+    args = ("--plugin", "raise_map", "--workers", "1", "--out", str(out))
+    res = _run("--captures", str(captures_dir), *FAST, *args)
     assert res.exit_code == 130
     assert f"interrupted: the finished rows are in {out}" in res.stderr
     info = json.loads((out / "run.json").read_text())
