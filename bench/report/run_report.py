@@ -34,7 +34,7 @@ from repbench.bench.report.paper import (
     image_size_text,
     paper_caveats,
 )
-from repbench.bench.report.tables import Cell, Link, markdown_table
+from repbench.bench.report.tables import Cell, Link, html_table, markdown_table
 from repbench.bench.results import (
     STATUS_NOT_APPLICABLE,
     STATUS_OK,
@@ -290,18 +290,6 @@ def format_table(rows: Sequence[ResultRow]) -> str:
         lines += [f"{r['name']} {not_applicable_text(r)}" for r in skipped]
         lines += [f"{r['name']} failed: {r.get('error')}" for r in failed]
     return "\n".join(lines)
-
-
-def _html_cell(cell: Cell) -> str:
-    if isinstance(cell, Link):
-        return f'<a href="{html.escape(cell.href)}">{html.escape(cell.text)}</a>'
-    return html.escape(cell)
-
-
-def _html_table(header: list[str], body: Sequence[Sequence[Cell]]) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    rows = "".join("<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in r) + "</tr>" for r in body)
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
 
 
 def result_tables(
@@ -816,7 +804,7 @@ def _paper_html(rows: Sequence[ResultRow], ctx: dict[str, Any]) -> list[str]:
     if ctx["caveats"]:
         parts.append(f'<p class="caveat" id="caveat">{esc(caveat_text(ctx["caveats"]))}</p>')
     parts += [
-        _html_table(*paper_comparison(rows, ctx["selected"])),
+        html_table(*paper_comparison(rows, ctx["selected"])),
         f"<p>{esc(_claims_intro(ctx['caveats']))}</p><ul>",
     ]
     parts += [f"<li>{esc(line)}</li>" for line in claims_lines(paper_claims(rows, ctx["selected"]))]
@@ -913,12 +901,12 @@ def render_html(
     elif view[1]:
         parts.append(f'<p id="view">No 3D view: {esc(view[1])}</p>')
     for title, table, note in result_tables(rows, ctx["ground_truth"]):
-        parts += [f"<h3>{esc(title)}</h3>", _html_table(*table), f"<p>{esc(note)}</p>"]
+        parts += [f"<h3>{esc(title)}</h3>", html_table(*table), f"<p>{esc(note)}</p>"]
     if ctx["per_view"] is not None:
-        parts += ["<h3>PSNR per held-out view (dB)</h3>", _html_table(*ctx["per_view"])]
+        parts += ["<h3>PSNR per held-out view (dB)</h3>", html_table(*ctx["per_view"])]
     if online.online_rows(rows):
         parts += ["<h2>Online mapping</h2>", f"<p>{esc(online.INTRO)}</p>"]
-        parts += [_html_table(*table) for table in online.section_tables(rows)]
+        parts += [html_table(*table) for table in online.section_tables(rows)]
     parts += _not_applicable_html(rows)
     failed = [r for r in rows if is_failure(r)]
     if failed:

@@ -1,7 +1,8 @@
-"""The Markdown table writer of the run and sweep reports, and the cells it takes."""
+"""The Markdown and HTML table writers of the reports, and the cells they take."""
 
 from __future__ import annotations
 
+import html
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -33,3 +34,17 @@ def markdown_table(header: Sequence[Cell], body: Sequence[Sequence[Cell]]) -> st
         return "| " + " | ".join(markdown_cell(c) for c in cells) + " |"
 
     return "\n".join([line(header), "|" + "---|" * len(header), *(line(r) for r in body)])
+
+
+def html_cell(cell: Cell) -> str:
+    """One cell as escaped HTML, a `Link` as an anchor."""
+    if isinstance(cell, Link):
+        return f'<a href="{html.escape(cell.href)}">{html.escape(cell.text)}</a>'
+    return html.escape(cell)
+
+
+def html_table(header: Sequence[Cell], body: Sequence[Sequence[Cell]]) -> str:
+    """An HTML table (thead and tbody), every cell escaped."""
+    head = "".join(f"<th>{html_cell(h)}</th>" for h in header)
+    rows = "".join("<tr>" + "".join(f"<td>{html_cell(c)}</td>" for c in r) + "</tr>" for r in body)
+    return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
