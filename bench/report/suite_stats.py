@@ -288,6 +288,11 @@ class SuiteStats:
     mean_ranks: dict[str, dict[str, MeanRank]]
     wtl: dict[str, dict[str, dict[str, tuple[int, int, int]]]]
 
+    def ranked_interval(self, case: str, plugin: str, key: str) -> Interval | None:
+        """The interval of a ranked cell (None when `plugin` has no rank on `case` and `key`)."""
+        cell = self.cells.get((case, plugin))
+        return cell.metrics[key] if cell is not None and cell.unranked(key) is None else None
+
 
 def case_ranks(cells: Mapping[str, Cell], metrics: Sequence[Metric]) -> dict[str, dict[str, Rank]]:
     """{metric key: {plugin: Rank}} of one case from its {plugin: Cell}."""
@@ -359,3 +364,31 @@ def aggregate(
         mean_ranks=mean_ranks(ranks, plugins, metrics),
         wtl=win_tie_loss(cells, case_names, plugins, metrics),
     )
+
+
+@dataclass(frozen=True)
+class SpreadPoint:
+    """One plugin in the size-against-quality figure: (first quartile, median, third
+    quartile) over cases of its per-case mean size (bytes) and mean quality (the metric's
+    unit), and the number of cases that had both."""
+
+    size: tuple[float, float, float]
+    quality: tuple[float, float, float]
+    cases: int
+
+
+def size_quality_points(stats: SuiteStats, key: str) -> dict[str, SpreadPoint]:
+    """{plugin: SpreadPoint} for quality metric `key`, over the cases where the plugin was
+    ranked on both size and `key`; plugins with no such case are left out."""
+    out = {}
+    for p in stats.plugins:
+        pairs = [
+            (stats.ranked_interval(c, p, "size_bytes"), stats.ranked_interval(c, p, key))
+            for c in stats.cases
+            if (c, p) in stats.cells
+        ]
+        both = [(s, q) for s, q in pairs if s is not None and q is not None]
+        if both:
+            sizes, quality = [s.mean for s, _ in both], [q.mean for _, q in both]
+            out[p] = SpreadPoint(quartiles(sizes), quartiles(quality), len(both))
+    return out
