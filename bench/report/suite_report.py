@@ -250,8 +250,10 @@ def head_blocks(
         ("neural budget", str(suite.get("budget") or "-")),
         *st.environment_facts(env),
     ]
+    intro = [Para([str(suite["description"])])] if suite.get("description") else []
     return [
         Heading(1, f"repbench suite: {suite.get('name', '?')}"),
+        *intro,
         Items([[f"{k}: {v}"] for k, v in facts]),
         Heading(2, "Verdict"),
         Items([[s] for s in st.verdict(stats)]),

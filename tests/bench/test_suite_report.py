@@ -241,3 +241,11 @@ def test_no_figure_without_sizes_and_the_old_one_removed(tmp_path: Path) -> None
     md = (tmp_path / "suite.md").read_text()
     assert "Size against quality" not in md and "no recipe given" in md
     assert "1 (n=1, no interval)" not in md and "1.00 (n=1, no interval)" in md
+
+
+def test_bad_cases_are_refused(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match=r"suite 'x': 'cases' must be a list, got dict"):
+        sr.write_suite_report(tmp_path / "out", {"name": "x", "cases": {}}, _rows())
+    with pytest.raises(InputError, match=r"suite 'x': case 1 has no text 'name'"):
+        sr.write_suite_report(tmp_path / "out", {"name": "x", "cases": [{"name": "mug"}, {}]}, _rows())
+    assert not (tmp_path / "out").exists()

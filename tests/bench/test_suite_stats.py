@@ -195,3 +195,19 @@ def test_partial_seeds_and_undeclared_rows() -> None:
     empty = ss.aggregate([("duck", ["p", "q"], 3)], [])
     assert empty.cells[("duck", "q")].state == "not_run"
     assert empty.ranks["duck"]["psnr"] == {}
+
+
+def test_size_quality_points_are_quartiles_over_ranked_cases() -> None:
+    cases = [(c, ["p", "q"], 1) for c in ("a", "b", "c", "d")]
+    rows = []
+    for i, case in enumerate(("a", "b", "c", "d")):
+        rows.append(_row(case, "p", 0, size_bytes=100 * (i + 1), fscore=0.5 + 0.1 * i))
+        # q has a size everywhere but an F-score on two cases only: those two count
+        rows.append(_row(case, "q", 0, size_bytes=1000, **({"fscore": 0.9} if i < 2 else {})))
+    st = ss.aggregate(cases, rows)
+    pts = ss.size_quality_points(st, "fscore")
+    assert pts["p"].cases == 4
+    assert pts["p"].size == pytest.approx(tuple(np.percentile([100, 200, 300, 400], [25, 50, 75])))
+    assert pts["p"].quality == pytest.approx(tuple(np.percentile([0.5, 0.6, 0.7, 0.8], [25, 50, 75])))
+    assert pts["q"].cases == 2 and pts["q"].quality == pytest.approx((0.9, 0.9, 0.9))
+    assert ss.size_quality_points(st, "psnr") == {}
