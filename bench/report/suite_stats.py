@@ -166,7 +166,7 @@ def rank_cells(cells: Mapping[str, Interval], higher_better: bool) -> dict[str, 
 
 def compare(a: Interval, b: Interval, higher_better: bool) -> int:
     """+1 when a beats b (no overlap, better mean), -1 when b beats a, 0 for a tie."""
-    if overlap(a, b) or a.mean == b.mean:
+    if overlap(a, b):  # equal means always overlap
         return 0
     return 1 if (a.mean > b.mean) == higher_better else -1
 
