@@ -208,8 +208,7 @@ def feed(
     rep.begin(stream_header(captures))
     probe = captures.bounds.mean(axis=0, keepdims=True)  # (1, 3): one point in the scene
     integrated: list[int] = []
-    mapper = 0.0
-    k = 0
+    mapper, k = 0.0, 0
     while k < len(order):
         if options.clock == "realtime":
             mapper = max(mapper, float(arrival[k]))  # idle until the next frame arrives
@@ -217,9 +216,7 @@ def feed(
         view = int(order[k])
         frame = frame_at(captures, view, float(stamps[view]) if stamps is not None else float(arrival[k]))
         start = mapper
-        wall0, cpu0 = timer(), cpu_seconds()
-        rep.integrate(frame)
-        latency, cpu = timer() - wall0, cpu_seconds() - cpu0
+        latency, cpu = _timed_integrate(rep, frame, timer)
         mapper = start + latency
         integrated.append(view)
         n, last = len(integrated), k == len(order) - 1
@@ -227,21 +224,26 @@ def feed(
         # a map may defer work to its next question (a Poisson solve, a mesh extraction): the
         # first query after the frames since the last checkpoint pays it, and is timed first
         ready_s = _first_query_s(rep, probe, timer) if at_checkpoint else None
-        read_size = size is not None and (n % options.size_every == 0 or last)
-        bytes_now = size() if read_size and size is not None else None
+        bytes_now = size() if size is not None and (n % options.size_every == 0 or last) else None
         result.frames.append(
             FrameRecord(view, float(arrival[k]), start, latency, cpu, rss_bytes(), bytes_now)
         )
         if at_checkpoint and checkpoint is not None:
-            scores = checkpoint(rep, list(integrated))
             mark = {"frames": n, "mapper_s": mapper, "arrival_s": float(arrival[k]), "ready_s": ready_s}
-            result.checkpoints.append({**mark, **scores})
+            result.checkpoints.append({**mark, **checkpoint(rep, list(integrated))})
         k += 1
         if progress is not None:
             progress(k, len(order))
     if checkpoint is not None and not integrated:
         result.checkpoints.append({"frames": 0, "mapper_s": 0.0, "arrival_s": 0.0, **checkpoint(rep, [])})
     return result
+
+
+def _timed_integrate(rep: Incremental, frame: Any, timer: Callable[[], float]) -> tuple[float, float]:
+    """`rep.integrate(frame)`; returns its (wall seconds by `timer`, CPU seconds of this process)."""
+    wall0, cpu0 = timer(), cpu_seconds()
+    rep.integrate(frame)
+    return timer() - wall0, cpu_seconds() - cpu0
 
 
 def rss_bytes() -> int:

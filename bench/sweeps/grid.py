@@ -287,6 +287,15 @@ def default_out(spec: SweepSpec, key: str) -> Path:
 
 
 # ----------------------------------------------------------------------------- running
+def read_captures(captures_dir: Path, options: Any, memory_limit_bytes: int | None) -> Any:
+    """The capture set as the runs will read it (`options`' format and split), read by this
+    parent under the runs' memory limit; raises InputError for a bad folder."""
+    from repbench.datasets.formats import load_captures
+
+    with memory_capped(memory_limit_bytes, str(captures_dir)):
+        return load_captures(captures_dir, options.capture_format, options.capture_split)
+
+
 def run_sweep(
     spec: SweepSpec,
     captures_dir: Path,
@@ -326,12 +335,8 @@ def run_sweep(
             another sweep running in the folder, Ray missing.
         SweepInterrupted: on KeyboardInterrupt, after saving what finished.
     """
-    from repbench.datasets.formats import load_captures
-
     captures_dir = Path(captures_dir).resolve()
-    with memory_capped(memory_limit_bytes, str(captures_dir)):  # the parent under the runs' limit
-        # validate before making the folder
-        captures = load_captures(captures_dir, options.capture_format, options.capture_split)
+    captures = read_captures(captures_dir, options, memory_limit_bytes)  # before making the folder
     config = config_of(spec, captures_dir, options)
     key = config_key(config)
     folder = SweepFolder(out if out is not None else default_out(spec, key))

@@ -217,12 +217,8 @@ def open_run(
         source.notes.append("no cameras or ground truth: run.json names no capture folder (pass --captures)")
     bounds = source.captures.bounds if source.captures is not None else None
 
-    names = list(by_name)
-    if folder.maps_dir.is_dir():
-        stems = {p.name.split(".", 1)[0] for p in folder.maps_dir.iterdir() if p.is_file()}
-        names += sorted(s for s in stems if s and s not in by_name and not s.startswith("."))
     registry = core_registry.load_registry()
-    for name in names:
+    for name in _map_names(folder, by_name):
         row = by_name.get(name)
         path = _map_file(folder, row, name)
         if path is None:
@@ -251,6 +247,15 @@ def open_run(
             "map file with --plugin"
         )
     return _finish(source, rows)
+
+
+def _map_names(folder: RunFolder, by_name: Mapping[str, Any]) -> list[str]:
+    """The plugins to show: every row's, then the stems of maps/ files that have no row."""
+    names = list(by_name)
+    if folder.maps_dir.is_dir():
+        stems = {p.name.split(".", 1)[0] for p in folder.maps_dir.iterdir() if p.is_file()}
+        names += sorted(s for s in stems if s and s not in by_name and not s.startswith("."))
+    return names
 
 
 def open_captures(path: Path) -> ViewSource:
