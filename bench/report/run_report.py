@@ -34,7 +34,7 @@ from repbench.bench.report.paper import (
     image_size_text,
     paper_caveats,
 )
-from repbench.bench.report.tables import Cell, Link, html_table, markdown_table
+from repbench.bench.report.tables import PAGE_CSS, Cell, Link, html_table, markdown_table
 from repbench.bench.results import (
     STATUS_NOT_APPLICABLE,
     STATUS_OK,
@@ -866,16 +866,15 @@ def render_markdown(
     return "\n".join(out)
 
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
-table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:.9em}
-th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
-th{background:#f0f0f0} td{white-space:nowrap} td:first-child,th:first-child{text-align:left}
-img{max-width:100%;border:1px solid #eee} .failed{color:#b00}
+_CSS = (
+    PAGE_CSS
+    + """
+.failed{color:#b00}
 .warning{border:2px solid #b00;background:#fff3f3;padding:.6em 1em;font-weight:bold}
 .caveat{border-left:4px solid #c80;background:#fff8e8;padding:.4em 1em}
 dt{font-weight:bold;float:left;clear:left;width:11em} dd{margin-left:12em}
 """
+)
 
 
 def render_html(

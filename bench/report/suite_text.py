@@ -16,7 +16,7 @@ from typing import Any
 from repbench.bench.report import suite_stats as ss
 from repbench.bench.report.suite_stats import Cell as StatsCell
 from repbench.bench.report.suite_stats import Interval, Metric, SuiteStats
-from repbench.bench.report.tables import Cell, Link, html_table, markdown_cell, markdown_table
+from repbench.bench.report.tables import PAGE_CSS, Cell, Link, html_table, markdown_cell, markdown_table
 
 
 @dataclass(frozen=True)
@@ -285,13 +285,7 @@ def to_markdown(blocks: Sequence[Block]) -> str:
     return "\n".join(out)
 
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
-table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:.9em}
-th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
-th{background:#f0f0f0} td{white-space:nowrap} td:first-child,th:first-child{text-align:left}
-img{max-width:100%;border:1px solid #eee}
-"""
+_CSS = PAGE_CSS
 
 
 def to_html(blocks: Sequence[Block], title: str) -> str:

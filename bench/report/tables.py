@@ -17,6 +17,15 @@ class Link:
 
 Cell = str | Link
 
+# the style every report page starts from (tables, images); a page adds its own classes
+PAGE_CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
+table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:.9em}
+th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
+th{background:#f0f0f0} td{white-space:nowrap} td:first-child,th:first-child{text-align:left}
+img{max-width:100%;border:1px solid #eee}
+"""
+
 
 def markdown_cell(cell: Cell) -> str:
     """One cell as Markdown: pipes escaped, line breaks folded, a `Link` as [text](href)."""
