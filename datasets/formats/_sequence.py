@@ -1,5 +1,6 @@
 """What the RGB-D sequence layouts (TUM, Replica, ScanNet) share: recorded frames in path order,
-depth PNGs of a fixed scale, OpenCV camera axes, no object masks and no ground truth.
+depth PNGs of a fixed scale, OpenCV camera axes, no object masks, and no ground truth unless
+a reference mesh is in the folder (`reference_mesh`).
 
 A reader lists its frames (`Frame`: the RGB and depth files, the camera-to-world pose, the
 line of the listing file that named them) and `sequence_captures` turns them into a
@@ -19,6 +20,9 @@ line of the listing file that named them) and `sequence_captures` turns them int
   of frame names, or a stride that reads every s-th frame of a long sequence), else every
   k-th frame is held out (`repbench.core.poses.interval_split`, as the camera paths of
   `repbench capture`), recorded in `metadata["split"]` (`frame_split`).
+- ground truth: from the folder's reference mesh when it has one (Replica's `<scene>_mesh.ply`,
+  ScanNet's `<scan>_vh_clean_2.ply`, or `reference_mesh.ply`: `reference_mesh`), recorded as
+  `metadata["reference_mesh"]`; else none, and the geometry metrics are "not available".
 - near/far from the finite depth (0.9 x the nearest, 1.1 x the farthest), bounds the box of
   every unprojected depth pixel padded by 5% of its largest side.
 """
@@ -41,6 +45,7 @@ from repbench.core.captures import CaptureSet
 from repbench.core.errors import CaptureError
 from repbench.core.poses import interval_split
 from repbench.datasets.formats._common import MAX_TOTAL_PIXELS, MAX_VIEWS, read_image, read_object
+from repbench.datasets.formats.reference_mesh import find_reference_mesh, reference_ground_truth
 from repbench.datasets.safe_read import require_regular
 
 #: camera-to-world in OpenCV axes times this is the same camera in OpenGL axes (and back)
@@ -218,6 +223,11 @@ def sequence_captures(
         depth[i] = read_depth_png(fr.depth, fr.where, (h, w), depth_scale)
     cams = [intrinsics.camera(w, h, fr.c2w_gl) for fr in frames]
     near, far = depth_near_far(depth, listing)
+    bounds = depth_bounds(cams, depth)
+    reference = find_reference_mesh(folder)
+    gt = None if reference is None else reference_ground_truth(reference, cams, bounds)
+    if reference is not None:
+        metadata = dict(metadata, reference_mesh=reference.name)
     times = [fr.timestamp for fr in frames]
     timestamps = None
     if all(t is not None for t in times):
@@ -230,12 +240,12 @@ def sequence_captures(
         cameras=cams,
         near=near,
         far=far,
-        bounds=depth_bounds(cams, depth),
+        bounds=bounds,
         # what a map shows where it holds nothing: white, as in repbench's own captures
         background=np.ones(3, np.float32),
         train=chosen.train,
         test=chosen.test,
-        ground_truth=None,
+        ground_truth=gt,
         metadata=dict(
             metadata, source=str(folder), has_masks=False, depth_scale=depth_scale, split=chosen.record
         ),

@@ -59,7 +59,8 @@ def _gt_points(path: Path) -> NDArray[np.float32]:
     return pts.astype(np.float32)
 
 
-def _gt_mesh(path: Path) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+def read_gt_mesh(path: Path) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
+    """(V, 3) float64 vertices and (F, 3) int64 faces of a PLY triangle mesh, bounded by its size."""
     import trimesh
 
     ply_element_counts(path)  # bounds what trimesh allocates by the file's size
@@ -101,7 +102,7 @@ def _gt_occupancy(path: Path) -> tuple[NDArray[np.bool_], NDArray[np.float64], f
 
 
 def load_ground_truth(folder: Path, spec: Any, where: Path) -> GroundTruth:
-    vertices, faces = _gt_mesh(_gt_path(folder, spec, "mesh", where))
+    vertices, faces = read_gt_mesh(_gt_path(folder, spec, "mesh", where))
     pts = _gt_points(_gt_path(folder, spec, "surface_points", where))
     occ, origin, voxel = _gt_occupancy(_gt_path(folder, spec, "occupancy", where))
     visible = (
