@@ -3,7 +3,7 @@
 For each mesh (default: pybullet_data's soccer ball, 9,048 faces, not watertight but closed as a
 chain, and the mug, 864 faces with 24 boundary edges), the query points are the centres of a
 cubic grid over the mesh's box padded by 5% (as a capture's occupancy grid), kept inside the
-box (as `_mesh_inside` does). Both functions run on the same `--grid`^3 centres, alternating,
+box (as `mesh_inside` does). Both functions run on the same `--grid`^3 centres, alternating,
 `--repeats` times; the fast one also runs on the capture's 64^3 grid. Reports the median wall
 and CPU seconds of each, their ratio, and that the labels are equal. Writes
 `ground_truth_winding.json` to `--out`.

@@ -178,14 +178,14 @@ def _make_part(
             raise InputError(f"mesh file {name!r} has no triangles")
         mesh.apply_scale(np.asarray(d[:3], np.float64))  # meshScale, per axis
         mesh.apply_transform(world)
-        return Part(mesh, _mesh_inside(mesh), "mesh", rgba)
+        return Part(mesh, mesh_inside(mesh), "mesh", rgba)
     else:  # planes and unknown types have no finite solid
         return None
     mesh.apply_transform(world)
     return Part(mesh, _local_inside(world, test), kind, rgba)
 
 
-def _mesh_inside(mesh: Any) -> InsideFn:
+def mesh_inside(mesh: Any) -> InsideFn:
     """Inside test of a triangle mesh.
 
     Closed meshes use Open3D's ray parity (three rays, majority vote, robust to hitting an edge).

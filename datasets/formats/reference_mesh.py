@@ -84,7 +84,7 @@ def reference_ground_truth(
     """
     import trimesh
 
-    from repbench.datasets.ground_truth import _mesh_inside as mesh_inside
+    from repbench.datasets.ground_truth import mesh_inside
 
     vertices, faces = read_gt_mesh(path)
     rng = np.random.default_rng(seed)

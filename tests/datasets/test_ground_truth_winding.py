@@ -9,7 +9,7 @@ import pytest
 from numpy.typing import NDArray
 
 from repbench.datasets import winding
-from repbench.datasets.ground_truth import _mesh_inside
+from repbench.datasets.ground_truth import mesh_inside
 from repbench.datasets.winding import boundary_edges, ray_crossings, winding_inside, winding_number
 
 
@@ -129,7 +129,7 @@ def test_mesh_part_inside_test_uses_the_same_labels() -> None:
     pts = _lattice((-1.2, -1.1, -1.2), (1.1, 1.2, 1.3), (15, 13, 11))
     lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
     expect = (winding_number(pts, np.asarray(mesh.triangles)) > 0.5) & ((pts >= lo) & (pts <= hi)).all(1)
-    assert np.array_equal(_mesh_inside(mesh)(pts), expect)
+    assert np.array_equal(mesh_inside(mesh)(pts), expect)
 
 
 def test_points_taken_in_small_chunks_give_the_same_crossings(monkeypatch: pytest.MonkeyPatch) -> None:
