@@ -34,7 +34,7 @@ from repbench.bench.report.paper import (
     image_size_text,
     paper_caveats,
 )
-from repbench.bench.report.tables import Cell, Link, markdown_table
+from repbench.bench.report.tables import PAGE_CSS, Cell, Link, html_table, markdown_table
 from repbench.bench.results import (
     STATUS_NOT_APPLICABLE,
     STATUS_OK,
@@ -290,18 +290,6 @@ def format_table(rows: Sequence[ResultRow]) -> str:
         lines += [f"{r['name']} {not_applicable_text(r)}" for r in skipped]
         lines += [f"{r['name']} failed: {r.get('error')}" for r in failed]
     return "\n".join(lines)
-
-
-def _html_cell(cell: Cell) -> str:
-    if isinstance(cell, Link):
-        return f'<a href="{html.escape(cell.href)}">{html.escape(cell.text)}</a>'
-    return html.escape(cell)
-
-
-def _html_table(header: list[str], body: Sequence[Sequence[Cell]]) -> str:
-    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
-    rows = "".join("<tr>" + "".join(f"<td>{_html_cell(c)}</td>" for c in r) + "</tr>" for r in body)
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>"
 
 
 def result_tables(
@@ -728,6 +716,13 @@ FIGURE_TITLES = {
 
 
 # ----------------------------------------------------------------------------- documents
+def _workers_text(workers: Any) -> str:
+    """How many plugins built at once (run.json "workers"; older runs: one)."""
+    if not isinstance(workers, int) or workers <= 1:
+        return "1 (each plugin measured alone)"
+    return f"{workers} (each in its own process; its timings shared the machine with another build)"
+
+
 def _context(folder: RunFolder) -> dict[str, Any]:
     info = folder.read_run_info()
     env = folder.read_environment()
@@ -745,6 +740,7 @@ def _context(folder: RunFolder) -> dict[str, Any]:
             f"of {image_size_text(caps.get('image_size'))}, {len(caps.get('test', []))} held out)",
         ),
         ("profile", str(info.get("profile", "?"))),
+        ("plugins at once", _workers_text(info.get("workers"))),
         (
             "machine",
             f"{env.get('cpu', '?')}, {env.get('usable_cpus', '?')} CPUs, "
@@ -816,7 +812,7 @@ def _paper_html(rows: Sequence[ResultRow], ctx: dict[str, Any]) -> list[str]:
     if ctx["caveats"]:
         parts.append(f'<p class="caveat" id="caveat">{esc(caveat_text(ctx["caveats"]))}</p>')
     parts += [
-        _html_table(*paper_comparison(rows, ctx["selected"])),
+        html_table(*paper_comparison(rows, ctx["selected"])),
         f"<p>{esc(_claims_intro(ctx['caveats']))}</p><ul>",
     ]
     parts += [f"<li>{esc(line)}</li>" for line in claims_lines(paper_claims(rows, ctx["selected"]))]
@@ -870,16 +866,15 @@ def render_markdown(
     return "\n".join(out)
 
 
-_CSS = """
-body{font-family:system-ui,-apple-system,Segoe UI,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
-table{border-collapse:collapse;margin:.5em 0 1.5em;font-size:.9em}
-th,td{border:1px solid #ccc;padding:.3em .6em;text-align:right}
-th{background:#f0f0f0} td{white-space:nowrap} td:first-child,th:first-child{text-align:left}
-img{max-width:100%;border:1px solid #eee} .failed{color:#b00}
+_CSS = (
+    PAGE_CSS
+    + """
+.failed{color:#b00}
 .warning{border:2px solid #b00;background:#fff3f3;padding:.6em 1em;font-weight:bold}
 .caveat{border-left:4px solid #c80;background:#fff8e8;padding:.4em 1em}
 dt{font-weight:bold;float:left;clear:left;width:11em} dd{margin-left:12em}
 """
+)
 
 
 def render_html(
@@ -913,12 +908,12 @@ def render_html(
     elif view[1]:
         parts.append(f'<p id="view">No 3D view: {esc(view[1])}</p>')
     for title, table, note in result_tables(rows, ctx["ground_truth"]):
-        parts += [f"<h3>{esc(title)}</h3>", _html_table(*table), f"<p>{esc(note)}</p>"]
+        parts += [f"<h3>{esc(title)}</h3>", html_table(*table), f"<p>{esc(note)}</p>"]
     if ctx["per_view"] is not None:
-        parts += ["<h3>PSNR per held-out view (dB)</h3>", _html_table(*ctx["per_view"])]
+        parts += ["<h3>PSNR per held-out view (dB)</h3>", html_table(*ctx["per_view"])]
     if online.online_rows(rows):
         parts += ["<h2>Online mapping</h2>", f"<p>{esc(online.INTRO)}</p>"]
-        parts += [_html_table(*table) for table in online.section_tables(rows)]
+        parts += [html_table(*table) for table in online.section_tables(rows)]
     parts += _not_applicable_html(rows)
     failed = [r for r in rows if is_failure(r)]
     if failed:
