@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch.autograd.function import once_differentiable
 
 from repbench.core.camera import Camera
 from repbench.plugins.gaussian_splats.gaussians import Gaussians, covariances, eval_sh_split
@@ -251,8 +252,8 @@ class _Composite(torch.autograd.Function):
     backward is, for the pixel's upstream gradients g (4,) and g_T:
     dL/dalpha_k = T_k g.f_k - (sum_{j>k} w_j g.f_j + g_T T_final) / (1 - alpha_k),
     dL/df_k = w_k g; then through alpha = min(0.99, o exp(-power)) to u, v, a, b, c and o,
-    and one index_add of the pairs' (M, 10) gradients onto the Gaussians. Pairs past a
-    pixel's stop (not live) get none, as in the forward they add nothing.
+    and the pairs' 10 gradient columns summed onto their Gaussians. Pairs past a pixel's stop
+    (not live) get none, as in the forward they add nothing. Not twice differentiable.
     """
 
     @staticmethod
@@ -291,6 +292,7 @@ class _Composite(torch.autograd.Function):
         return sums, t_final
 
     @staticmethod
+    @once_differentiable
     def backward(ctx: Any, g_sums: torch.Tensor, g_t: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         f, gid, pix, dx, dy, gauss, raw, alpha, t_front, w, live, ends, t_final = ctx.saved_tensors
         gp = g_sums.index_select(0, pix)
