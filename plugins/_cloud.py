@@ -245,9 +245,14 @@ def cloud_from_views(captures: CaptureSet) -> CloudData:
 
 
 def has_depth(captures: CaptureSet) -> bool:
-    """Whether some train view has a finite, positive depth pixel."""
-    d = captures.train_set().depth
-    return bool((np.isfinite(d) & (d > 0)).any())
+    """Whether some train view has a finite, positive depth pixel.
+
+    Checked view by view on the capture's own arrays: `train_set()` would copy every train
+    view (the whole input again, 8 bytes a pixel) and the test on all of them at once would
+    hold three (N, H, W) temporaries; a build must not need that much more than its input.
+    """
+    d = captures.depth
+    return any(bool((np.isfinite(d[i]) & (d[i] > 0)).any()) for i in captures.train)
 
 
 def build_cloud(captures: CaptureSet, voxel_size: float, nb_neighbors: int, std_ratio: float) -> CloudData:

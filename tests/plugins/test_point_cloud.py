@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import tracemalloc
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -12,8 +14,9 @@ from scipy.spatial import cKDTree
 from repbench.core.analytic import analytic_captures, analytic_ground_truth
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError
-from repbench.plugins._cloud import cloud_from_views
+from repbench.plugins._cloud import cloud_from_views, has_depth
 from repbench.plugins.point_cloud import PointCloud
+from repbench.plugins.poisson_mesh import PoissonMesh
 
 VOXEL = 0.05
 RADIUS = 0.5  # the sphere's radius in metres
@@ -211,3 +214,35 @@ def test_build_is_deterministic_and_surface_points_seeded(sphere: CaptureSet) ->
     np.testing.assert_array_equal(a.surface_points(100), b.surface_points(100))
     pts = a.surface_points(3 * len(a.points))  # more than stored: drawn with replacement
     assert pts.dtype == np.float32 and np.isin(pts.view("V12"), a.points.view("V12")).all()
+
+
+def _traced_peak(fn: Callable[[], object]) -> int:
+    """Peak bytes that NumPy and Python allocated while `fn` ran (tracemalloc)."""
+    tracemalloc.start()
+    try:
+        fn()
+        return tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+
+
+def test_depth_check_copies_no_views() -> None:
+    """The no-depth check reads one view at a time: no copy of the train views."""
+    caps = analytic_captures("sphere", size=RADIUS, views=24, width=40, height=30)
+    peak = _traced_peak(lambda: has_depth(caps))
+    assert peak < 2 * caps.depth[0].nbytes, peak
+
+
+@pytest.mark.parametrize("cls", [PointCloud, PoissonMesh], ids=["point_cloud", "poisson_mesh"])
+def test_build_memory_does_not_grow_with_the_views(cls: type[PointCloud] | type[PoissonMesh]) -> None:
+    """Twice the views of the same sphere: the build's peak grows by far less than the input.
+
+    The views are merged one at a time into per-voxel sums, so the peak is the voxels (the
+    same sphere) and one view's samples, not a copy of the input (8 bytes a pixel).
+    """
+    peaks, inputs = [], []
+    for views in (24, 48):
+        caps = analytic_captures("sphere", size=RADIUS, views=views, width=80, height=60)
+        inputs.append(caps.rgb.nbytes + caps.depth.nbytes + caps.mask.nbytes)
+        peaks.append(_traced_peak(lambda c=caps: cls(cls.Params(voxel_size=VOXEL)).build(c)))
+    assert peaks[1] - peaks[0] < 0.25 * (inputs[1] - inputs[0]), (peaks, inputs)
