@@ -161,6 +161,12 @@ _PATH_OPTIONS = (
 )
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
+@click.option(
+    "--workers",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Render processes (the same files whatever the number)  [default: the CPUs this process may use; 1 under 4 megapixels in all]",
+)
 @input_errors_exit_2
 def capture_cmd(
     out: Path,
@@ -177,6 +183,7 @@ def capture_cmd(
     fmt: str,
     force: bool,
     as_json: bool,
+    workers: int | None,
     **path_options: Any,
 ) -> None:
     """Render a capture set of an object or a scene with PyBullet (headless TinyRenderer) into OUT.
@@ -207,7 +214,7 @@ def capture_cmd(
         seed=seed,
         **path_options,
     )
-    _write_locked(out, force, lambda: _capture(out, opts, fmt, as_json))
+    _write_locked(out, force, lambda: _capture(out, opts, fmt, as_json, workers))
 
 
 def _capture_options(obj: str | None, scene: str | None, noise: str, **fields: Any) -> Any:
@@ -243,9 +250,9 @@ def _write_locked(out: Path, force: bool, write: Callable[[], None]) -> None:
         sys.exit(EXIT_INTERRUPTED)
 
 
-def _capture(out: Path, opts: Any, fmt: str, as_json: bool) -> None:
-    """Render `opts` (`CaptureOptions`) and save the capture in `out` in the layout `fmt`
-    (`capture_cmd` holds the folder's lock around it)."""
+def _capture(out: Path, opts: Any, fmt: str, as_json: bool, workers: int | None = None) -> None:
+    """Render `opts` (`CaptureOptions`) with `workers` processes (None: one per CPU) and save
+    the capture in `out` in the layout `fmt` (`capture_cmd` holds the folder's lock around it)."""
     from tqdm import tqdm
 
     from repbench.datasets.formats import WRITERS, save_captures
@@ -261,7 +268,7 @@ def _capture(out: Path, opts: Any, fmt: str, as_json: bool) -> None:
             bar.total = total  # the extrapolation views are rendered after the path's
             bar.update(done - bar.n)
 
-        captures = generate_captures(opts, progress=step)
+        captures = generate_captures(opts, progress=step, workers=workers)
     try:
         # atomic: on any error the temporary folder is removed
         WRITERS.get(fmt, save_captures)(captures, out)

@@ -46,7 +46,7 @@ def capture_key(opts: CaptureOptions) -> str:
     return hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
-def cached_capture_dir(object_name: str = "r2d2.urdf", **options: Any) -> Path:
+def cached_capture_dir(object_name: str = "r2d2.urdf", *, workers: int | None = None, **options: Any) -> Path:
     """The capture folder for these generator options, generated now if absent.
 
     `options` are CaptureOptions fields (`scene="tabletop"` for a scene). The folder name
@@ -54,6 +54,8 @@ def cached_capture_dir(object_name: str = "r2d2.urdf", **options: Any) -> Path:
     new set. A lock file beside the folder (`filelock`) makes a
     second process that asks for the same set at the same time wait for the first and reuse
     its folder, instead of generating it again and replacing it under the first's readers.
+    `workers`: render processes (`generate_captures`; None: its default, one per CPU),
+    which do not change the files and so are not part of the key.
     """
     from filelock import FileLock
 
@@ -69,7 +71,7 @@ def cached_capture_dir(object_name: str = "r2d2.urdf", **options: Any) -> Path:
     folder.parent.mkdir(parents=True, exist_ok=True)
     with FileLock(str(folder.parent / f".{folder.name}.lock"), timeout=LOCK_TIMEOUT_S):
         if not (folder / TRANSFORMS).is_file():  # another process may have made it meanwhile
-            save_captures(generate_captures(opts), folder)
+            save_captures(generate_captures(opts, workers=workers), folder)
     return folder
 
 

@@ -20,10 +20,11 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -36,9 +37,18 @@ from repbench.core.visibility import visible_points
 from repbench.datasets.formats import MAX_GT_GRID as formats_MAX_GT_GRID
 from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEWS
 from repbench.datasets.ground_truth import Part, body_parts, parts_ground_truth, parts_mesh, scene_parts
+from repbench.datasets.parallel_render import (
+    Subject,
+    ViewSpec,
+    can_start_workers,
+    default_workers,
+    render_parallel,
+)
 from repbench.datasets.paths import PATHS, CameraPath, PathOptions, PathScene, camera_path, is_room, path_kind
 from repbench.datasets.scenes import GROUND, MAX_COORD_M, OBJECT_PRESETS, Body, Scene, load_scene
 from repbench.datasets.sensor_noise import SensorNoise, apply_sensor_noise
+
+_T = TypeVar("_T")
 
 MESH_SUFFIXES = (".obj", ".stl", ".ply")
 # Bumped whenever the same options start to give other files (e.g. 2: ground-truth surface
@@ -411,7 +421,10 @@ def render_view(
 
 
 def generate_captures(
-    opts: CaptureOptions | None = None, progress: Callable[[int, int], None] | None = None
+    opts: CaptureOptions | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    *,
+    workers: int | None = None,
 ) -> CaptureSet:
     """Render the capture set that `opts` describes, with ground truth.
 
@@ -430,7 +443,13 @@ def generate_captures(
         opts: what to render (the paper's defaults if None). With `opts.noise`, the train
             views' rgb, depth and cameras are what that sensor would record; the held-out
             views, masks and ground truth stay exact.
-        progress: called as `progress(done, total)` after each rendered view.
+        progress: called as `progress(done, total)` after each rendered view (in view
+            order; with workers, a chunk's views at once when the chunk arrives).
+        workers: render processes (`parallel_render`); None: the CPUs this process may use
+            (`os.sched_getaffinity`; one below `PARALLEL_MIN_PIXELS` in all views), 1: every
+            view in this process. The files are the same
+            bytes whatever the number; with more than one, the ground truth is computed
+            while the workers render.
 
     Raises:
         InputError: a bad option or scene file (the message names it), or no view sees the
@@ -439,7 +458,9 @@ def generate_captures(
     opts = resolve_object_preset(opts or CaptureOptions())
     _check_options(opts)
     scene = load_scene(opts.scene) if opts.scene is not None else None
-    sim = _simulate(opts, scene, progress)
+    if workers is None:
+        workers = default_workers((opts.views + _num_extrapolation(opts)) * opts.width * opts.height)
+    sim = _simulate(opts, scene, progress, workers)
     train, test = _split(opts, sim.cpath)
     metadata = _metadata(opts, sim.object_path, sim.frame.radius, sim.api, sim.ground, sim.cpath)
     if scene is not None:
@@ -490,11 +511,11 @@ class _Simulated:
 
 
 def _simulate(
-    opts: CaptureOptions, scene: Scene | None, progress: Callable[[int, int], None] | None
+    opts: CaptureOptions, scene: Scene | None, progress: Callable[[int, int], None] | None, workers: int
 ) -> _Simulated:
-    """Load the subject into a PyBullet DIRECT client, plan the path, render every view and
-    make the ground truth (with the surface the path's cameras see); the client is closed
-    however this ends."""
+    """Load the subject into a PyBullet DIRECT client, plan the path, render every view (with
+    `workers` processes when more than one) and make the ground truth (with the surface the
+    path's cameras see); the client is closed however this ends."""
     import pybullet as p
     import pybullet_data
 
@@ -514,18 +535,68 @@ def _simulate(
                 Camera.from_fov(opts.fov_deg, opts.width, opts.height, c2w)
                 for c2w in np.concatenate([cpath.poses, cpath.extrapolation])
             ]
-            rgb, depth, mask = _render_views(client, bodies, cams, opts, frame, progress)
             bounds = _bounds(verts, scene)
-            gt = parts_ground_truth(parts, bounds, grid=opts.gt_grid, samples=opts.gt_samples, seed=opts.seed)
+            # what the robot saw; the extrapolation views are held out
+            truth = _Truth(parts, bounds, opts, cams[: len(cpath.poses)], ground)
+            workers = max(1, min(workers, len(cams))) if can_start_workers() else 1
+            if workers == 1:
+                rgb, depth, mask = _render_views(client, bodies, cams, opts, frame, progress)
+                gt = truth()
+            else:
+                subject = Subject((kind, path), scene, ground, body_poses(client))
+                render = partial(
+                    _render_views, client, bodies, cams, opts, frame, progress, (subject, workers)
+                )
+                (rgb, depth, mask), gt = _beside(render, truth)
             api = int(p.getAPIVersion(physicsClientId=client))
     finally:
         p.disconnect(physicsClientId=client)
-    path_cams = cams[: len(cpath.poses)]  # what the robot saw; the extrapolation views are held out
-    # plane.urdf lies at z = 0, under the object's lowest point: it hides what is beneath
-    gt.visible_points = visible_points(
-        gt.surface_points, gt.vertices, gt.faces, path_cams, ground_z=0.0 if ground else None
-    )
     return _Simulated(rgb, depth, mask, cams, frame, cpath, bounds, gt, api, positions, path, ground)
+
+
+@dataclass(frozen=True)
+class _Truth:
+    """The ground truth of the placed `parts` over `bounds` (2, 3) m with the options' grid,
+    samples and seed, its visible points seen from `cams` (the path's frames)."""
+
+    parts: list[Part]
+    bounds: NDArray[np.float64]
+    opts: CaptureOptions
+    cams: list[Camera]
+    ground: bool
+
+    def __call__(self) -> GroundTruth:
+        o = self.opts
+        gt = parts_ground_truth(self.parts, self.bounds, grid=o.gt_grid, samples=o.gt_samples, seed=o.seed)
+        # plane.urdf lies at z = 0, under the object's lowest point: it hides what is beneath
+        ground_z = 0.0 if self.ground else None
+        gt.visible_points = visible_points(
+            gt.surface_points, gt.vertices, gt.faces, self.cams, ground_z=ground_z
+        )
+        return gt
+
+
+def _beside(render: Callable[[], _T], truth: Callable[[], GroundTruth]) -> tuple[_T, GroundTruth]:
+    """`render()` here and `truth()` in a thread at the same time (the render waits on its
+    worker processes, so this process's core is free for the ground truth)."""
+    import threading
+
+    box: dict[str, Any] = {}
+
+    def run() -> None:
+        try:
+            box["gt"] = truth()
+        except BaseException as exc:  # re-raised below, in the caller's thread
+            box["error"] = exc
+
+    # a daemon: a render that fails or is interrupted does not wait for the ground truth
+    thread = threading.Thread(target=run, name="repbench-truth", daemon=True)
+    thread.start()
+    out = render()
+    thread.join()
+    if "error" in box:
+        raise box["error"]
+    return out, box["gt"]
 
 
 def _plan(
@@ -810,35 +881,84 @@ def _render_views(
     opts: CaptureOptions,
     frame: _Frame,
     progress: Callable[[int, int], None] | None,
+    parallel: tuple[Subject, int] | None = None,
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]]:
     """rgb (N, H, W, 3) uint8 (white sky), depth (N, H, W) float32 (NaN off the bodies) and the
-    mask (N, H, W) of every camera: the pixels whose segmentation id is one of `bodies` (the
-    object or the scene's bodies; never the ground plane, which is not among them).
+    mask (N, H, W) of every camera (`view_arrays`), rendered by `client` one view after the
+    other, or with `parallel` = (the subject, workers) by that many worker processes
+    (`parallel_render`; the same bytes).
 
     Raises:
         InputError: no view sees the object.
     """
     n, h, w = len(cams), opts.height, opts.width
-    rgb = np.empty((n, h, w, 3), np.uint8)
-    depth = np.empty((n, h, w), np.float32)
-    mask = np.empty((n, h, w), bool)
+    out = (np.empty((n, h, w, 3), np.uint8), np.empty((n, h, w), np.float32), np.empty((n, h, w), bool))
     clip = (min(RENDER_NEAR, frame.near / 2), max(RENDER_FAR, 2 * frame.far))
-    for i, cam in enumerate(cams):
-        img, z, seg = render_view(client, cam, opts.fov_deg, clip)
-        obj = np.isin(seg, bodies)
-        img[seg < 0] = 255  # white background where nothing is hit
-        rgb[i] = img
-        mask[i] = obj
-        depth[i] = np.where(obj, z, np.nan).astype(np.float32)
-        if progress is not None:
-            progress(i + 1, n)
-    if not mask.any():
+    if parallel is not None:
+        spec = ViewSpec(tuple(bodies), opts.fov_deg, clip)
+        render_parallel((reload_subject, parallel[0]), (view_arrays, spec), cams, parallel[1], out, progress)
+    else:
+        for i, cam in enumerate(cams):
+            out[0][i], out[1][i], out[2][i] = view_arrays(client, cam, bodies, opts.fov_deg, clip)
+            if progress is not None:
+                progress(i + 1, n)
+    if not out[2].any():
         what = f"scene={opts.scene!r}" if opts.scene is not None else f"object={opts.object!r}"
         raise InputError(
             f"capture option {what}: no view sees the object "
             f"(radius={frame.radius:.3f} m, fov_deg={opts.fov_deg}); all masks are empty"
         )
-    return rgb, depth, mask
+    return out
+
+
+def view_arrays(
+    client: int, cam: Camera, bodies: Sequence[int], fov_deg: float, clip: tuple[float, float]
+) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]]:
+    """One view as a capture stores it: rgb (H, W, 3) uint8 with a white sky, depth (H, W)
+    float32 metres (NaN off `bodies`) and the mask (H, W): the pixels whose segmentation id
+    is one of `bodies` (the object or the scene's bodies; never the ground plane)."""
+    img, z, seg = render_view(client, cam, fov_deg, clip)
+    obj = np.isin(seg, bodies)
+    img[seg < 0] = 255  # white background where nothing is hit
+    return img, np.where(obj, z, np.nan).astype(np.float32), obj
+
+
+def body_poses(client: int) -> tuple[tuple[int, tuple[float, ...], tuple[float, ...]], ...]:
+    """Every body of `client` as (id, base position (3,) m, quaternion xyzw (4,)), by id."""
+    import pybullet as p
+
+    out = []
+    for k in range(p.getNumBodies(physicsClientId=client)):
+        uid = int(p.getBodyUniqueId(k, physicsClientId=client))
+        pos, quat = p.getBasePositionAndOrientation(uid, physicsClientId=client)
+        out.append((uid, tuple(pos), tuple(quat)))
+    return tuple(sorted(out))
+
+
+def reload_subject(client: int, subject: Subject, tmp: Path) -> None:
+    """Load `subject`'s bodies into a fresh `client` in the order the capture loaded them
+    (so their ids, the segmentation values, are the same) and put each at its recorded
+    base pose: the simulator state the views are rendered from.
+
+    Raises:
+        RuntimeError: the bodies' ids differ from the recorded ones.
+    """
+    import pybullet as p
+    import pybullet_data
+
+    p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
+    if subject.scene is None:
+        _load_object(client, subject.obj[0], subject.obj[1], tmp)
+    else:
+        for i, body in enumerate(subject.scene.bodies):
+            _load_body(client, body, tmp / f"body_{i}.obj", f"{_scene_where(subject.scene)}: body {i}")
+    if subject.ground:
+        p.loadURDF("plane.urdf", useFixedBase=True, physicsClientId=client)
+    ids = [pose[0] for pose in body_poses(client)]
+    if ids != [pose[0] for pose in subject.poses]:
+        raise RuntimeError(f"render worker: body ids {ids}, expected {[q[0] for q in subject.poses]}")
+    for uid, pos, quat in subject.poses:
+        p.resetBasePositionAndOrientation(uid, pos, quat, physicsClientId=client)
 
 
 def _metadata(

@@ -112,7 +112,7 @@ def test_two_processes_share_one_cache_generation(
     monkeypatch.setenv("REPBENCH_CACHE", str(tmp_path))
     calls: list[int] = []
 
-    def slow_generate(opts: Any) -> CaptureSet:
+    def slow_generate(opts: Any, **kwargs: Any) -> CaptureSet:  # kwargs: the render workers
         calls.append(1)
         time.sleep(0.5)  # widens the window in which an unlocked second caller would also start
         return box_captures
@@ -175,7 +175,7 @@ def test_two_real_processes_generate_the_cache_once(tmp_path: Path) -> None:
         "from repbench.core.analytic import analytic_captures\n"
         "import repbench.datasets.pybullet_capture as pc\n"
         "from repbench.datasets import cache\n"
-        "def fake(opts):\n"
+        "def fake(opts, **kwargs):\n"
         f"    open({str(tmp_path / 'calls.log')!r}, 'a').write('x')\n"
         "    time.sleep(1.0)\n"
         "    return analytic_captures('box', views=4, width=8, height=8)\n"
