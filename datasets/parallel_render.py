@@ -132,7 +132,9 @@ def _context() -> multiprocessing.context.BaseContext:
     if "forkserver" not in multiprocessing.get_all_start_methods():
         return multiprocessing.get_context("spawn")
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload([__name__, "repbench.datasets.pybullet_capture", "pybullet"])
+    # "__main__" too: each worker runs the caller's main file again unless the server has
+    # (a command line's imports, once instead of once per worker)
+    ctx.set_forkserver_preload(["__main__", __name__, "repbench.datasets.pybullet_capture", "pybullet"])
     return ctx
 
 

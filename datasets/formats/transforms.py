@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -88,6 +89,13 @@ def _frame_doc(captures: CaptureSet, i: int, stem: str) -> dict[str, Any]:
     return frame
 
 
+def _cpus() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not on Linux
+        return max(1, os.cpu_count() or 1)
+
+
 def _write_view(captures: CaptureSet, i: int, tmp: Path, stem: str) -> None:
     from PIL import Image
 
@@ -111,11 +119,12 @@ def save_captures(captures: CaptureSet, folder: str | os.PathLike[str]) -> Path:
     with atomic_dir(folder) as tmp:
         for sub in ("images", "masks", "depth"):
             (tmp / sub).mkdir()
-        frames = []
-        for i in range(captures.num_views):
-            stem = f"frame_{i:05d}"
-            _write_view(captures, i, tmp, stem)
-            frames.append(_frame_doc(captures, i, stem))
+        stems = [f"frame_{i:05d}" for i in range(captures.num_views)]
+        # Pillow encodes a PNG into a file without the GIL: the views are written by one
+        # thread per CPU (the same bytes; the first error is raised)
+        with ThreadPoolExecutor(_cpus()) as pool:
+            list(pool.map(lambda i: _write_view(captures, i, tmp, stems[i]), range(captures.num_views)))
+        frames = [_frame_doc(captures, i, stem) for i, stem in enumerate(stems)]
         test_names = [frames[i]["file_path"] for i in captures.test]
         doc: dict[str, Any] = {
             "camera_model": "OPENCV",
