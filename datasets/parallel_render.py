@@ -1,6 +1,6 @@
 """A capture's views rendered by worker processes, each with its own PyBullet DIRECT client.
 
-TinyRenderer is single-threaded, so `render_parallel` splits the views into contiguous chunks
+TinyRenderer is single-threaded, so `RenderPool.render` splits the views into contiguous chunks
 that `workers` processes render at once. A PyBullet client cannot cross a fork, so the
 workers come from a fork server (a fresh interpreter with no client and no threads of the
 caller; "spawn" where there is none: `_context`; a script that calls `generate_captures` at
@@ -18,6 +18,7 @@ import math
 import multiprocessing
 import os
 import tempfile
+import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -38,7 +39,7 @@ CHUNKS_PER_WORKER = 4
 #: (TinyRenderer draws some 3 megapixels a second on a 2-core AMD EPYC)
 PARALLEL_MIN_PIXELS = 4_000_000
 
-#: this worker process's client and the bodies of the mask (set by `_start_worker`)
+#: this worker process's functions, client and the token of the subject it holds
 _WORKER: dict[str, Any] = {}
 
 
@@ -93,26 +94,38 @@ class ViewSpec:
     clip: tuple[float, float]
 
 
-def _start_worker(reload: Reload, subject: Subject, view: ViewFn, spec: ViewSpec) -> None:
-    """Pool initializer: this process's client with the parent's bodies at their poses
-    (`reload`), and the function that renders one view (`view`)."""
+def _set_functions(reload: Reload, view: ViewFn) -> None:
+    """Pool initializer: the functions that rebuild a subject and render one view."""
+    _WORKER.update(reload=reload, view=view)
+
+
+def _ready() -> None:
+    """A task that does nothing: submitting it makes the pool start a worker now."""
+
+
+def _rebuild(token: str, subject: Subject) -> None:
+    """This worker's client with `subject`'s bodies at their poses (a new client per subject)."""
     import pybullet as p
 
+    if "client" in _WORKER:
+        p.disconnect(physicsClientId=_WORKER.pop("client"))
     client = p.connect(p.DIRECT)
     if client < 0:
         raise RuntimeError("cannot start a PyBullet DIRECT client in a render worker")
     # the converted meshes are read while loading, not while rendering
     with tempfile.TemporaryDirectory(prefix="repbench-render-") as tmp:
-        reload(client, subject, Path(tmp))
-    _WORKER.update(client=client, view=view, spec=spec)
+        _WORKER["reload"](client, subject, Path(tmp))
+    _WORKER.update(client=client, token=token)
 
 
 def _render_chunk(
-    start: int, cams: list[Camera]
+    token: str, subject: Subject, spec: ViewSpec, start: int, cams: list[Camera]
 ) -> tuple[int, NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]]:
     """Views `start`, `start + 1`, ... of `cams` as the worker's `view` makes them, stacked:
-    (start, rgb (K, H, W, 3), depth (K, H, W), mask (K, H, W))."""
-    spec: ViewSpec = _WORKER["spec"]
+    (start, rgb (K, H, W, 3), depth (K, H, W), mask (K, H, W)). `token` names the subject:
+    the worker rebuilds its client when it changes."""
+    if _WORKER.get("token") != token:
+        _rebuild(token, subject)
     view: ViewFn = _WORKER["view"]
     views = [view(_WORKER["client"], cam, spec.bodies, spec.fov_deg, spec.clip) for cam in cams]
     return start, *(np.stack([v[a] for v in views]) for a in range(3))  # type: ignore[return-value]
@@ -138,33 +151,45 @@ def _context() -> multiprocessing.context.BaseContext:
     return ctx
 
 
-def render_parallel(
-    rebuild: tuple[Reload, Subject],
-    render: tuple[ViewFn, ViewSpec],
-    cams: list[Camera],
-    workers: int,
-    out: tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]],
-    progress: Callable[[int, int], None] | None = None,
-) -> None:
-    """Render every camera of `cams` with `workers` processes into `out` (rgb (N, H, W, 3),
-    depth (N, H, W), mask (N, H, W), filled in place), calling `progress(done, N)` for each
-    view as its chunk arrives (in view order).
+class RenderPool:
+    """`workers` render processes, started at once so that their start (the fork server's
+    imports) overlaps the caller's loading of the subject; `close` stops them.
 
-    Each worker calls `rebuild[0](client, rebuild[1], tmp)` on its own client once, then
-    `render[0](client, camera, *render[1])` for each of its views (module-level functions:
-    they reach the workers by name).
-
-    Raises:
-        whatever a worker raised; `BrokenProcessPool` if one died or could not start. The
-        workers are stopped however this ends.
+    Each worker calls `reload(client, subject, tmp)` on a client of its own when it first
+    sees a subject, then `view(client, camera, bodies, fov_deg, clip)` for each of its views
+    (module-level functions: they reach the workers by name).
     """
-    from concurrent.futures import ProcessPoolExecutor
 
-    n = len(cams)
-    init = (rebuild[0], rebuild[1], render[0], render[1])
-    pool = ProcessPoolExecutor(workers, _context(), initializer=_start_worker, initargs=init)
-    try:
-        futures = [pool.submit(_render_chunk, r.start, cams[r.start : r.stop]) for r in _chunks(n, workers)]
+    def __init__(self, workers: int, reload: Reload, view: ViewFn) -> None:
+        from concurrent.futures import ProcessPoolExecutor
+
+        self.workers = workers
+        self._pool = ProcessPoolExecutor(
+            workers, _context(), initializer=_set_functions, initargs=(reload, view)
+        )
+        for _ in range(workers):  # the pool starts a worker per task submitted while none is idle
+            self._pool.submit(_ready)
+
+    def render(
+        self,
+        subject: Subject,
+        spec: ViewSpec,
+        cams: list[Camera],
+        out: tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]],
+        progress: Callable[[int, int], None] | None = None,
+    ) -> None:
+        """Render every camera of `cams` into `out` (rgb (N, H, W, 3), depth (N, H, W), mask
+        (N, H, W), filled in place), calling `progress(done, N)` for each view as its chunk
+        arrives (in view order).
+
+        Raises:
+            whatever a worker raised; `BrokenProcessPool` if one died or could not start.
+        """
+        n, token = len(cams), uuid.uuid4().hex
+        futures = [
+            self._pool.submit(_render_chunk, token, subject, spec, r.start, cams[r.start : r.stop])
+            for r in _chunks(n, self.workers)
+        ]
         for future in futures:  # in view order, each as soon as it is done
             start, rgb, depth, mask = future.result()
             k = len(rgb)
@@ -172,5 +197,7 @@ def render_parallel(
             if progress is not None:
                 for done in range(start + 1, start + k + 1):
                     progress(done, n)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+
+    def close(self) -> None:
+        """Stop the workers (a task not yet started is dropped)."""
+        self._pool.shutdown(wait=True, cancel_futures=True)

@@ -38,11 +38,11 @@ from repbench.datasets.formats import MAX_GT_GRID as formats_MAX_GT_GRID
 from repbench.datasets.formats import MAX_IMAGE_SIDE, MAX_TOTAL_PIXELS, MAX_VIEWS
 from repbench.datasets.ground_truth import Part, body_parts, parts_ground_truth, parts_mesh, scene_parts
 from repbench.datasets.parallel_render import (
+    RenderPool,
     Subject,
     ViewSpec,
     can_start_workers,
     default_workers,
-    render_parallel,
 )
 from repbench.datasets.paths import PATHS, CameraPath, PathOptions, PathScene, camera_path, is_room, path_kind
 from repbench.datasets.scenes import GROUND, MAX_COORD_M, OBJECT_PRESETS, Body, Scene, load_scene
@@ -521,10 +521,13 @@ def _simulate(
 
     kind, path = _resolve_object(opts.object) if scene is None else ("", Path())
     ground = opts.ground and (scene is None or scene.ground)
+    workers = min(workers, opts.views + _num_extrapolation(opts)) if can_start_workers() else 1
+    # started before the subject is loaded, so that the workers' start overlaps it
+    pool = RenderPool(workers, reload_subject, view_arrays) if workers > 1 else None
     client = p.connect(p.DIRECT)
-    if client < 0:
-        raise RuntimeError("cannot start a PyBullet DIRECT client")
     try:
+        if client < 0:
+            raise RuntimeError("cannot start a PyBullet DIRECT client")
         with tempfile.TemporaryDirectory(prefix="repbench-capture-") as tmp:
             p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=client)
             bodies, positions, parts = _load_subject(client, (kind, path), scene, ground, Path(tmp))
@@ -538,19 +541,19 @@ def _simulate(
             bounds = _bounds(verts, scene)
             # what the robot saw; the extrapolation views are held out
             truth = _Truth(parts, bounds, opts, cams[: len(cpath.poses)], ground)
-            workers = max(1, min(workers, len(cams))) if can_start_workers() else 1
-            if workers == 1:
+            if pool is None:
                 rgb, depth, mask = _render_views(client, bodies, cams, opts, frame, progress)
                 gt = truth()
             else:
                 subject = Subject((kind, path), scene, ground, body_poses(client))
-                render = partial(
-                    _render_views, client, bodies, cams, opts, frame, progress, (subject, workers)
-                )
+                render = partial(_render_views, client, bodies, cams, opts, frame, progress, (pool, subject))
                 (rgb, depth, mask), gt = _beside(render, truth)
             api = int(p.getAPIVersion(physicsClientId=client))
     finally:
-        p.disconnect(physicsClientId=client)
+        if client >= 0:
+            p.disconnect(physicsClientId=client)
+        if pool is not None:
+            pool.close()
     return _Simulated(rgb, depth, mask, cams, frame, cpath, bounds, gt, api, positions, path, ground)
 
 
@@ -881,11 +884,11 @@ def _render_views(
     opts: CaptureOptions,
     frame: _Frame,
     progress: Callable[[int, int], None] | None,
-    parallel: tuple[Subject, int] | None = None,
+    parallel: tuple[RenderPool, Subject] | None = None,
 ) -> tuple[NDArray[np.uint8], NDArray[np.float32], NDArray[np.bool_]]:
     """rgb (N, H, W, 3) uint8 (white sky), depth (N, H, W) float32 (NaN off the bodies) and the
     mask (N, H, W) of every camera (`view_arrays`), rendered by `client` one view after the
-    other, or with `parallel` = (the subject, workers) by that many worker processes
+    other, or with `parallel` = (a pool, the subject) by the pool's worker processes
     (`parallel_render`; the same bytes).
 
     Raises:
@@ -896,7 +899,7 @@ def _render_views(
     clip = (min(RENDER_NEAR, frame.near / 2), max(RENDER_FAR, 2 * frame.far))
     if parallel is not None:
         spec = ViewSpec(tuple(bodies), opts.fov_deg, clip)
-        render_parallel((reload_subject, parallel[0]), (view_arrays, spec), cams, parallel[1], out, progress)
+        parallel[0].render(parallel[1], spec, cams, out, progress)
     else:
         for i, cam in enumerate(cams):
             out[0][i], out[1][i], out[2][i] = view_arrays(client, cam, bodies, opts.fov_deg, clip)
