@@ -6,7 +6,10 @@ Group `capture` compares the two sizes in the same run (one process: both are un
 `PARALLEL_MIN_PIXELS`). Group `capture-workers` is the issue's capture, 106 views at 640x480
 saved as `repbench capture` saves it, rendered by one process against `os.sched_getaffinity`
 workers in the same run; extra_info has the median CPU seconds of the whole process tree
-(this process, the fork server and the render workers, polled by psutil) and the CPU model. Each round
+(this process, the fork server and the render workers, polled by psutil) and the CPU model.
+Compare the wall times on a quiet machine: with the kernel's autogroup scheduling
+(/proc/sys/kernel/sched_autogroup_enabled) a session's processes share one session's part of
+a busy machine, so there the workers cannot be faster than one process. In `capture`, each round
 renders `VIEWS` hemisphere views of R2D2 (the default object and path) with a small ground
 truth (`GT` options: the ground truth does not depend on the image size and would hide the
 rendering's cost). extra_info: `fps` (views over the median wall time of the whole
