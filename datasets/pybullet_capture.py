@@ -182,6 +182,23 @@ def resolve_object_preset(opts: CaptureOptions) -> CaptureOptions:
     return opts
 
 
+def check_capture_options(opts: CaptureOptions) -> CaptureOptions:
+    """Check `opts` as `generate_captures` would before rendering, without rendering: the
+    options' ranges, the object file (on disk or in pybullet_data) or the scene (preset or
+    file). Returns the options with an object preset resolved (`resolve_object_preset`).
+
+    Raises:
+        InputError: the first problem, naming the option and its value.
+    """
+    opts = resolve_object_preset(opts)
+    _check_options(opts)
+    if opts.scene is not None:
+        load_scene(opts.scene)
+    else:
+        _resolve_object(opts.object)
+    return opts
+
+
 def _check_options(opts: CaptureOptions) -> None:
     """Refuse options that are invalid or that would allocate more than the stated caps.
 

@@ -777,6 +777,15 @@ def _context(folder: RunFolder) -> dict[str, Any]:
     }
 
 
+def suite_link(info: Mapping[str, Any]) -> tuple[str, str] | None:
+    """(words, relative link) of the suite page of a run that is one case and seed of a suite
+    (run.json's "suite": {"case", "seed", "report"}); None for a run of its own."""
+    suite = info.get("suite")
+    if not isinstance(suite, Mapping) or not isinstance(suite.get("report"), str):
+        return None
+    return f"case {suite.get('case')}, seed {suite.get('seed')} of a suite", str(suite["report"])
+
+
 def paper_left_out(selected: set[str] | None) -> str | None:
     """Why the report has no paper section, or None when it has one.
 
@@ -843,6 +852,9 @@ def render_markdown(
     if ctx["incomplete"]:
         out += [f"> **{ctx['incomplete']}**", ""]
     out += [f"- **{k}**: {v}" for k, v in ctx["facts"]]
+    suite = suite_link(ctx["info"])
+    if suite is not None:
+        out += [f"- **suite**: {suite[0]}: [{suite[1]}]({suite[1]})"]
     out += ["", "## Results", ""]
     if view[0] is not None:
         out += [f"3D view of every saved map (offline, viser): [{view[0].name}]({view[0].name})", ""]
@@ -904,6 +916,10 @@ def render_html(
         parts.append(f'<p class="warning" id="incomplete">{esc(ctx["incomplete"])}</p>')
     parts.append("<dl>")
     parts += [f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in ctx["facts"]]
+    suite = suite_link(ctx["info"])
+    if suite is not None:
+        href = esc(suite[1])
+        parts.append(f'<dt>suite</dt><dd>{esc(suite[0])}: <a id="suite" href="{href}">{href}</a></dd>')
     parts += ["</dl>", "<h2>Results</h2>"]
     if view[0] is not None:
         name = esc(view[0].name)
