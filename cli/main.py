@@ -1,4 +1,4 @@
-"""The `repbench` command line: list, capture, run, sweep, report, view.
+"""The `repbench` command line: list, capture, run, sweep, suite, report, view.
 
 Exit codes: 0 success, 1 a plugin failed, 2 bad input (a message naming the problem, no
 traceback). Machine-readable output (`--json`) goes to stdout, progress to stderr.
@@ -17,6 +17,7 @@ import click
 
 from repbench.cli.options import EXIT_INTERRUPTED, input_errors_exit_2
 from repbench.cli.run import report_cmd, run_cmd
+from repbench.cli.suite import suite_cmd
 from repbench.cli.sweep import sweep_cmd
 from repbench.cli.view import view_cmd
 from repbench.core.errors import InputError
@@ -295,5 +296,5 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 # commands that live in their own modules
-for _command in (run_cmd, report_cmd, sweep_cmd, view_cmd):
+for _command in (run_cmd, report_cmd, sweep_cmd, suite_cmd, view_cmd):
     main.add_command(_command)

@@ -146,13 +146,16 @@ def results_json(run_dir: Path, rows: list[ResultRow]) -> str:
 @opts.json_option("Print the written paths as JSON on stdout.")
 @opts.input_errors_exit_2
 def report_cmd(run_dir: Path, as_json: bool) -> None:
-    """Write report.md and a self-contained report.html for RUN_DIR."""
+    """Write report.md and a self-contained report.html for RUN_DIR (a suite folder: its case
+    reports and suite.md, suite.html)."""
     from repbench.bench.report.run_report import write_report
+    from repbench.bench.sweeps.suite import is_suite_folder, write_suite_pages
 
-    if not (run_dir / "run.json").is_file():
-        raise InputError(f"{run_dir}: not a run folder (no run.json)")
+    suite = is_suite_folder(run_dir)
+    if not suite and not (run_dir / "run.json").is_file():
+        raise InputError(f"{run_dir}: not a run folder (no run.json) nor a suite folder")
     try:
-        paths = write_report(run_dir)
+        paths = {p.name: p for p in write_suite_pages(run_dir)} if suite else write_report(run_dir)
     except OSError as exc:
         click.echo(f"error: the report was not written ({os_reason(exc)})", err=True)
         sys.exit(EXIT_PLUGIN_FAILED)
