@@ -388,7 +388,7 @@ def write_suite_pages(root: Path) -> list[Path]:
     return paths
 
 
-def sync_case_folders(root: Path, rows: Sequence[ResultRow]) -> list[Path]:
+def sync_case_folders(root: Path, rows: Sequence[Mapping[str, Any]]) -> list[Path]:
     """Write each row into its case folder where it is missing; returns the case
     folders whose run report is missing or older than one of their rows."""
     places: set[Path] = set()
