@@ -382,10 +382,19 @@ def write_suite_pages(root: Path) -> list[Path]:
     rows = folder.read_rows()
     for place in sync_case_folders(root, rows):
         _write_run_report(place)
-    record = info["suite"]
+    record = {**info["suite"], "environment": _environment(Path(root), info["suite"])}
     report = importlib.import_module(REPORT_MODULE)  # the statistics and pages live there
     paths: list[Path] = report.write_suite_report(Path(root), record, suite_rows(rows, record))
     return paths
+
+
+def _environment(root: Path, record: Mapping[str, Any]) -> dict[str, Any]:
+    """The machine the suite ran on: the first case folder's environment.json ({} before any)."""
+    for case in record.get("cases") or []:
+        env = RunFolder(root / Path(str(case.get("report", ""))).parent).read_environment()
+        if env:
+            return env
+    return {}
 
 
 def sync_case_folders(root: Path, rows: Sequence[Mapping[str, Any]]) -> list[Path]:

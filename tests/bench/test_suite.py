@@ -175,7 +175,7 @@ def test_the_report_gets_the_suite_record_and_a_row_per_case_plugin_and_seed(
         "file": str(tmp_path / "tiny.toml"),
         "seeds": 2,
     }
-    assert isinstance(suite["budget"], str)
+    assert isinstance(suite["budget"], str) and suite["environment"]["cpu"]  # the case folders' machine
     assert suite["cases"][1] == {
         "name": "room",
         "description": "scene room, mobile, 6 views 24x16, fov 17.7",
