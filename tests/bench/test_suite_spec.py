@@ -70,7 +70,7 @@ def test_standard_runs_every_plugin_on_every_case_at_three_seeds(registry: Regis
         if "iterations" in {f.name for f in dataclasses.fields(registry.get(n).Params)}
     ]
     for case in spec.cases:
-        assert {SS.case_params(case, registry.get(n), spec.budget, 0).iterations for n in neural} == {300}
+        assert {SS.case_params(case, registry.get(n), spec.budget, 0).iterations for n in neural} == {400}
 
 
 def test_smoke_has_two_tiny_cases(registry: Registry) -> None:
