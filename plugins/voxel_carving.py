@@ -190,15 +190,29 @@ def add_view_colours(
     """Add one view's pixel colours to `acc` (K, 8) for voxel centres `pts` (K, 3): columns
     0-2 and 3 the colour sum and count where visible (in the silhouette, not behind the depth
     by more than a voxel diagonal), 4-6 and 7 where merely in the silhouette."""
-    tol = voxel * np.sqrt(3.0)
     inside, vi, ui, z = pixel_hits(cam, pts)
-    sel = np.flatnonzero(inside)
-    m = mask[vi, ui]
-    sel, ui, vi = sel[m], ui[m], vi[m]
-    col = rgb[vi, ui].astype(np.float64)
+    _add_hit_colours(acc, np.flatnonzero(inside), vi * cam.width + ui, z, voxel, mask, rgb, depth)
+
+
+def _add_hit_colours(
+    acc: NDArray[np.floating],
+    sel: NDArray[np.int64],
+    pix: NDArray[np.int64],
+    z: NDArray[np.float64],
+    voxel: float,
+    mask: NDArray[np.bool_],
+    rgb: NDArray[np.uint8],
+    depth: NDArray[np.floating],
+) -> None:
+    """`add_view_colours` from a projection already made: rows `sel` (S,) of `acc` land on the
+    flat pixels `pix` (S,) (row * W + column), `z` (K,) the depth of every row in front."""
+    tol = voxel * np.sqrt(3.0)
+    m = mask.reshape(-1)[pix]
+    sel, pix = sel[m], pix[m]
+    col = rgb.reshape(-1, 3)[pix].astype(np.float64)
     acc[sel, 4:7] += col
     acc[sel, 7] += 1
-    vis = ~(z[sel] > np.nan_to_num(depth[vi, ui], nan=np.inf) + tol)
+    vis = ~(z[sel] > np.nan_to_num(depth.reshape(-1)[pix], nan=np.inf) + tol)
     acc[sel[vis], 0:3] += col[vis]
     acc[sel[vis], 3] += 1
 
@@ -248,6 +262,9 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         #: (K, 8) float32 colour sums of the K occupied voxels (`add_view_colours`' columns), in
         #: flat-index order; float32 holds the integer sums exactly up to 65793 views
         self._sums = np.zeros((0, 8), np.float32)
+        #: (K,) flat indices and (K, 3) world centres of the occupied voxels, in flat-index order
+        self._alive = np.zeros(0, np.int64)
+        self._centres = np.zeros((0, 3), np.float64)
         self._stale = False  # frames were carved since the colours were derived
 
     @property
@@ -284,6 +301,7 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         self.origin, self.voxel = origin, voxel
         self.occ = np.zeros(dims, bool)
         self._sums = np.zeros((0, 8), np.float32)
+        self._alive, self._centres = np.zeros(0, np.int64), np.zeros((0, 3), np.float64)
         self._colours = np.zeros((0, 3), np.uint8)
         self._carved, self._stale, self._flat = False, False, None
         self.background = header.background.astype(np.float32).copy()
@@ -302,20 +320,50 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         if frame.mask is None:
             raise InputError(f"frame {frame.index}: mask is missing; voxel carving carves silhouettes")
         p = self.params
-        carve = carve_fast if p.carver == "fast" else carve_reference
-        dims = self.occ.shape
-        kept = carve(frame.mask[None], [frame.camera], self.origin, self.voxel, dims, p.keep_outside_image)
-        if self._carved:
-            occ = self.occ & kept
-            sums = self._sums[kept.reshape(-1)[np.flatnonzero(self.occ)]]
+        if self._carved and p.carver == "fast":
+            self._carve_alive(frame)
         else:
-            occ = kept
-            sums = np.zeros((int(occ.sum()), 8), np.float32)
-        pts = voxel_centres(np.argwhere(occ), self.origin, self.voxel)
-        add_view_colours(sums, pts, self.voxel, frame.camera, frame.mask, frame.rgb, frame.depth)
-        self.occ, self._sums = occ, sums
+            carve = carve_fast if p.carver == "fast" else carve_reference
+            dims = self.occ.shape
+            kept = carve(
+                frame.mask[None], [frame.camera], self.origin, self.voxel, dims, p.keep_outside_image
+            )
+            if self._carved:
+                occ = self.occ & kept
+                sums = self._sums[kept.reshape(-1)[np.flatnonzero(self.occ)]]
+            else:
+                occ = kept
+                sums = np.zeros((int(occ.sum()), 8), np.float32)
+            self._alive = np.flatnonzero(occ)
+            self._centres = voxel_centres(np.argwhere(occ), self.origin, self.voxel)
+            add_view_colours(
+                sums, self._centres, self.voxel, frame.camera, frame.mask, frame.rgb, frame.depth
+            )
+            self.occ, self._sums = occ, sums
         self._carved, self._stale, self._flat = True, True, None
         self._gate.accept(frame)
+
+    def _carve_alive(self, frame: Frame) -> None:
+        """Carve with one silhouette by testing only the voxels still occupied, and add its colours.
+
+        A carved voxel never comes back, so after the first silhouette a frame costs one
+        projection of the survivors' centres (kept from frame to frame), shared by the carving
+        and the colour sums, not a pass over the grid. The rule is `carve_reference`'s per
+        centre, which `carve_fast` equals, so the map is the same as carving the whole grid.
+        """
+        assert frame.mask is not None
+        cam = frame.camera
+        inside, vi, ui, z = pixel_hits(cam, self._centres)
+        pix = vi * cam.width + ui
+        keep = np.full(len(self._centres), self.params.keep_outside_image)
+        keep[inside] = frame.mask.reshape(-1)[pix]
+        occ = self.occ.copy()
+        occ.reshape(-1)[self._alive[~keep]] = False
+        hit = keep[inside]  # rows of the survivors in front, inside the image: on the silhouette
+        rows = (np.cumsum(keep) - 1)[np.flatnonzero(inside)[hit]]
+        self._alive, self._centres, self._sums = self._alive[keep], self._centres[keep], self._sums[keep]
+        self.occ = occ
+        _add_hit_colours(self._sums, rows, pix[hit], z[keep], self.voxel, frame.mask, frame.rgb, frame.depth)
 
     # ------------------------------------------------------------------ files
     def _comments(self) -> tuple[str, ...]:
