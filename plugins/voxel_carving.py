@@ -190,29 +190,15 @@ def add_view_colours(
     """Add one view's pixel colours to `acc` (K, 8) for voxel centres `pts` (K, 3): columns
     0-2 and 3 the colour sum and count where visible (in the silhouette, not behind the depth
     by more than a voxel diagonal), 4-6 and 7 where merely in the silhouette."""
-    inside, vi, ui, z = pixel_hits(cam, pts)
-    _add_hit_colours(acc, np.flatnonzero(inside), vi * cam.width + ui, z, voxel, mask, rgb, depth)
-
-
-def _add_hit_colours(
-    acc: NDArray[np.floating],
-    sel: NDArray[np.int64],
-    pix: NDArray[np.int64],
-    z: NDArray[np.float64],
-    voxel: float,
-    mask: NDArray[np.bool_],
-    rgb: NDArray[np.uint8],
-    depth: NDArray[np.floating],
-) -> None:
-    """`add_view_colours` from a projection already made: rows `sel` (S,) of `acc` land on the
-    flat pixels `pix` (S,) (row * W + column), `z` (K,) the depth of every row in front."""
     tol = voxel * np.sqrt(3.0)
-    m = mask.reshape(-1)[pix]
-    sel, pix = sel[m], pix[m]
-    col = rgb.reshape(-1, 3)[pix].astype(np.float64)
+    inside, vi, ui, z = pixel_hits(cam, pts)
+    sel = np.flatnonzero(inside)
+    m = mask[vi, ui]
+    sel, ui, vi = sel[m], ui[m], vi[m]
+    col = rgb[vi, ui].astype(np.float64)
     acc[sel, 4:7] += col
     acc[sel, 7] += 1
-    vis = ~(z[sel] > np.nan_to_num(depth.reshape(-1)[pix], nan=np.inf) + tol)
+    vis = ~(z[sel] > np.nan_to_num(depth[vi, ui], nan=np.inf) + tol)
     acc[sel[vis], 0:3] += col[vis]
     acc[sel[vis], 3] += 1
 
@@ -354,16 +340,32 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         assert frame.mask is not None
         cam = frame.camera
         inside, vi, ui, z = pixel_hits(cam, self._centres)
-        pix = vi * cam.width + ui
-        keep = np.full(len(self._centres), self.params.keep_outside_image)
-        keep[inside] = frame.mask.reshape(-1)[pix]
-        occ = self.occ.copy()
-        occ.reshape(-1)[self._alive[~keep]] = False
-        hit = keep[inside]  # rows of the survivors in front, inside the image: on the silhouette
-        rows = (np.cumsum(keep) - 1)[np.flatnonzero(inside)[hit]]
-        self._alive, self._centres, self._sums = self._alive[keep], self._centres[keep], self._sums[keep]
-        self.occ = occ
-        _add_hit_colours(self._sums, rows, pix[hit], z[keep], self.voxel, frame.mask, frame.rgb, frame.depth)
+        pix = np.zeros(len(inside), np.int64)  # flat pixel (row * W + column); 0 where none
+        pix[inside] = vi * cam.width + ui
+        keep = np.full(len(inside), self.params.keep_outside_image)
+        keep[inside] = frame.mask.reshape(-1)[pix[inside]]
+        if not keep.all():
+            occ = self.occ.copy()
+            occ.reshape(-1)[self._alive[~keep]] = False
+            self.occ = occ
+            # np.compress, not boolean indexing: 4x faster on (K, 3) rows
+            self._alive = self._alive[keep]
+            self._centres = np.compress(keep, self._centres, axis=0)
+            self._sums = np.compress(keep, self._sums, axis=0)
+            inside, pix, z = inside[keep], pix[keep], z[keep]
+        # every survivor in front and inside the image is on the silhouette: `add_view_colours`
+        # for all survivors at once as dense rows (weight 0 for the others), no scatter; the
+        # sums are integers below 2^24, exact in float32 whatever the order of the additions
+        tol = self.voxel * np.sqrt(3.0)
+        hit = inside.astype(np.float32)
+        vis = inside & ~(z > np.nan_to_num(frame.depth.reshape(-1)[pix], nan=np.inf) + tol)
+        col = frame.rgb.reshape(-1, 3)[pix].astype(np.float32)
+        add = np.empty(self._sums.shape, np.float32)
+        np.multiply(col, vis[:, None], out=add[:, 0:3])
+        add[:, 3] = vis
+        np.multiply(col, hit[:, None], out=add[:, 4:7])
+        add[:, 7] = hit
+        self._sums += add
 
     # ------------------------------------------------------------------ files
     def _comments(self) -> tuple[str, ...]:
