@@ -96,6 +96,25 @@ def pixel_hits(
     return inside, v[inside].astype(np.int64), u[inside].astype(np.int64), z
 
 
+def pixel_index(
+    camera: Camera, points: NDArray[np.float64]
+) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.float64]]:
+    """`pixel_hits` as flat pixel indices for every point, for lookups in raveled images.
+
+    Returns:
+        inside: (P,) bool, as `pixel_hits`. pix: (P,) int64 row * width + column of each
+        inside point's pixel, 0 for the others. depth: (P,) metres in front.
+    """
+    uv, z = camera.project(points)
+    with np.errstate(invalid="ignore"):
+        u = np.floor(uv[:, 0])
+        v = np.floor(uv[:, 1])
+        inside = (z > FRONT_EPS) & (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
+    # whole numbers below 2^53: exact in float64; 0 where u, v may be inf or NaN
+    pix = np.where(inside, v * camera.width + u, 0.0).astype(np.int64)
+    return inside, pix, z
+
+
 def in_silhouette(
     mask: NDArray[np.bool_], camera: Camera, points: NDArray[np.float64], keep_outside: bool
 ) -> NDArray[np.bool_]:

@@ -73,7 +73,13 @@ from repbench.core.hookspecs import hookimpl
 from repbench.core.incremental import Frame, FrameGate, integrate_all
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
-from repbench.plugins._carving import carve_fast, carve_reference, pixel_hits, silhouette_problem
+from repbench.plugins._carving import (
+    carve_fast,
+    carve_reference,
+    pixel_hits,
+    pixel_index,
+    silhouette_problem,
+)
 from repbench.plugins._distance import GridDistance, cached_field
 from repbench.plugins._grid import (
     grid_for_bounds,
@@ -245,9 +251,10 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         self._flat: NDArray[np.int64] | None = None
         self._gate: FrameGate | None = None
         self._carved = False  # a silhouette has carved the grid (before that the map is empty)
-        #: (K, 8) float32 colour sums of the K occupied voxels (`add_view_colours`' columns), in
-        #: flat-index order; float32 holds the integer sums exactly up to 65793 views
-        self._sums = np.zeros((0, 8), np.float32)
+        #: (8, K) float32 colour sums of the K occupied voxels (`add_view_colours`' columns as
+        #: rows, so each is contiguous), in flat-index order; float32 holds the integer sums
+        #: exactly up to 65793 views
+        self._sums = np.zeros((8, 0), np.float32)
         #: (K,) flat indices and (K, 3) world centres of the occupied voxels, in flat-index order
         self._alive = np.zeros(0, np.int64)
         self._centres = np.zeros((0, 3), np.float64)
@@ -259,7 +266,7 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         if self._stale:
             self._stale = False
             surf = surface_mask(self.occ)[self.occ]
-            s = self._sums[surf].astype(np.float64)
+            s = self._sums[:, surf].T.astype(np.float64)
             self._colours = colours_from_sums(surf, (s[:, 0:3], s[:, 3]), (s[:, 4:7], s[:, 7]))
         return self._colours
 
@@ -286,7 +293,7 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         origin, voxel, dims = grid_for_bounds(header.bounds, self.params.resolution)
         self.origin, self.voxel = origin, voxel
         self.occ = np.zeros(dims, bool)
-        self._sums = np.zeros((0, 8), np.float32)
+        self._sums = np.zeros((8, 0), np.float32)
         self._alive, self._centres = np.zeros(0, np.int64), np.zeros((0, 3), np.float64)
         self._colours = np.zeros((0, 3), np.uint8)
         self._carved, self._stale, self._flat = False, False, None
@@ -316,14 +323,14 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
             )
             if self._carved:
                 occ = self.occ & kept
-                sums = self._sums[kept.reshape(-1)[np.flatnonzero(self.occ)]]
+                sums = self._sums[:, kept.reshape(-1)[np.flatnonzero(self.occ)]]
             else:
                 occ = kept
-                sums = np.zeros((int(occ.sum()), 8), np.float32)
+                sums = np.zeros((8, int(occ.sum())), np.float32)
             self._alive = np.flatnonzero(occ)
             self._centres = voxel_centres(np.argwhere(occ), self.origin, self.voxel)
             add_view_colours(
-                sums, self._centres, self.voxel, frame.camera, frame.mask, frame.rgb, frame.depth
+                sums.T, self._centres, self.voxel, frame.camera, frame.mask, frame.rgb, frame.depth
             )
             self.occ, self._sums = occ, sums
         self._carved, self._stale, self._flat = True, True, None
@@ -339,9 +346,7 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         """
         assert frame.mask is not None
         cam = frame.camera
-        inside, vi, ui, z = pixel_hits(cam, self._centres)
-        pix = np.zeros(len(inside), np.int64)  # flat pixel (row * W + column); 0 where none
-        pix[inside] = vi * cam.width + ui
+        inside, pix, z = pixel_index(cam, self._centres)
         keep = np.full(len(inside), self.params.keep_outside_image)
         keep[inside] = frame.mask.reshape(-1)[pix[inside]]
         if not keep.all():
@@ -351,21 +356,21 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
             # np.compress, not boolean indexing: 4x faster on (K, 3) rows
             self._alive = self._alive[keep]
             self._centres = np.compress(keep, self._centres, axis=0)
-            self._sums = np.compress(keep, self._sums, axis=0)
+            self._sums = np.compress(keep, self._sums, axis=1)
             inside, pix, z = inside[keep], pix[keep], z[keep]
         # every survivor in front and inside the image is on the silhouette: `add_view_colours`
-        # for all survivors at once as dense rows (weight 0 for the others), no scatter; the
-        # sums are integers below 2^24, exact in float32 whatever the order of the additions
+        # for all survivors at once as masked adds on contiguous rows, no scatter; the sums are
+        # integers below 2^24, exact in float32 whatever the order of the additions
         tol = self.voxel * np.sqrt(3.0)
-        hit = inside.astype(np.float32)
         vis = inside & ~(z > np.nan_to_num(frame.depth.reshape(-1)[pix], nan=np.inf) + tol)
-        col = frame.rgb.reshape(-1, 3)[pix].astype(np.float32)
-        add = np.empty(self._sums.shape, np.float32)
-        np.multiply(col, vis[:, None], out=add[:, 0:3])
-        add[:, 3] = vis
-        np.multiply(col, hit[:, None], out=add[:, 4:7])
-        add[:, 7] = hit
-        self._sums += add
+        rgb = frame.rgb.reshape(-1)
+        s = self._sums
+        for c in range(3):
+            col = rgb[pix * 3 + c].astype(np.float32)
+            np.add(s[c], col, out=s[c], where=vis)
+            np.add(s[4 + c], col, out=s[4 + c], where=inside)
+        s[3] += vis
+        s[7] += inside
 
     # ------------------------------------------------------------------ files
     def _comments(self) -> tuple[str, ...]:
