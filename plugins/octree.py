@@ -248,9 +248,8 @@ def _group_cells(
         hit_ok = ~far
     ncell = int(np.prod(dims))
     box = np.array([k0, k0 + dims], np.float64) * resolution
-    free_rows, free_flat = _ray_cells(o_all, seg, own, box[0], box[1], resolution, k0, dims)
     free = np.zeros((views, ncell), bool)
-    free[free_rows, free_flat] = True
+    _ray_cells(o_all, seg, own, box[0], box[1], resolution, k0, dims, free.reshape(-1))
     kend = octomap_keys((o_all + seg)[hit_ok], resolution).astype(np.int64) - k0
     inside = ((kend >= 0) & (kend < dims)).all(1)
     hit = np.zeros((views, ncell), bool)
@@ -267,14 +266,13 @@ def _ray_cells(
     res: float,
     k0: NDArray[np.int64],
     dims: NDArray[np.int64],
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """Cells crossed by segments o -> o + seg inside the box, with repeats.
+    table: NDArray[np.bool_],
+) -> None:
+    """Mark the cells crossed by segments o -> o + seg inside the box in `table`.
 
     Args:
         o, seg: (R, 3) ray starts and segments. owner: (R,) a label per ray (its view).
-
-    Returns:
-        (owner, flat grid index) of every crossed cell.
+        table: (views * cells,) bool, row `owner` of a (views, cells) table, set in place.
 
     Exact traversal (Amanatides-Woo, as OctoMap's computeRayKeys) from the box entry to the
     endpoint; the endpoint's cell is included (the caller removes endpoint cells, as OctoMap
@@ -284,9 +282,9 @@ def _ray_cells(
     s_in, s_out = np.maximum(tn, 0.0), np.minimum(tf, 1.0)
     ok = s_out > s_in
     if not ok.any():
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return
     o, seg, s_in, s_out, owner = o[ok], seg[ok], s_in[ok], s_out[ok], owner[ok]
-    return _dda_walk(_dda_start(o, seg, s_in, res, k0), s_out, owner, dims)
+    _dda_walk(_dda_start(o, seg, s_in, res, k0), s_out, owner, dims, table)
 
 
 _Axes = list[NDArray[Any]]
@@ -315,38 +313,59 @@ def _dda_start(
 
 
 def _dda_walk(
-    start: tuple[_Axes, _Axes, _Axes, _Axes], s_out: NDArray[np.float64], owner: NDArray[np.int64], dims: Any
-) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-    """3D-DDA in lockstep over all rays until each passes `s_out`: (owner, flat index) per cell.
+    start: tuple[_Axes, _Axes, _Axes, _Axes],
+    s_out: NDArray[np.float64],
+    owner: NDArray[np.int64],
+    dims: Any,
+    table: NDArray[np.bool_],
+) -> None:
+    """3D-DDA in lockstep over all rays until each passes `s_out`, marking every crossed cell
+    in grid `dims` as row `owner` of the flat (views * cells,) bool `table`.
 
-    One cell per ray per iteration, on 1-D arrays per axis (elementwise ops only). A finished
-    ray is frozen on its last cell, whose repeats are harmless (the caller builds sets);
+    One cell per ray per iteration, on 1-D arrays per axis, elementwise ops only (a step is
+    `x += step * moved`: no np.where, no masked ufunc, both several times slower). A finished
+    ray is frozen on its last cell, whose repeats are harmless (the table is a set);
     finished rays are dropped every few iterations.
     """
     c, st, tn, td = start
-    out_flat, out_own = [], []
+    d0, d1, d2 = (int(x) for x in dims)
+    # an axis the ray never moves on has tn = inf and is never the nearest boundary of a live
+    # ray, so its step can be 0 (inf * 0 would be NaN)
+    td = [np.where(st[a] != 0, td[a], 0.0) for a in range(3)]
+    base = owner * (d0 * d1 * d2)
     it = 0
-    while len(owner):
-        ok = (c[0] >= 0) & (c[0] < dims[0]) & (c[1] >= 0) & (c[1] < dims[1]) & (c[2] >= 0) & (c[2] < dims[2])
-        out_flat.append(((c[0] * dims[1] + c[1]) * dims[2] + c[2])[ok])
-        out_own.append(owner[ok])
-        s_cur = np.minimum(tn[0], np.minimum(tn[1], tn[2]))
+    while len(base):
+        # a negative index seen as unsigned is huge: one comparison per axis tests both ends
+        ok = c[0].view(np.uint64) < d0
+        ok &= c[1].view(np.uint64) < d1
+        ok &= c[2].view(np.uint64) < d2
+        flat = c[0] * d1
+        flat += c[1]
+        flat *= d2
+        flat += c[2]
+        flat += base
+        table[flat[ok]] = True
+        # the axis of the nearest boundary, ties to x then y; none once past the end
+        mx = tn[0] <= tn[1]
+        mx &= tn[0] <= tn[2]
+        my = tn[1] <= tn[2]
+        np.greater(my, mx, out=my)
+        mz = mx | my
+        np.logical_not(mz, out=mz)
+        s_cur = np.minimum(tn[0], tn[1])
+        np.minimum(s_cur, tn[2], out=s_cur)
         live = s_cur < s_out
-        mx = live & (tn[0] <= tn[1]) & (tn[0] <= tn[2])
-        my = live & ~mx & (tn[1] <= tn[2])
-        mz = live & ~mx & ~my
         for a, m in enumerate((mx, my, mz)):
+            m &= live
             c[a] += st[a] * m
-            tn[a] = np.where(m, tn[a] + td[a], tn[a])
+            tn[a] += td[a] * m
         it += 1
         if it % 4 == 0 or not live.all():
             if not live.any():
                 break
             if it % 4 == 0:
-                keep = live
-                c, st, tn, td = ([x[keep] for x in arr] for arr in (c, st, tn, td))
-                s_out, owner = s_out[keep], owner[keep]
-    return np.concatenate(out_own), np.concatenate(out_flat)
+                c, st, tn, td = ([x[live] for x in arr] for arr in (c, st, tn, td))
+                s_out, base = s_out[live], base[live]
 
 
 @dataclass(frozen=True)
