@@ -333,12 +333,16 @@ def _dda_walk(
     # ray, so its step can be 0 (inf * 0 would be NaN)
     td = [np.where(st[a] != 0, td[a], 0.0) for a in range(3)]
     base = owner * (d0 * d1 * d2)
+    if len(base) and int(base.max()) + d0 * d1 * d2 < 1 << 31:
+        # int32 indices halve the memory traffic of the integer half of every step
+        c, st, base = [x.astype(np.int32) for x in c], [x.astype(np.int32) for x in st], base.astype(np.int32)
     it = 0
     while len(base):
         # a negative index seen as unsigned is huge: one comparison per axis tests both ends
-        ok = c[0].view(np.uint64) < d0
-        ok &= c[1].view(np.uint64) < d1
-        ok &= c[2].view(np.uint64) < d2
+        u = np.uint32 if c[0].dtype == np.int32 else np.uint64
+        ok = c[0].view(u) < d0
+        ok &= c[1].view(u) < d1
+        ok &= c[2].view(u) < d2
         flat = c[0] * d1
         flat += c[1]
         flat *= d2
