@@ -199,8 +199,18 @@ def clipped_fusion(
 def endpoint_cells(points: NDArray[np.float64], resolution: float) -> NDArray[np.float64]:
     """The distinct OctoMap cells of one view's endpoints (P, 3), as cell centres (Q, 3), sorted
     by key: what OctoMap's `discretize` ray-casts instead of the points."""
-    keys = np.unique(octomap_keys(points, resolution), axis=0)
-    return (keys + 0.5) * resolution
+    keys = octomap_keys(points, resolution)
+    lo = keys.min(0)
+    span = keys.max(0) - lo + 1
+    if float(np.prod(span)) >= 2.0**62:  # too far apart to pack in an int64: sort the rows
+        return (np.unique(keys, axis=0) + 0.5) * resolution
+    # packed with the last axis fastest, a key's rank is its row's lexicographic rank, so a
+    # 1-D np.unique gives np.unique(axis=0)'s rows (and order) at a fraction of its cost
+    k = (keys - lo).astype(np.int64)
+    s1, s2 = int(span[1]), int(span[2])
+    u = np.unique((k[:, 0] * s1 + k[:, 1]) * s2 + k[:, 2])
+    uniq = np.stack([u // (s1 * s2), (u // s2) % s1, u % s2], 1) + lo
+    return (uniq + 0.5) * resolution
 
 
 def view_groups(rays: list[int], max_views: int, max_rays: int) -> list[tuple[int, int]]:
