@@ -10,7 +10,7 @@ import pytest
 from repbench.core.analytic import analytic_captures, true_volume
 from repbench.core.captures import CaptureSet
 from repbench.core.errors import InputError, ParamError
-from repbench.plugins.octree import UNKNOWN, Octree
+from repbench.plugins.octree import UNKNOWN, Octree, endpoint_cells, octomap_keys
 
 RES = 0.05
 
@@ -167,3 +167,13 @@ def test_plain_bt_still_loads_grey(built: Octree, sphere16: CaptureSet, tmp_path
     rgb, _ = loaded.render(cam)
     hit = ~np.all(rgb == 1.0, axis=2)
     assert hit.any() and np.allclose(rgb[hit], rgb[hit][:, :1])  # grey: r = g = b
+
+
+@pytest.mark.parametrize("scale", [0.3, 1e3, 1e15])
+def test_endpoint_cells_are_the_sorted_distinct_cells(scale: float) -> None:
+    """The packed-key unique gives np.unique(axis=0)'s cells in its order, also for keys too
+    far apart to pack (the row-sort fallback)."""
+    pts = np.random.default_rng(1).normal(size=(3000, 3)) * scale
+    pts[1000:2000] = pts[:1000] + 1e-4  # many points share a cell
+    want = (np.unique(octomap_keys(pts, 0.05), axis=0) + 0.5) * 0.05
+    np.testing.assert_array_equal(endpoint_cells(pts, 0.05), want)

@@ -156,3 +156,20 @@ def test_load_rejects_truncated(built: VoxelCarving, tmp_path: Path) -> None:
     cut.write_bytes(path.read_bytes()[:-5])
     with pytest.raises(InputError, match=r"cut\.ply"):
         VoxelCarving.load(cut)
+
+
+@pytest.mark.parametrize("keep_outside", [False, True])
+def test_survivor_carving_equals_whole_grid_carving(keep_outside: bool) -> None:
+    """After the first silhouette the fast carver tests only the voxels still occupied and
+    sums their colours in one pass: the same grid and colours as carving the whole grid with
+    the per-voxel reference every frame."""
+    # a narrow field of view: the grid reaches outside the images, so keep_outside matters
+    cap = analytic_captures("sphere", size=0.45, views=10, width=40, height=24, fov_deg=20.0)
+    reps = []
+    for carver in ("fast", "reference"):
+        rep = VoxelCarving(VoxelCarving.Params(resolution=37, carver=carver, keep_outside_image=keep_outside))
+        rep.build(cap)
+        reps.append(rep)
+    np.testing.assert_array_equal(reps[0].occ, reps[1].occ)
+    np.testing.assert_array_equal(reps[0].colours, reps[1].colours)
+    assert 0 < reps[0].occ.sum() < reps[0].occ.size
