@@ -350,9 +350,9 @@ def _dda_walk(
     while len(base):
         # a negative index seen as unsigned is huge: one comparison per axis tests both ends
         u = np.uint32 if c[0].dtype == np.int32 else np.uint64
-        ok = c[0].view(u) < d0
-        ok &= c[1].view(u) < d1
-        ok &= c[2].view(u) < d2
+        ok = np.less(c[0].view(u), d0)
+        ok &= np.less(c[1].view(u), d1)
+        ok &= np.less(c[2].view(u), d2)
         flat = c[0] * d1
         flat += c[1]
         flat *= d2

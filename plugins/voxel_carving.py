@@ -33,11 +33,12 @@ the average over views where the centre is in silhouette; interior voxels (never
 the mean surface colour.
 
 Online (`core.incremental.Incremental`): `integrate` carves the grid with one frame's
-silhouette (`carve_fast` on that view alone: the hull is the intersection of the per-view
-carvings, so the order and the grouping of the views do not change it) and adds that frame's
-colour sums for every voxel still occupied (the sums the colour rule above needs, whichever
-voxels end up on the surface: a voxel occupied at the end was occupied at every frame). The
-colours are derived from the sums when next asked for. Before the first silhouette the map is
+silhouette (the hull is the intersection of the per-view carvings, so the order and the
+grouping of the views do not change it: the first frame with `carve_fast` on that view alone,
+every later one by projecting only the voxels still occupied, since a carved voxel never comes
+back) and adds that frame's colour sums for every voxel still occupied (the sums the colour
+rule above needs, whichever voxels end up on the surface: a voxel occupied at the end was
+occupied at every frame), from the same projection. The colours are derived from the sums when next asked for. Before the first silhouette the map is
 empty (an uncarved box is no evidence of an object): query 0, no voxel, the background.
 `build` is `integrate_all` of the train frames, so the online map after the last frame is the
 batch map exactly.
