@@ -33,11 +33,12 @@ the average over views where the centre is in silhouette; interior voxels (never
 the mean surface colour.
 
 Online (`core.incremental.Incremental`): `integrate` carves the grid with one frame's
-silhouette (`carve_fast` on that view alone: the hull is the intersection of the per-view
-carvings, so the order and the grouping of the views do not change it) and adds that frame's
-colour sums for every voxel still occupied (the sums the colour rule above needs, whichever
-voxels end up on the surface: a voxel occupied at the end was occupied at every frame). The
-colours are derived from the sums when next asked for. Before the first silhouette the map is
+silhouette (the hull is the intersection of the per-view carvings, so the order and the
+grouping of the views do not change it: the first frame with `carve_fast` on that view alone,
+every later one by projecting only the voxels still occupied, since a carved voxel never comes
+back) and adds that frame's colour sums for every voxel still occupied (the sums the colour
+rule above needs, whichever voxels end up on the surface: a voxel occupied at the end was
+occupied at every frame), from the same projection. The colours are derived from the sums when next asked for. Before the first silhouette the map is
 empty (an uncarved box is no evidence of an object): query 0, no voxel, the background.
 `build` is `integrate_all` of the train frames, so the online map after the last frame is the
 batch map exactly.
@@ -73,7 +74,13 @@ from repbench.core.hookspecs import hookimpl
 from repbench.core.incremental import Frame, FrameGate, integrate_all
 from repbench.core.params import RepParams, param
 from repbench.core.representation import Profiles, RateDistortion, Representation, check_points
-from repbench.plugins._carving import carve_fast, carve_reference, pixel_hits, silhouette_problem
+from repbench.plugins._carving import (
+    carve_fast,
+    carve_reference,
+    pixel_hits,
+    pixel_index,
+    silhouette_problem,
+)
 from repbench.plugins._distance import GridDistance, cached_field
 from repbench.plugins._grid import (
     grid_for_bounds,
@@ -245,9 +252,13 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         self._flat: NDArray[np.int64] | None = None
         self._gate: FrameGate | None = None
         self._carved = False  # a silhouette has carved the grid (before that the map is empty)
-        #: (K, 8) float32 colour sums of the K occupied voxels (`add_view_colours`' columns), in
-        #: flat-index order; float32 holds the integer sums exactly up to 65793 views
-        self._sums = np.zeros((0, 8), np.float32)
+        #: (8, K) float32 colour sums of the K occupied voxels (`add_view_colours`' columns as
+        #: rows, so each is contiguous), in flat-index order; float32 holds the integer sums
+        #: exactly up to 65793 views
+        self._sums = np.zeros((8, 0), np.float32)
+        #: (K,) flat indices and (K, 3) world centres of the occupied voxels, in flat-index order
+        self._alive = np.zeros(0, np.int64)
+        self._centres = np.zeros((0, 3), np.float64)
         self._stale = False  # frames were carved since the colours were derived
 
     @property
@@ -256,7 +267,7 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         if self._stale:
             self._stale = False
             surf = surface_mask(self.occ)[self.occ]
-            s = self._sums[surf].astype(np.float64)
+            s = self._sums[:, surf].T.astype(np.float64)
             self._colours = colours_from_sums(surf, (s[:, 0:3], s[:, 3]), (s[:, 4:7], s[:, 7]))
         return self._colours
 
@@ -283,7 +294,8 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         origin, voxel, dims = grid_for_bounds(header.bounds, self.params.resolution)
         self.origin, self.voxel = origin, voxel
         self.occ = np.zeros(dims, bool)
-        self._sums = np.zeros((0, 8), np.float32)
+        self._sums = np.zeros((8, 0), np.float32)
+        self._alive, self._centres = np.zeros(0, np.int64), np.zeros((0, 3), np.float64)
         self._colours = np.zeros((0, 3), np.uint8)
         self._carved, self._stale, self._flat = False, False, None
         self.background = header.background.astype(np.float32).copy()
@@ -302,20 +314,64 @@ class VoxelCarving(Representation[VoxelCarvingParams]):
         if frame.mask is None:
             raise InputError(f"frame {frame.index}: mask is missing; voxel carving carves silhouettes")
         p = self.params
-        carve = carve_fast if p.carver == "fast" else carve_reference
-        dims = self.occ.shape
-        kept = carve(frame.mask[None], [frame.camera], self.origin, self.voxel, dims, p.keep_outside_image)
-        if self._carved:
-            occ = self.occ & kept
-            sums = self._sums[kept.reshape(-1)[np.flatnonzero(self.occ)]]
+        if self._carved and p.carver == "fast":
+            self._carve_alive(frame)
         else:
-            occ = kept
-            sums = np.zeros((int(occ.sum()), 8), np.float32)
-        pts = voxel_centres(np.argwhere(occ), self.origin, self.voxel)
-        add_view_colours(sums, pts, self.voxel, frame.camera, frame.mask, frame.rgb, frame.depth)
-        self.occ, self._sums = occ, sums
+            carve = carve_fast if p.carver == "fast" else carve_reference
+            dims = self.occ.shape
+            kept = carve(
+                frame.mask[None], [frame.camera], self.origin, self.voxel, dims, p.keep_outside_image
+            )
+            if self._carved:
+                occ = self.occ & kept
+                sums = self._sums[:, kept.reshape(-1)[np.flatnonzero(self.occ)]]
+            else:
+                occ = kept
+                sums = np.zeros((8, int(occ.sum())), np.float32)
+            self._alive = np.flatnonzero(occ)
+            self._centres = voxel_centres(np.argwhere(occ), self.origin, self.voxel)
+            add_view_colours(
+                sums.T, self._centres, self.voxel, frame.camera, frame.mask, frame.rgb, frame.depth
+            )
+            self.occ, self._sums = occ, sums
         self._carved, self._stale, self._flat = True, True, None
         self._gate.accept(frame)
+
+    def _carve_alive(self, frame: Frame) -> None:
+        """Carve with one silhouette by testing only the voxels still occupied, and add its colours.
+
+        A carved voxel never comes back, so after the first silhouette a frame costs one
+        projection of the survivors' centres (kept from frame to frame), shared by the carving
+        and the colour sums, not a pass over the grid. The rule is `carve_reference`'s per
+        centre, which `carve_fast` equals, so the map is the same as carving the whole grid.
+        """
+        assert frame.mask is not None
+        cam = frame.camera
+        inside, pix, z = pixel_index(cam, self._centres)
+        keep = np.full(len(inside), self.params.keep_outside_image)
+        keep[inside] = frame.mask.reshape(-1)[pix[inside]]
+        if not keep.all():
+            occ = self.occ.copy()
+            occ.reshape(-1)[self._alive[~keep]] = False
+            self.occ = occ
+            # np.compress, not boolean indexing: 4x faster on (K, 3) rows
+            self._alive = self._alive[keep]
+            self._centres = np.compress(keep, self._centres, axis=0)
+            self._sums = np.compress(keep, self._sums, axis=1)
+            inside, pix, z = inside[keep], pix[keep], z[keep]
+        # every survivor in front and inside the image is on the silhouette: `add_view_colours`
+        # for all survivors at once as masked adds on contiguous rows, no scatter; the sums are
+        # integers below 2^24, exact in float32 whatever the order of the additions
+        tol = self.voxel * np.sqrt(3.0)
+        vis = inside & ~(z > np.nan_to_num(frame.depth.reshape(-1)[pix], nan=np.inf) + tol)
+        rgb = frame.rgb.reshape(-1)
+        s = self._sums
+        for c in range(3):
+            col = rgb[pix * 3 + c].astype(np.float32)
+            np.add(s[c], col, out=s[c], where=vis)
+            np.add(s[4 + c], col, out=s[4 + c], where=inside)
+        s[3] += vis
+        s[7] += inside
 
     # ------------------------------------------------------------------ files
     def _comments(self) -> tuple[str, ...]:
