@@ -930,18 +930,7 @@ def render_html(
     if online.online_rows(rows):
         parts += ["<h2>Online mapping</h2>", f"<p>{esc(online.INTRO)}</p>"]
         parts += [html_table(*table) for table in online.section_tables(rows)]
-    parts += _not_applicable_html(rows)
-    failed = [r for r in rows if is_failure(r)]
-    if failed:
-        parts.append(
-            "<ul>"
-            + "".join(
-                f'<li class="failed"><code>{esc(r["name"])}</code>: {esc(str(r.get("error")))}</li>'
-                for r in failed
-            )
-            + "</ul>"
-        )
-    parts += _paper_html(rows, ctx)
+    parts += _not_applicable_html(rows) + _failed_html(rows) + _paper_html(rows, ctx)
     parts.append("<h2>Figures</h2>")
     for key, p in figures.items():
         data = base64.b64encode(p.read_bytes()).decode("ascii")
@@ -951,6 +940,18 @@ def render_html(
         )
     parts.append("</body></html>")
     return "\n".join(parts)
+
+
+def _failed_html(rows: Sequence[ResultRow]) -> list[str]:
+    """The failed plugins and their errors as one HTML list ([] when none failed)."""
+    failed = [r for r in rows if is_failure(r)]
+    if not failed:
+        return []
+    esc = html.escape
+    items = "".join(
+        f'<li class="failed"><code>{esc(r["name"])}</code>: {esc(str(r.get("error")))}</li>' for r in failed
+    )
+    return [f"<ul>{items}</ul>"]
 
 
 def _not_applicable_html(rows: Sequence[ResultRow]) -> list[str]:

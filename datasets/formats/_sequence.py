@@ -228,11 +228,6 @@ def sequence_captures(
     gt = None if reference is None else reference_ground_truth(reference, cams, bounds)
     if reference is not None:
         metadata = dict(metadata, reference_mesh=reference.name)
-    times = [fr.timestamp for fr in frames]
-    timestamps = None
-    if all(t is not None for t in times):
-        timestamps = np.asarray(times, np.float64)
-        timestamps -= timestamps[0]  # seconds since the first frame
     return CaptureSet(
         rgb=rgb,
         depth=depth,
@@ -249,9 +244,17 @@ def sequence_captures(
         metadata=dict(
             metadata, source=str(folder), has_masks=False, depth_scale=depth_scale, split=chosen.record
         ),
-        timestamps=timestamps,
+        timestamps=_seconds_since_first([fr.timestamp for fr in frames]),
         extrapolation=chosen.extrapolation,
     )
+
+
+def _seconds_since_first(times: list[float | None]) -> NDArray[np.float64] | None:
+    """(N,) the frames' timestamps as seconds since the first; None when any frame has none."""
+    if not times or any(t is None for t in times):
+        return None
+    stamps = np.asarray(times, np.float64)
+    return stamps - stamps[0]
 
 
 def _image_size(frames: list[Frame], listing: Path, rgb_size: tuple[int, int] | None) -> tuple[int, int]:
