@@ -453,8 +453,8 @@ def generate_captures(
     Returns:
         CaptureSet with rgb (N, H, W, 3) uint8 (white sky, ground visible), depth (N, H, W)
         float32 metres (NaN off the object or scene bodies), mask (N, H, W) bool, near/far
-        tight around the bounding sphere (`_frame`), bounds = the union AABB padded by 5% of
-        its largest extent (or a scene file's own `bounds`).
+        tight around the bounding sphere (`_frame`), bounds = the union AABB padded by 5%
+        (or a scene file's own `bounds`).
 
     Args:
         opts: what to render (the paper's defaults if None). With `opts.noise`, the train
@@ -463,10 +463,8 @@ def generate_captures(
         progress: called as `progress(done, total)` after each rendered view (in view
             order; with workers, a chunk's views at once when the chunk arrives).
         workers: render processes (`parallel_render`); None: the CPUs this process may use
-            (`os.sched_getaffinity`; one below `PARALLEL_MIN_PIXELS` in all views), 1: every
-            view in this process. The files are the same
-            bytes whatever the number; with more than one, the ground truth is computed
-            while the workers render.
+            (one below `PARALLEL_MIN_PIXELS` in all views), 1: all in this process. The
+            files are the same bytes whatever the number.
 
     Raises:
         InputError: a bad option or scene file (the message names it), or no view sees the
@@ -482,12 +480,7 @@ def generate_captures(
     metadata = _metadata(opts, sim.object_path, sim.frame.radius, sim.api, sim.ground, sim.cpath)
     if scene is not None:
         metadata = _scene_metadata(metadata, scene, sim.positions)
-    rgb, depth, cams = sim.rgb, sim.depth, sim.cams
-    if opts.noise is not None:
-        # the sensor, after everything exact is made: only the train views' records change
-        rgb, depth, cams, metadata["noise"] = apply_sensor_noise(
-            opts.noise, rgb, depth, cams, train, sim.frame.radius, opts.seed
-        )
+    rgb, depth, cams = _sensor(opts, sim, train, metadata)
     return CaptureSet(
         rgb=rgb,
         depth=depth,
@@ -504,6 +497,20 @@ def generate_captures(
         timestamps=_timestamps(sim.cpath),
         extrapolation=np.arange(len(sim.cpath.extrapolation), dtype=np.int64) + len(sim.cpath.poses),
     )
+
+
+def _sensor(
+    opts: CaptureOptions, sim: _Simulated, train: NDArray[np.int64], metadata: dict[str, Any]
+) -> tuple[NDArray[np.uint8], NDArray[np.float32], list[Camera]]:
+    """rgb, depth and cameras as `opts.noise`'s sensor records the train views (how, in
+    `metadata["noise"]`); the exact ones without a sensor model."""
+    if opts.noise is None:
+        return sim.rgb, sim.depth, sim.cams
+    # the sensor, after everything exact is made: only the train views' records change
+    rgb, depth, cams, metadata["noise"] = apply_sensor_noise(
+        opts.noise, sim.rgb, sim.depth, sim.cams, train, sim.frame.radius, opts.seed
+    )
+    return rgb, depth, cams
 
 
 @dataclass
