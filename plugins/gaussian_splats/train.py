@@ -257,6 +257,27 @@ def render_view(
     return raster.render(g, view, degree, bg)
 
 
+def _densify_at(
+    i: int,
+    sched: Schedule,
+    opt: torch.optim.Adam,
+    g: Gaussians,
+    stats: GradStats,
+    cfg: TrainConfig,
+    scale: float,
+    gen: torch.Generator,
+) -> tuple[Gaussians, GradStats]:
+    """Step `i`'s part of the schedule's refinement: densify and prune every `refine_every`
+    steps (new gradient statistics after), reset the opacities every `reset_every`."""
+    if i > sched.refine_start and i % sched.refine_every == 0:
+        prune_big = cfg.opacity_reset and i > sched.reset_every
+        g = refine(opt, g, stats, cfg, scale, prune_big, gen)
+        stats = GradStats.zeros(len(g), g.means.device)
+    if cfg.opacity_reset and i % sched.reset_every == 0:
+        reset_opacity(opt, g, cfg)
+    return g, stats
+
+
 def train(
     init: Gaussians,
     captures: CaptureSet,
@@ -300,12 +321,7 @@ def train(
         opt.step()
         opt.zero_grad(set_to_none=True)
         if cfg.densify and i < sched.refine_stop:
-            if i > sched.refine_start and i % sched.refine_every == 0:
-                prune_big = cfg.opacity_reset and i > sched.reset_every
-                g = refine(opt, g, stats, cfg, scale, prune_big, gen)
-                stats = GradStats.zeros(len(g), dev)
-            if cfg.opacity_reset and i % sched.reset_every == 0:
-                reset_opacity(opt, g, cfg)
+            g, stats = _densify_at(i, sched, opt, g, stats, cfg, scale, gen)
         return lv
 
     N.train_loop(
