@@ -277,6 +277,32 @@ def online_table(doc: Doc) -> str:
     return table(header, out)
 
 
+def suite_table(doc: Doc) -> str:
+    """A suite's mean rank of every plugin on each headline metric over the cases that ran,
+    then its verdict sentences (the same code as the suite's own pages, bench.report.suite_*)."""
+    from repbench.bench.report import suite_stats, suite_text
+    from repbench.bench.report.suite_report import declared_cases
+
+    rows = doc["results"]
+    ran = {r.get("case") for r in rows}
+    cases = [c for c in declared_cases(doc["suite"]) if c[0] in ran]
+    stats = suite_stats.aggregate(cases, rows)
+    names = ", ".join(c[0] for c in cases)
+    seeds = sorted({int(r["seed"]) for r in rows})
+    suite = doc["suite"]
+    intro = (
+        f"Suite {suite.get('name')}, {len(cases)} case(s) ({names}), seeds {seeds}; "
+        f"neural budget: {suite.get('budget') or 'the profile'}. Mean rank over the cases (1 is best; "
+        "plugins whose 95 % intervals overlap share a rank):"
+    )
+    blocks = [
+        suite_text.Para([intro]),
+        suite_text.mean_rank_table(stats),
+        suite_text.Items([[line] for line in suite_text.verdict(stats)]),
+    ]
+    return suite_text.to_markdown(blocks).strip()
+
+
 KINDS: dict[str, Callable[[Doc], str]] = {
     "run": run_table,
     "distance": distance_table,
@@ -285,6 +311,7 @@ KINDS: dict[str, Callable[[Doc], str]] = {
     "scaling": scaling_table,
     "noise": noise_table,
     "online": online_table,
+    "suite": suite_table,
 }
 
 
@@ -367,6 +394,8 @@ def from_sweep(sweep_dir: Path, name: str, command: str, root: Path) -> Path:
         "sweep": {k: info.get(k) for k in ("created", "profile", "factors", "options")},
         "results": rows,
     }
+    if info.get("kind") == "suite":  # its cases, seeds and budget: what the rows are of
+        doc["suite"] = info.get("suite")
     out = root / RESULTS / f"{name}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=1, sort_keys=True) + "\n", encoding="utf-8")
