@@ -44,9 +44,11 @@ def test_scene_reaches_the_cached_capture(tmp_path: Path, monkeypatch: pytest.Mo
     real = pc.generate_captures
     seen: list[Any] = []
 
-    def small(opts: Any) -> Any:  # the cache renders 106 views of 100 x 100; 2 of 16 x 16 here
+    def small(
+        opts: Any, *args: Any, **kwargs: Any
+    ) -> Any:  # the cache renders 106 views of 100 x 100; 2 of 16 x 16 here
         seen.append(opts)
-        return real(replace(opts, views=2, width=16, height=16, gt_samples=200, gt_grid=4))
+        return real(replace(opts, views=2, width=16, height=16, gt_samples=200, gt_grid=4), *args, **kwargs)
 
     monkeypatch.setattr(pc, "generate_captures", small)
     path = tmp_path / "box.json"
