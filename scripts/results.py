@@ -277,9 +277,10 @@ def online_table(doc: Doc) -> str:
     return table(header, out)
 
 
-def suite_table(doc: Doc) -> str:
-    """A suite's mean rank of every plugin on each headline metric over the cases that ran,
-    then its verdict sentences (the same code as the suite's own pages, bench.report.suite_*)."""
+def suite_table(doc: Doc, *, table: bool = True) -> str:
+    """A suite's mean rank of every plugin on each headline metric over the cases that ran
+    (`table`), then its verdict sentences (the same code as the suite's own pages,
+    bench.report.suite_*)."""
     from repbench.bench.report import suite_stats, suite_text
     from repbench.bench.report.suite_report import declared_cases
 
@@ -292,14 +293,13 @@ def suite_table(doc: Doc) -> str:
     suite = doc["suite"]
     intro = (
         f"Suite {suite.get('name')}, {len(cases)} case(s) ({names}), seeds {seeds}; "
-        f"neural budget: {suite.get('budget') or 'the profile'}. Mean rank over the cases (1 is best; "
-        "plugins whose 95 % intervals overlap share a rank):"
+        f"neural budget: {suite.get('budget') or 'the profile'}."
     )
-    blocks = [
-        suite_text.Para([intro]),
-        suite_text.mean_rank_table(stats),
-        suite_text.Items([[line] for line in suite_text.verdict(stats)]),
-    ]
+    if table:
+        intro += " Mean rank over the cases (1 is best; plugins whose 95 % intervals overlap share a rank):"
+    blocks: list[Any] = [suite_text.Para([intro])]
+    blocks += [suite_text.mean_rank_table(stats)] if table else []
+    blocks.append(suite_text.Items([[line] for line in suite_text.verdict(stats)]))
     return suite_text.to_markdown(blocks).strip()
 
 
@@ -312,6 +312,7 @@ KINDS: dict[str, Callable[[Doc], str]] = {
     "noise": noise_table,
     "online": online_table,
     "suite": suite_table,
+    "suite-verdict": lambda doc: suite_table(doc, table=False),
 }
 
 
