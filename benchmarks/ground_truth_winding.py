@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import time
 from collections.abc import Callable
@@ -29,17 +28,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from repbench.bench.environment import cpu_model
+
 MESHES = ["soccerball.obj", "objects/mug.obj"]
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _points(mesh: Any, grid: int) -> NDArray[np.float64]:
@@ -108,7 +99,7 @@ def main() -> None:
     args = ap.parse_args()
     rows = [_bench_mesh(m, args.grid, args.repeats) for m in args.meshes.split(",")]
     report = {
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cores": os.cpu_count(),
         "load_average": os.getloadavg(),
         "repeats": args.repeats,

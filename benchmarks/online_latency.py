@@ -27,26 +27,14 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
-import subprocess
 import time
 from typing import Any
 
 import numpy as np
 
+from repbench.bench.environment import cpu_model
+
 PLUGINS = ("tsdf", "octree", "point_cloud", "voxel_carving", "poisson_mesh")
-
-
-def cpu_model() -> str:
-    """The CPU model name (lscpu, else /proc/cpuinfo, else the platform's processor string)."""
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown"
 
 
 def params_for(name: str, fraction: float) -> dict[str, Any]:

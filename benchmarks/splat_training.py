@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -39,6 +38,8 @@ from typing import Any
 
 import numpy as np
 
+from repbench.bench.environment import cpu_model
+
 TARGET_DB = 26.0
 #: the held-out PSNR targets whose wall and CPU seconds are reported
 TARGETS_DB = (26.0, 30.0)
@@ -46,18 +47,6 @@ TARGETS_DB = (26.0, 30.0)
 MARKS_S = (15.0, 60.0, 180.0)
 #: gaussian_splats' settings here (on its quick profile; see the module doc)
 FAST = {"iterations": "2000", "init_points": "20000", "opacity_reset": "false"}
-
-
-def cpu_model() -> str:
-    """The CPU model name (lscpu, else the platform's processor string)."""
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=True).stdout
-        for line in out.splitlines():
-            if line.startswith("Model name"):
-                return line.split(":", 1)[1].strip()
-    except (OSError, subprocess.CalledProcessError):
-        pass
-    return platform.processor() or "unknown"
 
 
 def evaluate(rep: Any, captures: Any, views: list[int]) -> float:

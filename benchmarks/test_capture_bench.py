@@ -21,7 +21,6 @@ with `megapixels_per_s`.
 from __future__ import annotations
 
 import os
-import platform
 import statistics
 import tempfile
 import threading
@@ -32,6 +31,7 @@ from typing import Any
 
 import pytest
 
+from repbench.bench.environment import cpu_model
 from repbench.datasets.formats import save_captures
 from repbench.datasets.pybullet_capture import CaptureOptions, generate_captures
 
@@ -60,16 +60,6 @@ def test_capture_frames_per_second(benchmark: Any, width: int, height: int) -> N
         render_fps=1 / per_view,
         megapixels_per_s=width * height / per_view / 1e6,
     )
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def _tree_cpu_seconds(fn: Callable[[], None]) -> float:
@@ -126,6 +116,6 @@ def test_capture_106_views_640x480(benchmark: Any, workers: int | None) -> None:
         image=[640, 480],
         workers=workers or len(os.sched_getaffinity(0)),
         cpu_s=statistics.median(cpu_s),
-        cpu_model=_cpu_model(),
+        cpu_model=cpu_model(),
         load_average=os.getloadavg(),
     )
